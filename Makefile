@@ -1,0 +1,38 @@
+# pmpar: the two commands a newcomer needs are `make demo` and `make test`.
+# Both bootstrap what is missing (Debian's Open MPI and parallel HDF5, a .venv
+# with h5py built against MPI HDF5; the h5py wheel is cached outside the
+# checkout), idempotently. `make env` does only the set-up.
+
+VENV    ?= .venv
+PY      := $(VENV)/bin/python
+NP      ?= 2
+TIMEOUT ?= 900
+# Open MPI as root needs these; --oversubscribe lets 3-rank tests run on 2 cores.
+export OMPI_ALLOW_RUN_AS_ROOT := 1
+export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
+export OMPI_MCA_rmaps_base_oversubscribe := 1
+# keep BLAS from spawning threads next to MPI ranks
+export OPENBLAS_NUM_THREADS := 1
+export OMP_NUM_THREADS := 1
+MPIRUN  ?= mpirun
+
+.PHONY: env demo test test-serial test-mpi lint clean-env
+
+env:
+	@bash tools/bootstrap.sh
+
+demo: env
+	@rm -rf demo-output
+	$(MPIRUN) -n $(NP) $(PY) -m pmpar run jobs/punch.toml -o demo-output
+	@echo
+	@echo "demo results: $(CURDIR)/demo-output/particles.h5 (H5MD; open with h5py: particles/all/position/value)"
+
+test: env
+	@timeout $(TIMEOUT) $(PY) -m pytest -q -ra
+
+lint: env
+	$(VENV)/bin/ruff check pmpar tests scaling
+	$(VENV)/bin/ruff format --check pmpar tests scaling
+
+clean-env:
+	rm -rf $(VENV)

@@ -1,0 +1,104 @@
+"""Ghost particles: who is sent where, and the per-step position exchange.
+
+Invariant: every slab between the first and the last is at least
+``width`` thick (checked by :class:`~pmpar.comm.decomp.SlabDecomposition`),
+``width = max bond length + skin``, and ghost lists are rebuilt before any
+particle has moved more than ``skin/2`` since the last build. Hence every
+intact bond of an owned particle has its partner present on this rank, as an
+owned particle or as a ghost from one of the two neighbouring slabs, during
+the whole interval between two builds.
+
+The per-step exchange uses mpi4py's buffer interface (upper-case
+``Sendrecv``) on preallocated arrays: no pickling and no allocation in the
+step loop. Ghost rows are laid out ``[from the left neighbour][from the right
+neighbour]`` after the owned rows, and each block is received in place.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+from ..kernels import gather_rows
+
+_TAG_LEFT, _TAG_RIGHT = 11, 12
+
+
+class Halo:
+    """Ghost exchange between neighbouring slabs."""
+
+    def __init__(self, comm, decomp, width: float):
+        self.comm = comm
+        self.decomp = decomp
+        self.width = width
+        r, p = comm.Get_rank(), comm.Get_size()
+        self.left = r - 1 if r > 0 else MPI.PROC_NULL
+        self.right = r + 1 if r < p - 1 else MPI.PROC_NULL
+        self.lo, self.hi = decomp.bounds(r)
+
+    def _sendrecv(self, send, dest, recv, source, tag):
+        self.comm.Sendrecv(send, dest, tag, recv, source, tag)
+
+    def _exchange(self, a_l, a_r, n_from_l, n_from_r, dtype, tail):
+        """Send rows ``a_l`` left and ``a_r`` right, return (from left, from right)."""
+        from_r = np.empty((n_from_r,) + tail, dtype=dtype)
+        from_l = np.empty((n_from_l,) + tail, dtype=dtype)
+        self._sendrecv(np.ascontiguousarray(a_l), self.left, from_r, self.right, _TAG_LEFT)
+        self._sendrecv(np.ascontiguousarray(a_r), self.right, from_l, self.left, _TAG_RIGHT)
+        return from_l, from_r
+
+    def build(self, store) -> None:
+        """Choose ghosts from the owned particles' current positions and send them.
+
+        ``store`` must hold owned particles only; on return ``gid``, ``x`` and
+        ``mat`` carry the ghosts after the owned rows.
+        """
+        n = store.n_owned
+        coord = store.x[:n, self.decomp.axis]
+        none = np.zeros(0, dtype=np.int64)
+        self.send_l = np.nonzero(coord < self.lo + self.width)[0] if self.left >= 0 else none
+        self.send_r = np.nonzero(coord >= self.hi - self.width)[0] if self.right >= 0 else none
+        cnt_l = np.array([len(self.send_l)], dtype=np.int64)
+        cnt_r = np.array([len(self.send_r)], dtype=np.int64)
+        got_l, got_r = self._exchange(cnt_l, cnt_r, 1 if self.left >= 0 else 0,
+                                      1 if self.right >= 0 else 0, np.int64, ())
+        n_l = int(got_l[0]) if len(got_l) else 0
+        n_r = int(got_r[0]) if len(got_r) else 0
+        d = store.x.shape[1]
+        gl, gr = self._exchange(store.gid[:n][self.send_l], store.gid[:n][self.send_r],
+                                n_l, n_r, np.int64, ())
+        ml, mr = self._exchange(store.mat[:n][self.send_l], store.mat[:n][self.send_r],
+                                n_l, n_r, np.int32, ())
+        xl, xr = self._exchange(store.x[:n][self.send_l], store.x[:n][self.send_r],
+                                n_l, n_r, np.float64, (d,))
+        store.gid = np.concatenate([store.gid[:n], gl, gr])
+        store.mat = np.concatenate([store.mat[:n], ml, mr])
+        store.x = np.ascontiguousarray(np.concatenate([store.x[:n], xl, xr]))
+        self.slice_l = slice(n, n + n_l)
+        self.slice_r = slice(n + n_l, n + n_l + n_r)
+        self.buf_l = np.empty((len(self.send_l), d))
+        self.buf_r = np.empty((len(self.send_r), d))
+
+    def update(self, x: np.ndarray) -> None:
+        """Copy the owners' current positions into the ghost rows of ``x``."""
+        gather_rows(x, self.send_l, self.buf_l)
+        gather_rows(x, self.send_r, self.buf_r)
+        self._sendrecv(self.buf_l, self.left, x[self.slice_r], self.right, _TAG_LEFT)
+        self._sendrecv(self.buf_r, self.right, x[self.slice_l], self.left, _TAG_RIGHT)
+
+
+def map_partners(store) -> int:
+    """Local row of every bond partner (``store.nbr``); returns intact bonds whose partner is missing.
+
+    Partners are found by global id among owned and ghost rows (sorted
+    search: no array of global size on any rank).
+    """
+    order = np.argsort(store.gid, kind="stable")
+    sorted_gid = store.gid[order]
+    q = store.nbr_gid
+    pos = np.searchsorted(sorted_gid, q)
+    pos = np.minimum(pos, len(sorted_gid) - 1) if len(sorted_gid) else pos
+    found = (q >= 0) & (sorted_gid[pos] == q) if len(sorted_gid) else np.zeros(q.shape, bool)
+    nbr = np.where(found, order[pos] if len(sorted_gid) else -1, -1).astype(np.int32)
+    store.nbr = np.ascontiguousarray(nbr)
+    return int(np.count_nonzero((store.state == 1) & ~found))

@@ -1,0 +1,52 @@
+"""Particle migration: owned particles go to the rank whose slab holds them.
+
+A particle may have crossed any number of slabs (a fragment in flight), so
+the exchange is all-to-all (``Alltoall`` of counts, ``Alltoallv`` of each
+travelling array as bytes), done only on rebuild steps. Every travelling
+array of :data:`pmpar.comm.store.TRAVEL` goes with the particle, bond states
+and partner ids included, so a bond's state is never lost or duplicated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+from .store import TRAVEL
+
+
+def migrate(comm, decomp, store) -> int:
+    """Move owned particles to their owners; leaves owned-only arrays sorted by gid.
+
+    Returns the number of particles this rank sent away.
+    """
+    n = store.n_owned
+    owned = {k: getattr(store, k)[:n] for k in TRAVEL}
+    size, rank = comm.Get_size(), comm.Get_rank()
+    dest = decomp.owner(owned["x"][:, decomp.axis]) if size > 1 else np.zeros(n, np.int64)
+    leaving = dest != rank
+    n_out = int(np.count_nonzero(leaving))
+    total = comm.allreduce(n_out, op=MPI.SUM) if size > 1 else 0
+    if total:
+        order = np.nonzero(leaving)[0]
+        order = order[np.argsort(dest[order], kind="stable")]
+        send_counts = np.bincount(dest[order], minlength=size).astype(np.int64)
+        recv_counts = np.empty(size, dtype=np.int64)
+        comm.Alltoall(send_counts, recv_counts)
+        keep = ~leaving
+        new = {}
+        for k, a in owned.items():
+            rows = np.ascontiguousarray(a[order])
+            rowbytes = rows.itemsize * (int(np.prod(a.shape[1:])) if a.ndim > 1 else 1)
+            recv = np.empty((int(recv_counts.sum()),) + a.shape[1:], dtype=a.dtype)
+            sc = send_counts * rowbytes
+            rc = recv_counts * rowbytes
+            sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
+            rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
+            comm.Alltoallv([rows.view(np.uint8).reshape(-1), (sc, sd), MPI.BYTE],
+                           [recv.view(np.uint8).reshape(-1), (rc, rd), MPI.BYTE])
+            new[k] = np.concatenate([a[keep], recv])
+        owned = new
+    srt = np.argsort(owned["gid"], kind="stable")
+    store.set_owned({k: np.ascontiguousarray(a[srt]) for k, a in owned.items()})
+    return n_out

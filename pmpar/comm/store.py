@@ -1,0 +1,57 @@
+"""Structure-of-arrays particle storage on one rank.
+
+Invariants
+----------
+* Rows ``0..n_owned-1`` of the ghost-carrying arrays (``gid``, ``x``, ``mat``)
+  are the owned particles, rows ``n_owned..`` the ghosts; every other array
+  holds owned particles only.
+* Owned particles are sorted by global id after every rebuild.
+* A bond's state lives on both endpoints, keyed by the partner's global id
+  (``nbr_gid[i, s]``), and migrates with the particle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: per-particle arrays that travel with a migrating particle
+TRAVEL = ("gid", "x", "v", "mat", "nbr_gid", "state", "n_bonds0", "bc", "x0")
+#: per-particle arrays copied to ghosts
+GHOST = ("gid", "x", "mat")
+
+
+@dataclass
+class Store:
+    gid: np.ndarray  # (n,) int64
+    x: np.ndarray  # (n, d) float64 [m]
+    v: np.ndarray  # (n_owned, d) float64 [m/s], half-step velocity after the first step
+    mat: np.ndarray  # (n,) int32
+    nbr_gid: np.ndarray  # (n_owned, z) int64, -1 = no neighbour in that direction
+    state: np.ndarray  # (n_owned, z) int8, see pmpar.kernels
+    n_bonds0: np.ndarray  # (n_owned,) int8, bonds at the start (Eq. 20 denominator)
+    bc: np.ndarray  # (n_owned,) int16, boundary-condition index or -1
+    x0: np.ndarray  # (n_owned, d) float64, reference (initial) position [m]
+    n_owned: int
+    nbr: np.ndarray | None = None  # (n_owned, z) int32 local row of partner, -1 none
+
+    @property
+    def n_ghost(self) -> int:
+        return len(self.gid) - self.n_owned
+
+    def owned(self, name: str) -> np.ndarray:
+        return getattr(self, name)[: self.n_owned]
+
+    def set_owned(self, arrays: dict) -> None:
+        """Replace all travel arrays by owned-only arrays (drops ghosts)."""
+        for k, a in arrays.items():
+            setattr(self, k, a)
+        self.n_owned = len(arrays["gid"])
+        self.nbr = None
+
+    def fracture_density(self) -> np.ndarray:
+        """Eq. 20: broken bonds over original bonds, per owned particle."""
+        st = self.state
+        broken = np.count_nonzero((st == 2) | (st == 3), axis=1)
+        return broken / np.maximum(self.n_bonds0, 1)

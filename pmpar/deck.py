@@ -1,0 +1,481 @@
+"""TOML input deck -> validated, frozen dataclasses.
+
+Every problem found is raised as :class:`pmpar.errors.DeckError` naming the
+dotted key (``material[1].density``) and what is wrong with it. Every key is
+documented in ``docs/deck.md``; an unknown key is an error (with a suggestion
+for a likely misspelling), never silently ignored.
+
+Lengths are in metres, masses in kg, times in s, pressures and moduli in Pa.
+``r_t`` and ``r_c`` are in units of the lattice spacing ``r0``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import DeckError
+from .lattice import KINDS
+
+LAWS = ("linear", "lj")
+SHAPES = ("all", "box", "circle", "sphere")
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+# --------------------------------------------------------------------------
+# small typed readers: each takes the table, its dotted name and the key
+# --------------------------------------------------------------------------
+def _check_keys(table: dict, where: str, allowed: set[str]) -> None:
+    for k in table:
+        if k not in allowed:
+            close = difflib.get_close_matches(k, sorted(allowed), n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise DeckError(_join(where, k), f"unknown key{hint}")
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+def _table(d: dict, where: str, key: str, required: bool = False) -> dict:
+    if key not in d:
+        if required:
+            raise DeckError(_join(where, key), "missing section")
+        return {}
+    v = d[key]
+    if not isinstance(v, dict):
+        raise DeckError(_join(where, key), f"must be a table [{key}], got {type(v).__name__}")
+    return v
+
+
+def _tables(d: dict, where: str, key: str) -> list[dict]:
+    if key not in d:
+        return []
+    v = d[key]
+    if isinstance(v, dict):
+        v = [v]
+    if not isinstance(v, list) or not all(isinstance(t, dict) for t in v):
+        raise DeckError(_join(where, key), f"must be an array of tables [[{key}]]")
+    return v
+
+
+def _float(d, where, key, default=None, *, required=False, gt=None, ge=None, lt=None):
+    name = _join(where, key)
+    if key not in d:
+        if required:
+            raise DeckError(name, "missing key")
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise DeckError(name, f"must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise DeckError(name, f"must be finite, got {v!r}")
+    if gt is not None and not v > gt:
+        raise DeckError(name, f"must be > {gt:g}, got {v:g}")
+    if ge is not None and not v >= ge:
+        raise DeckError(name, f"must be >= {ge:g}, got {v:g}")
+    if lt is not None and not v < lt:
+        raise DeckError(name, f"must be < {lt:g}, got {v:g}")
+    return v
+
+
+def _int(d, where, key, default=None, *, required=False, ge=None):
+    name = _join(where, key)
+    if key not in d:
+        if required:
+            raise DeckError(name, "missing key")
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise DeckError(name, f"must be an integer, got {v!r}")
+    if ge is not None and v < ge:
+        raise DeckError(name, f"must be >= {ge}, got {v}")
+    return v
+
+
+def _str(d, where, key, default=None, *, required=False, choices=None):
+    name = _join(where, key)
+    if key not in d:
+        if required:
+            raise DeckError(name, "missing key")
+        return default
+    v = d[key]
+    if not isinstance(v, str):
+        raise DeckError(name, f"must be a string, got {v!r}")
+    if choices is not None and v not in choices:
+        close = difflib.get_close_matches(v, choices, n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise DeckError(name, f"must be one of {', '.join(map(repr, choices))}, got {v!r}{hint}")
+    return v
+
+
+def _vec(d, where, key, dim, default=None, *, required=False, positive=False):
+    name = _join(where, key)
+    if key not in d:
+        if required:
+            raise DeckError(name, "missing key")
+        return default
+    v = d[key]
+    if not isinstance(v, list) or not all(
+        isinstance(c, int | float) and not isinstance(c, bool) for c in v
+    ):
+        raise DeckError(name, f"must be a list of {dim} numbers, got {v!r}")
+    if len(v) != dim:
+        raise DeckError(name, f"must have {dim} components for a {dim}D lattice, got {len(v)}")
+    if not all(math.isfinite(c) for c in v):
+        raise DeckError(name, f"must be finite, got {v!r}")
+    if positive and not all(c > 0 for c in v):
+        raise DeckError(name, f"every component must be > 0, got {v!r}")
+    return tuple(float(c) for c in v)
+
+
+# --------------------------------------------------------------------------
+# the deck
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LatticeDeck:
+    kind: str
+    spacing: float  # r0 [m]
+    size: tuple
+    origin: tuple
+    thickness: float  # [m], 2D only (3D: 0)
+
+    @property
+    def dim(self) -> int:
+        return 2 if self.kind == "triangular" else 3
+
+
+@dataclass(frozen=True)
+class MaterialDeck:
+    """One material. Force-law constants as given (``None`` = not given)."""
+
+    name: str
+    density: float
+    law: str
+    E: float | None = None
+    S0: float | None = None
+    p: float | None = None
+    q: float | None = None
+    G: float | None = None
+    H: float | None = None
+    r_t: float | None = None  # units of r0
+    r_c: float | None = None  # units of r0
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A region of space: ``all``, axis-aligned ``box``, ``circle`` (2D), ``sphere`` (3D)."""
+
+    kind: str
+    min: tuple | None = None
+    max: tuple | None = None
+    center: tuple | None = None
+    radius: float | None = None
+
+    def contains(self, x: np.ndarray) -> np.ndarray:
+        """Boolean mask of the points ``x`` (n, dim) inside the shape (boundary included)."""
+        if self.kind == "all":
+            return np.ones(len(x), dtype=bool)
+        if self.kind == "box":
+            return np.all((x >= np.asarray(self.min)) & (x <= np.asarray(self.max)), axis=1)
+        d = x - np.asarray(self.center)
+        return np.einsum("ij,ij->i", d, d) <= self.radius**2
+
+
+@dataclass(frozen=True)
+class RegionDeck:
+    material: str  # a material name or "void"
+    shape: Shape
+
+
+@dataclass(frozen=True)
+class BoundaryDeck:
+    kind: str  # "fixed" | "velocity"
+    shape: Shape
+    velocity: tuple  # [m/s]
+
+
+@dataclass(frozen=True)
+class VelocityRegion:
+    shape: Shape
+    velocity: tuple
+
+
+@dataclass(frozen=True)
+class InitialDeck:
+    velocity: tuple
+    random_velocity: float
+    seed: int
+    regions: tuple = ()
+
+
+@dataclass(frozen=True)
+class RunDeck:
+    t_end: float | None
+    steps: int | None
+    dt: float | str  # seconds or "auto"
+    dt_safety: float
+    thermo_every: int
+
+
+@dataclass(frozen=True)
+class OutputDeck:
+    every: int
+
+
+@dataclass(frozen=True)
+class DecompositionDeck:
+    axis: str  # "auto" | "x" | "y" | "z"
+    skin: float  # units of r0
+
+
+@dataclass(frozen=True)
+class Deck:
+    lattice: LatticeDeck
+    materials: tuple
+    regions: tuple
+    boundaries: tuple
+    initial: InitialDeck
+    run: RunDeck
+    output: OutputDeck
+    decomposition: DecompositionDeck
+    raw: dict = field(repr=False, compare=False, default_factory=dict)
+    source: str = field(repr=False, compare=False, default="")
+
+    @property
+    def dim(self) -> int:
+        return self.lattice.dim
+
+    def material_index(self, name: str) -> int:
+        for i, m in enumerate(self.materials):
+            if m.name == name:
+                return i
+        raise KeyError(name)
+
+
+_TOP = {"lattice", "material", "region", "boundary", "initial", "run", "output", "decomposition"}
+
+
+def _shape(t: dict, where: str, dim: int, extra: set[str]) -> Shape:
+    _check_keys(t, where, {"shape", "min", "max", "center", "radius"} | extra)
+    kind = _str(t, where, "shape", "all", choices=SHAPES)
+    if kind == "circle" and dim != 2:
+        raise DeckError(_join(where, "shape"), "'circle' is for 2D lattices; use 'sphere' in 3D")
+    if kind == "sphere" and dim != 3:
+        raise DeckError(_join(where, "shape"), "'sphere' is for 3D lattices; use 'circle' in 2D")
+    used = {"all": set(), "box": {"min", "max"}, "circle": {"center", "radius"},
+            "sphere": {"center", "radius"}}[kind]
+    for k in ("min", "max", "center", "radius"):
+        if k in t and k not in used:
+            raise DeckError(_join(where, k), f"not used by shape {kind!r}")
+    if kind == "box":
+        lo = _vec(t, where, "min", dim, required=True)
+        hi = _vec(t, where, "max", dim, required=True)
+        if not all(a <= b for a, b in zip(lo, hi, strict=True)):
+            raise DeckError(_join(where, "max"), f"must be >= min in every component, got {hi}")
+        return Shape("box", min=lo, max=hi)
+    if kind in ("circle", "sphere"):
+        c = _vec(t, where, "center", dim, required=True)
+        r = _float(t, where, "radius", required=True, gt=0.0)
+        return Shape(kind, center=c, radius=r)
+    return Shape("all")
+
+
+def _material(t: dict, where: str) -> MaterialDeck:
+    _check_keys(t, where, {"name", "density", "law", "E", "S0", "p", "q", "G", "H", "r_t", "r_c"})
+    name = _str(t, where, "name", required=True)
+    if name == "void":
+        raise DeckError(_join(where, "name"), "'void' is reserved (it removes particles)")
+    density = _float(t, where, "density", required=True, gt=0.0)
+    law = _str(t, where, "law", required=True, choices=LAWS)
+    vals = {k: _float(t, where, k, gt=0.0) for k in ("E", "S0", "G", "H")}
+    p = _float(t, where, "p", ge=1.0)
+    q = _float(t, where, "q", gt=0.0)
+    r_t = _float(t, where, "r_t")
+    r_c = _float(t, where, "r_c")
+    if r_t is not None and not r_t > 1.0:
+        raise DeckError(_join(where, "r_t"), f"must be > 1 (units of r0), got {r_t:g}")
+    if r_c is not None and not 0.0 <= r_c < 1.0:
+        raise DeckError(_join(where, "r_c"), f"must be in [0, 1) (units of r0), got {r_c:g}")
+    if law == "linear":
+        for k in ("p", "q", "G", "H"):
+            if k in t:
+                raise DeckError(_join(where, k), "not used by law 'linear' (Eq. 15)")
+        if (vals["E"] is None) == (vals["S0"] is None):
+            raise DeckError(_join(where, "E"), "law 'linear' needs exactly one of E or S0")
+        if r_t is None:
+            raise DeckError(_join(where, "r_t"), "missing key (law 'linear' needs a tension failure position)")
+    else:
+        if p is None or q is None:
+            raise DeckError(_join(where, "p" if p is None else "q"), "missing key (law 'lj' needs p and q)")
+        if not q > p:
+            raise DeckError(_join(where, "q"), f"must be > p (Eq. 1 needs q > p >= 1), got p={p:g}, q={q:g}")
+        if "S0" in t:
+            raise DeckError(_join(where, "S0"), "not used by law 'lj': give E, or G and H")
+        has_gh = (vals["G"] is not None, vals["H"] is not None)
+        if has_gh[0] != has_gh[1]:
+            raise DeckError(_join(where, "H" if has_gh[0] else "G"), "G and H go together")
+        if has_gh[0] == (vals["E"] is not None):
+            raise DeckError(_join(where, "E"), "law 'lj' needs exactly one of E, or G and H")
+    return MaterialDeck(name=name, density=density, law=law, p=p, q=q, r_t=r_t, r_c=r_c, **vals)
+
+
+def parse(raw: dict, source: str = "") -> Deck:
+    """Validate a deck already read from TOML into a dict."""
+    _check_keys(raw, "", _TOP)
+    lt = _table(raw, "", "lattice", required=True)
+    _check_keys(lt, "lattice", {"kind", "spacing", "size", "origin", "thickness"})
+    kind = _str(lt, "lattice", "kind", required=True, choices=KINDS)
+    dim = 2 if kind == "triangular" else 3
+    spacing = _float(lt, "lattice", "spacing", required=True, gt=0.0)
+    size = _vec(lt, "lattice", "size", dim, required=True, positive=True)
+    origin = _vec(lt, "lattice", "origin", dim, default=(0.0,) * dim)
+    if dim == 3 and "thickness" in lt:
+        raise DeckError("lattice.thickness", "only for 2D lattices (an FCC body has its own depth)")
+    thickness = _float(lt, "lattice", "thickness", spacing if dim == 2 else 0.0, gt=0.0)
+    lattice = LatticeDeck(kind, spacing, size, origin, thickness)
+
+    mts = _tables(raw, "", "material")
+    if not mts:
+        raise DeckError("material", "missing section (at least one [[material]])")
+    materials = tuple(_material(t, f"material[{i}]") for i, t in enumerate(mts))
+    names = [m.name for m in materials]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise DeckError(f"material[{i}].name", f"duplicate material name {n!r}")
+
+    regions = []
+    for i, t in enumerate(_tables(raw, "", "region")):
+        w = f"region[{i}]"
+        mat = _str(t, w, "material", required=True)
+        if mat != "void" and mat not in names:
+            close = difflib.get_close_matches(mat, names, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise DeckError(_join(w, "material"), f"unknown material {mat!r}{hint}")
+        regions.append(RegionDeck(mat, _shape(t, w, dim, {"material"})))
+    if not regions:
+        if len(materials) > 1:
+            raise DeckError("region", "missing section: with several materials, say where each one is")
+        regions.append(RegionDeck(materials[0].name, Shape("all")))
+
+    boundaries = []
+    for i, t in enumerate(_tables(raw, "", "boundary")):
+        w = f"boundary[{i}]"
+        bk = _str(t, w, "kind", required=True, choices=("fixed", "velocity"))
+        if bk == "velocity":
+            vel = _vec(t, w, "velocity", dim, required=True)
+        else:
+            if "velocity" in t:
+                raise DeckError(_join(w, "velocity"), "not used by kind 'fixed' (velocity held at zero)")
+            vel = (0.0,) * dim
+        boundaries.append(BoundaryDeck(bk, _shape(t, w, dim, {"kind", "velocity"}), vel))
+
+    it = _table(raw, "", "initial")
+    _check_keys(it, "initial", {"velocity", "random_velocity", "seed", "region"})
+    vregions = []
+    for i, t in enumerate(_tables(it, "initial", "region")):
+        w = f"initial.region[{i}]"
+        vregions.append(
+            VelocityRegion(_shape(t, w, dim, {"velocity"}), _vec(t, w, "velocity", dim, required=True))
+        )
+    initial = InitialDeck(
+        velocity=_vec(it, "initial", "velocity", dim, default=(0.0,) * dim),
+        random_velocity=_float(it, "initial", "random_velocity", 0.0, ge=0.0),
+        seed=_int(it, "initial", "seed", 1, ge=0),
+        regions=tuple(vregions),
+    )
+
+    rt = _table(raw, "", "run", required=True)
+    _check_keys(rt, "run", {"t_end", "steps", "dt", "dt_safety", "thermo_every"})
+    t_end = _float(rt, "run", "t_end", gt=0.0)
+    steps = _int(rt, "run", "steps", ge=0)
+    if (t_end is None) == (steps is None):
+        raise DeckError("run.t_end", "give exactly one of run.t_end or run.steps")
+    dt = rt.get("dt", "auto")
+    if isinstance(dt, str):
+        if dt != "auto":
+            raise DeckError("run.dt", f"must be \"auto\" or a time step in seconds, got {dt!r}")
+    else:
+        dt = _float(rt, "run", "dt", gt=0.0)
+    dt_safety = _float(rt, "run", "dt_safety", 0.5, gt=0.0)
+    if dt_safety > 1.0:
+        raise DeckError("run.dt_safety", f"must be in (0, 1] (fraction of the stability limit), got {dt_safety:g}")
+    run = RunDeck(t_end, steps, dt, dt_safety, _int(rt, "run", "thermo_every", 100, ge=1))
+
+    ot = _table(raw, "", "output")
+    _check_keys(ot, "output", {"every"})
+    output = OutputDeck(every=_int(ot, "output", "every", 100, ge=0))
+
+    dc = _table(raw, "", "decomposition")
+    _check_keys(dc, "decomposition", {"axis", "skin"})
+    axis = _str(dc, "decomposition", "axis", "auto", choices=("auto", "x", "y", "z")[: dim + 1])
+    skin = _float(dc, "decomposition", "skin", 0.3, gt=0.0)
+    return Deck(
+        lattice, materials, tuple(regions), tuple(boundaries), initial, run, output,
+        DecompositionDeck(axis, skin), raw=raw, source=source,
+    )
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare string
+
+
+def apply_set(raw: dict, assignment: str) -> None:
+    """Apply one ``--set section.key=value`` (``material.1.E=3e10`` for arrays) in place."""
+    if "=" not in assignment:
+        raise DeckError(assignment, "--set needs section.key=value")
+    path, text = assignment.split("=", 1)
+    parts = path.strip().replace("[", ".").replace("]", "").split(".")
+    if len(parts) < 2 or not all(parts):
+        raise DeckError(path, "--set needs section.key=value")
+    node: Any = raw
+    for i, p in enumerate(parts[:-1]):
+        if isinstance(node, list):
+            if not p.isdigit() or int(p) >= len(node):
+                raise DeckError(".".join(parts[: i + 1]), "no such array entry")
+            node = node[int(p)]
+        elif isinstance(node, dict):
+            if p not in node:
+                if i + 1 < len(parts) - 1 and parts[i + 1].isdigit():
+                    raise DeckError(".".join(parts[: i + 1]), "no such array in the deck")
+                node[p] = {}
+            node = node[p]
+            if isinstance(node, list) and i + 1 == len(parts) - 1:
+                raise DeckError(".".join(parts[: i + 1]), "is an array: give an index, e.g. material.0.E")
+        else:
+            raise DeckError(".".join(parts[: i + 1]), "is not a table")
+    if not isinstance(node, dict):
+        raise DeckError(path, "is not a table entry")
+    node[parts[-1]] = _parse_value(text.strip())
+
+
+def load(path: str | Path, sets: list[str] | tuple = ()) -> Deck:
+    """Read, override (``--set``) and validate a deck file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise DeckError(str(path), "deck file not found") from None
+    except OSError as e:
+        raise DeckError(str(path), f"cannot read deck: {e.strerror}") from None
+    return loads(text, sets, name=str(path))
+
+
+def loads(text: str, sets: list[str] | tuple = (), name: str = "<deck>") -> Deck:
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise DeckError(name, f"TOML syntax error: {e}") from None
+    for s in sets:
+        apply_set(raw, s)
+    return parse(raw, source=text)

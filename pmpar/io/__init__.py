@@ -1,0 +1,1 @@
+"""Output: the H5MD particle file written collectively by all ranks."""

@@ -1,0 +1,220 @@
+"""Compiled kernels: bond forces with breaking, and the leapfrog update.
+
+No MPI and no Python objects in here: plain arrays in, plain arrays out.
+Particles ``0..n_owned-1`` are owned, the rest are ghosts (positions only).
+
+Bond states (``state[i, s]`` for slot ``s`` of particle ``i``):
+
+* ``NO_BOND`` (0): no neighbour in that lattice direction at the start,
+* ``INTACT`` (1),
+* ``BROKEN_NOW`` (3): broke in the force call just made (the caller logs it and
+  turns it into ``BROKEN``),
+* ``BROKEN`` (2): broken for good.
+
+Determinism: the force on a particle is the sum over its slots in slot order
+of terms computed from the two endpoint positions only, and ``x_i - x_j`` is
+exactly ``-(x_j - x_i)`` in IEEE arithmetic, so both endpoints of a bond
+compute the bitwise-same length and take the same breaking decision — on
+whichever rank each of them lives. Reductions (energies, counts) count a bond
+once, at its endpoint with the smaller global id.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+NO_BOND = 0
+INTACT = 1
+BROKEN = 2
+BROKEN_NOW = 3
+
+# law table columns (see pmpar.materials.base.COLUMNS)
+_KIND, _R0, _S0, _G, _H, _P, _Q, _RT, _RC, _PHI0 = range(10)
+
+
+@njit(cache=True, inline="always")
+def _force_and_phi(law, r, laws):
+    """Bond force [N] (positive = repulsive) and potential [J] at length r."""
+    if laws[law, _KIND] == 0.0:  # Eq. 15
+        dr = r - laws[law, _R0]
+        return -laws[law, _S0] * dr, 0.5 * laws[law, _S0] * dr * dr
+    G = laws[law, _G]
+    H = laws[law, _H]
+    p = laws[law, _P]
+    q = laws[law, _Q]
+    rp = r ** (-p)
+    rq = r ** (-q)
+    F = -G * rp + H * rq  # Eq. 1
+    if p == 1.0:
+        phi = G * math.log(r) - H * rq * r / (1.0 - q)
+    else:
+        phi = G * rp * r / (1.0 - p) - H * rq * r / (1.0 - q)
+    return F, phi - laws[law, _PHI0]
+
+
+@njit(cache=True)
+def bond_forces(x, gid, mat, n_owned, nbr, state, pair_law, laws, f, want_energy):
+    """Bond forces on the owned particles; break bonds that left ``[r_c, r_t]``.
+
+    Parameters
+    ----------
+    x : (n, d) float64
+        Positions of owned and ghost particles [m].
+    gid : (n,) int64
+        Global ids.
+    mat : (n,) int32
+        Material index.
+    n_owned : int
+        Number of owned particles (the first rows).
+    nbr : (n_owned, z) int32
+        Local row of the partner in each slot (-1: none).
+    state : (n_owned, z) int8
+        Bond states, updated in place (INTACT -> BROKEN_NOW).
+    pair_law : (n_mat, n_mat) int32
+        Law index of a bond between two materials.
+    laws : (n_laws, 10) float64
+        Law table.
+    f : (n_owned, d) float64
+        Output forces [N].
+    want_energy : bool
+        Accumulate potential energy (costs a little; only on thermo steps).
+
+    Returns
+    -------
+    pe : float
+        Potential energy of intact bonds counted at their smaller-id endpoint [J].
+    n_broken : int
+        Bonds that broke now, counted at their smaller-id endpoint.
+    e_broken : float
+        Potential energy those bonds held when they broke [J].
+    n_slots_broken : int
+        Slots of owned particles that broke now (both endpoints counted).
+    """
+    d = x.shape[1]
+    z = nbr.shape[1]
+    pe = 0.0
+    e_broken = 0.0
+    n_broken = 0
+    n_slots = 0
+    for i in range(n_owned):
+        fi0 = 0.0
+        fi1 = 0.0
+        fi2 = 0.0
+        mi = mat[i]
+        for s in range(z):
+            if state[i, s] != INTACT:
+                continue
+            j = nbr[i, s]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            r2 = d0 * d0 + d1 * d1
+            d2 = 0.0
+            if d == 3:
+                d2 = x[i, 2] - x[j, 2]
+                r2 += d2 * d2
+            r = math.sqrt(r2)
+            law = pair_law[mi, mat[j]]
+            F, phi = _force_and_phi(law, r, laws)
+            if r > laws[law, _RT] or r < laws[law, _RC]:
+                state[i, s] = BROKEN_NOW
+                n_slots += 1
+                if gid[i] < gid[j]:
+                    n_broken += 1
+                    e_broken += phi
+                continue
+            c = F / r  # Eq. 5: F along r_ji / r_ij
+            fi0 += c * d0
+            fi1 += c * d1
+            fi2 += c * d2
+            if want_energy and gid[i] < gid[j]:
+                pe += phi
+        f[i, 0] = fi0
+        f[i, 1] = fi1
+        if d == 3:
+            f[i, 2] = fi2
+    return pe, n_broken, e_broken, n_slots
+
+
+@njit(cache=True)
+def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref):
+    """One leapfrog step (Eqs. 16-18) of the owned particles, in place.
+
+    On entry ``v`` holds ``v_{k-1/2}`` (or ``v_0`` when ``first``), ``f`` the
+    force at ``x_k``. On exit ``v = v_{k+1/2}``, ``x = x_{k+1}``.
+
+    Particles with ``bc[i] >= 0`` have their velocity held at ``bc_vel[bc[i]]``.
+
+    Returns
+    -------
+    ke : float
+        Kinetic energy at the whole step ``k`` from ``v_k = v_{k-1/2} + dt/2 a_k`` [J].
+    max_disp2 : float
+        Largest squared displacement since ``x_ref`` [m^2] (for halo rebuilds).
+    """
+    d = x.shape[1]
+    ke = 0.0
+    max_disp2 = 0.0
+    half = 0.5 * dt
+    for i in range(n_owned):
+        m = mass_of_mat[mat[i]]
+        b = bc[i]
+        v2 = 0.0
+        disp2 = 0.0
+        for c in range(d):
+            a = f[i, c] / m
+            if first:
+                vk = v[i, c]
+                vn = vk + half * a  # Eq. 16 (starter)
+            else:
+                vk = v[i, c] + half * a
+                vn = v[i, c] + dt * a  # Eq. 17
+            if b >= 0:
+                vk = bc_vel[b, c]
+                vn = bc_vel[b, c]
+            v[i, c] = vn
+            x[i, c] = x[i, c] + dt * vn  # Eq. 18
+            v2 += vk * vk
+            dd = x[i, c] - x_ref[i, c]
+            disp2 += dd * dd
+        ke += 0.5 * m * v2
+        if disp2 > max_disp2:
+            max_disp2 = disp2
+    return ke, max_disp2
+
+
+@njit(cache=True)
+def gather_rows(src, idx, out):
+    """``out[k] = src[idx[k]]`` for 2-D ``src`` without temporaries."""
+    for k in range(idx.shape[0]):
+        for c in range(src.shape[1]):
+            out[k, c] = src[idx[k], c]
+
+
+# --------------------------------------------------------------------------
+# counter-based random numbers: a pure function of (seed, purpose, id, k)
+# --------------------------------------------------------------------------
+_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+def _splitmix64(z: np.ndarray) -> np.ndarray:
+    z = (z + np.uint64(0x9E3779B97F4A7C15)) & _M64
+    z = ((z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)) & _M64
+    z = ((z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)) & _M64
+    return z ^ (z >> np.uint64(31))
+
+
+def uniform(seed: int, purpose: int, ids: np.ndarray, k: int) -> np.ndarray:
+    """Uniform numbers in [0, 1) keyed by (seed, purpose, global id, k).
+
+    The same particle gets the same number on any rank count (HOOMD's
+    RandomNumbers idea): nothing depends on which rank draws it.
+    """
+    with np.errstate(over="ignore"):
+        h = _splitmix64(np.full(1, seed, dtype=np.uint64))
+        h = _splitmix64(h ^ np.uint64(purpose))
+        h = _splitmix64(h ^ np.uint64(k))
+        z = _splitmix64(h ^ np.asarray(ids, dtype=np.uint64))
+    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)

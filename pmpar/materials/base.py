@@ -1,0 +1,112 @@
+"""The common shape of a bond law (see :mod:`pmpar.materials`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+LAW_LINEAR = 0
+LAW_LJ = 1
+
+#: Columns of the kernel law table, in order.
+COLUMNS = ("kind", "r0", "S0", "G", "H", "p", "q", "r_t", "r_c", "phi_r0")
+
+
+@dataclass(frozen=True)
+class BondLaw:
+    """Constants of one bond law, all in SI units.
+
+    Attributes
+    ----------
+    name : str
+        Material name.
+    kind : int
+        ``LAW_LINEAR`` (Eq. 15) or ``LAW_LJ`` (Eq. 1).
+    r0 : float
+        Equilibrium bond length = lattice spacing [m].
+    S0 : float
+        Bond stiffness ``-dF/dr`` at ``r0`` [N/m] (Eq. 2: ``S0 = E r0``).
+    E : float
+        Young's modulus in the Ashby-Jones sense, ``S0 / r0`` [Pa] (Eq. 2).
+    G, H, p, q : float
+        Eq. 1 constants (0 for the linear law).
+    r_t, r_c : float
+        Bond breaks when its length leaves ``[r_c, r_t]`` [m]; ``r_c = 0`` never breaks
+        in compression.
+    r_d : float
+        Point of maximum attraction (Eq. 4) [m]; ``r_t`` for the linear law.
+    tensile_strength : float
+        ``N |F(r_d)|`` with ``N = 1/r0^2`` (Eqs. 3-4) [Pa]; for the linear law
+        ``N |F(r_t)|``.
+    """
+
+    name: str
+    index: int
+    kind: int
+    r0: float
+    S0: float
+    E: float
+    G: float
+    H: float
+    p: float
+    q: float
+    r_t: float
+    r_c: float
+    r_d: float
+    tensile_strength: float
+
+    # numpy versions of the kernel formulas ---------------------------------
+    def force(self, r):
+        """Bond force [N] at length ``r`` [m], positive = repulsive (Eq. 1 / Eq. 15)."""
+        r = np.asarray(r, dtype=np.float64)
+        if self.kind == LAW_LINEAR:
+            return -self.S0 * (r - self.r0)
+        return -self.G * r ** (-self.p) + self.H * r ** (-self.q)
+
+    def phi(self, r):
+        """Bond potential energy [J], zero at ``r0``; ``F = -dphi/dr``."""
+        r = np.asarray(r, dtype=np.float64)
+        if self.kind == LAW_LINEAR:
+            return 0.5 * self.S0 * (r - self.r0) ** 2
+        return _lj_phi(r, self.G, self.H, self.p, self.q) - _lj_phi(
+            self.r0, self.G, self.H, self.p, self.q
+        )
+
+    def stiffness(self, r):
+        """``-dF/dr`` [N/m] at length ``r``."""
+        r = np.asarray(r, dtype=np.float64)
+        if self.kind == LAW_LINEAR:
+            return np.full_like(r, self.S0)
+        return -self.p * self.G * r ** (-self.p - 1) + self.q * self.H * r ** (-self.q - 1)
+
+    @property
+    def failure_force(self) -> float:
+        """``|F(r_t)|`` [N]: the tension a bond carries when it breaks."""
+        return float(abs(self.force(self.r_t)))
+
+    def max_stiffness(self) -> float:
+        """Largest ``|dF/dr|`` [N/m] over the lengths an intact bond can have.
+
+        Compression is bounded by ``r_c``; without one, the automatic time step
+        assumes no bond is compressed below ``0.9 r0`` (documented in docs/deck.md).
+        """
+        if self.kind == LAW_LINEAR:
+            return self.S0
+        lo = self.r_c if self.r_c > 0 else 0.9 * self.r0
+        r = np.linspace(lo, self.r_t, 2001)
+        return float(np.abs(self.stiffness(r)).max())
+
+    def row(self) -> list[float]:
+        return [
+            float(self.kind), self.r0, self.S0, self.G, self.H, self.p, self.q,
+            self.r_t, self.r_c, 0.0 if self.kind == LAW_LINEAR
+            else float(_lj_phi(self.r0, self.G, self.H, self.p, self.q)),
+        ]
+
+
+def _lj_phi(r, G, H, p, q):
+    """Eq. 8 with the sign of the repulsive term fixed so that ``F = -dphi/dr``."""
+    if p == 1.0:
+        return G * np.log(r) - H * r ** (1.0 - q) / (1.0 - q)
+    return G * r ** (1.0 - p) / (1.0 - p) - H * r ** (1.0 - q) / (1.0 - q)

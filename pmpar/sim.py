@@ -1,0 +1,349 @@
+"""The step loop that wires deck, materials, lattice, decomposition and kernels.
+
+One step ``k`` (time ``t_k = k dt``):
+
+1. rebuild if any particle moved more than ``skin/2`` since the last build:
+   migration to the owning slab, new ghost lists, partner rows;
+   otherwise the halo exchange of ghost positions;
+2. bond forces at ``x_k`` with breaking (``pmpar.kernels.bond_forces``);
+3. leapfrog (Eqs. 16-18) to ``v_{k+1/2}``, ``x_{k+1}``; boundary velocities held;
+4. thermo (``Allreduce`` of energies and broken bonds) every ``thermo_every``.
+
+A run on one rank is the one-slab case of the same code.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+from mpi4py import MPI
+
+from . import body, kernels, materials
+from .comm.halo import Halo, map_partners
+from .comm.migrate import migrate
+from .errors import RunError, StabilityError
+
+PHASES = ("force", "integrate", "halo", "rebuild", "output")
+
+
+def stability(lat, laws, mass_of_mat) -> tuple[float, float, float]:
+    """Stability limit of leapfrog on this lattice.
+
+    Leapfrog is stable while ``omega_max dt < 2`` (Hockney & Eastwood; Eq. 19).
+    The highest vibration mode of the lattice is faster than the one-spring
+    ``Omega = sqrt(k/m)`` of Eq. 19: ``omega_max^2 = c k/m`` with ``c`` the
+    largest eigenvalue of the bulk dynamical matrix for k = m = 1 (6 for the
+    triangular lattice, 8 for FCC). Finite bodies, voids and broken bonds
+    only remove springs, so they cannot exceed it. With several materials the
+    stiffest law and the lightest particle are combined (an upper bound).
+
+    Returns
+    -------
+    dt_limit : float
+        ``2 / omega_max`` [s].
+    omega_eq19 : float
+        ``sqrt(|dF/dr|_max / m)`` of Eq. 19 [rad/s].
+    factor : float
+        ``c`` above.
+    """
+    k_max = max(law.max_stiffness() for law in laws)
+    m_min = float(np.min(mass_of_mat))
+    c = lat.max_omega2_factor()
+    omega_max = math.sqrt(c * k_max / m_min)
+    return 2.0 / omega_max, math.sqrt(k_max / m_min), c
+
+
+class Simulation:
+    """A PM run on the ranks of ``comm``.
+
+    Parameters
+    ----------
+    deck : pmpar.deck.Deck
+        Validated input deck.
+    comm : mpi4py.MPI.Comm
+        Communicator (all its ranks take part).
+    unsafe_dt : bool
+        Accept an explicit ``run.dt`` above the stability limit.
+    log : callable or None
+        Where rank 0 writes progress lines (``None``: silent).
+    """
+
+    def __init__(self, deck, comm=None, unsafe_dt: bool = False, log=print):
+        self.deck = deck
+        self.comm = comm if comm is not None else MPI.COMM_WORLD
+        self.rank, self.size = self.comm.Get_rank(), self.comm.Get_size()
+        self.log = log if self.rank == 0 else None
+        self.timers = dict.fromkeys(PHASES, 0.0)
+        t0 = time.perf_counter()
+
+        self.lattice = lat = body.make_lattice(deck)
+        r0 = lat.r0
+        self.laws, self.law_table, self.pair_law = materials.build(deck.materials, r0)
+        self.mass_of_mat = np.array([m.density * lat.site_volume for m in deck.materials])
+        self.skin = deck.decomposition.skin * r0
+        self.halo_width = max(law.r_t for law in self.laws) + self.skin
+        self.axis = body.choose_axis(deck)
+
+        self.dt_limit, self.omega_eq19, self.omega_factor = stability(
+            lat, self.laws, self.mass_of_mat
+        )
+        run = deck.run
+        if run.dt == "auto":
+            self.dt = run.dt_safety * self.dt_limit
+        else:
+            self.dt = float(run.dt)
+            if self.dt > self.dt_limit and not unsafe_dt:
+                raise StabilityError(
+                    f"run.dt: {self.dt:.4g} s is above the stability limit "
+                    f"{self.dt_limit:.4g} s of this lattice (2/omega_max); "
+                    f"use dt = \"auto\" or pass --unsafe-dt"
+                )
+        if run.steps is not None:
+            self.n_steps = int(run.steps)
+        else:
+            self.n_steps = int(math.ceil(run.t_end / self.dt - 1e-9))
+
+        self.decomp, self.store, self.n_total = body.build(
+            deck, lat, self.comm, self.axis, self.halo_width
+        )
+        _, self.bc_vel = body.boundary_index(deck, np.zeros((0, lat.dim)))
+        self.halo = Halo(self.comm, self.decomp, self.halo_width)
+        self.step_index = 0
+        self.time = 0.0
+        self.broken_local = 0  # bonds broken, counted at their smaller-id endpoint
+        self.e_broken_local = 0.0
+        self.n_rebuilds = 0
+        self.n_migrated = 0
+        self._need_rebuild = True
+        self.thermo_rows: list[dict] = []
+        self.on_break = None  # optional callback(sim, (rows, slots)) for event logs
+        self.on_thermo = None  # optional callback(row) for time series
+        self.startup_seconds = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------
+    def rebuild(self) -> None:
+        """Migrate, rebuild ghosts and partner rows (collective)."""
+        st = self.store
+        self.n_migrated += migrate(self.comm, self.decomp, st)
+        self.halo.build(st)
+        missing = map_partners(st)
+        missing = self.comm.allreduce(missing, op=MPI.SUM)
+        if missing:
+            raise RunError(
+                f"halo: {missing} intact bonds lost their partner; a bond stretched past "
+                f"the halo width {self.halo_width:.3g} m (increase decomposition.skin)"
+            )
+        n = st.n_owned
+        self.x_ref = st.x[:n].copy()
+        self.f = np.zeros((n, self.lattice.dim))
+        self.n_rebuilds += 1
+        self._need_rebuild = False
+
+    def step(self, want_energy: bool = False, advance: bool = True) -> tuple[float, float]:
+        """One time step; returns this rank's (kinetic, potential) energy at step k.
+
+        With ``advance=False`` only forces and the whole-step velocity are
+        evaluated (used for the energies of the last step).
+        """
+        st = self.store
+        tm = self.timers
+        t = time.perf_counter()
+        if self._need_rebuild:
+            self.rebuild()
+            t2 = time.perf_counter()
+            tm["rebuild"] += t2 - t
+        else:
+            self.halo.update(st.x)
+            t2 = time.perf_counter()
+            tm["halo"] += t2 - t
+        pe, nb, eb, nslots = kernels.bond_forces(
+            st.x, st.gid, st.mat, st.n_owned, st.nbr, st.state, self.pair_law,
+            self.law_table, self.f, want_energy,
+        )
+        if nslots:
+            self.broken_local += nb
+            self.e_broken_local += eb
+            now = st.state == kernels.BROKEN_NOW
+            if self.on_break is not None:
+                self.on_break(self, np.nonzero(now))
+            st.state[now] = kernels.BROKEN
+        t3 = time.perf_counter()
+        tm["force"] += t3 - t2
+        first = self.step_index == 0
+        dt = self.dt if advance else 0.0
+        if advance:
+            ke, md2 = kernels.leapfrog(
+                st.x, st.v, self.f, st.mat, self.mass_of_mat, st.n_owned, dt, first,
+                st.bc, self.bc_vel, self.x_ref,
+            )
+        else:
+            ke = self._whole_step_ke()
+            md2 = 0.0
+        tm["integrate"] += time.perf_counter() - t3
+        if advance:
+            # one collective per step: does anyone need a rebuild?
+            limit = (0.5 * self.skin) ** 2
+            self._need_rebuild = bool(self.comm.allreduce(md2 > limit, op=MPI.LOR))
+            self.step_index += 1
+            self.time = self.step_index * self.dt
+        return ke, pe
+
+    def _whole_step_ke(self) -> float:
+        st = self.store
+        n = st.n_owned
+        m = self.mass_of_mat[st.mat[:n]]
+        if self.step_index == 0:
+            vk = st.v
+        else:
+            vk = st.v + (0.5 * self.dt) * self.f / m[:, None]
+        held = st.bc >= 0
+        if np.any(held):
+            vk = vk.copy()
+            vk[held] = self.bc_vel[st.bc[held]]
+        return float(0.5 * np.sum(m[:, None] * vk * vk))
+
+    # ------------------------------------------------------------------
+    def totals(self, ke: float, pe: float) -> dict:
+        """Global energies and broken bonds (one ``Allreduce``)."""
+        loc = np.array([ke, pe, self.e_broken_local, float(self.broken_local)])
+        glob = np.empty_like(loc)
+        self.comm.Allreduce(loc, glob, op=MPI.SUM)
+        return {
+            "step": self.step_index, "time": self.step_index * self.dt,
+            "kinetic": glob[0], "potential": glob[1], "total": glob[0] + glob[1],
+            "broken_energy": glob[2], "broken_bonds": int(round(glob[3])),
+        }
+
+    def header(self) -> None:
+        if not self.log:
+            return
+        lat = self.lattice
+        self.log(
+            f"pmpar: {self.n_total} particles ({lat.kind}, r0 = {lat.r0:g} m) on {self.size} "
+            f"rank(s), slabs along {'xyz'[self.axis]}, per-rank counts "
+            f"{self.decomp.counts.min()}..{self.decomp.counts.max()}"
+        )
+        for law in self.laws:
+            ebar = lat.elastic_constants(law.S0)["E_bar"]
+            self.log(
+                f"  material {law.name!r}: {'linear' if law.kind == 0 else 'lj'}, "
+                f"S0 = {law.S0:.4g} N/m, E (Eq. 2) = {law.E:.4g} Pa, lattice bar modulus = "
+                f"{ebar:.4g} Pa, r_t = {law.r_t / lat.r0:.6g} r0, r_c = {law.r_c / lat.r0:.4g} r0"
+            )
+        self.log(
+            f"  dt = {self.dt:.4g} s ({self.dt / self.dt_limit:.3g} of the stability limit "
+            f"{self.dt_limit:.4g} s; Eq. 19 Omega*dt = {self.omega_eq19 * self.dt:.3g}), "
+            f"{self.n_steps} steps to t = {self.n_steps * self.dt:.4g} s"
+        )
+        self.log(
+            f"{'step':>9} {'time[s]':>11} {'kinetic[J]':>12} {'potential[J]':>12} "
+            f"{'total[J]':>12} {'E_broken[J]':>12} {'broken':>8} {'p-steps/s':>10} {'ETA':>8}"
+        )
+
+    def thermo(self, row: dict, rate: float, eta: float) -> None:
+        self.thermo_rows.append(row)
+        if self.on_thermo is not None:
+            self.on_thermo(row)
+        if self.log:
+            self.log(
+                f"{row['step']:>9d} {row['time']:>11.4e} {row['kinetic']:>12.5e} "
+                f"{row['potential']:>12.5e} {row['total']:>12.5e} {row['broken_energy']:>12.5e} "
+                f"{row['broken_bonds']:>8d} {rate:>10.3g} {_hms(eta):>8}"
+            )
+
+    def run(self, writer=None) -> dict:
+        """Run all steps; returns the last thermo row."""
+        self.header()
+        every = self.deck.run.thermo_every
+        out_every = self.deck.output.every
+        t_start = time.perf_counter()
+        row = None
+        for k in range(self.step_index, self.n_steps + 1):
+            last = k == self.n_steps
+            want = last or k % every == 0
+            if writer is not None and (last or (out_every and k % out_every == 0)):
+                # positions at step k are current; velocities written are v_{k-1/2}
+                t = time.perf_counter()
+                if self._need_rebuild:
+                    self.rebuild()
+                writer.frame(self)
+                self.timers["output"] += time.perf_counter() - t
+            ke, pe = self.step(want_energy=want, advance=not last)
+            if want:
+                done = k + 1 - 0
+                el = time.perf_counter() - t_start
+                rate = self.n_total * done / el if el > 0 else 0.0
+                eta = (self.n_steps - k) * el / done if done else 0.0
+                row = self.totals(ke, pe)
+                row["step"] = k
+                row["time"] = k * self.dt
+                self.thermo(row, rate, eta)
+        self.wall_seconds = time.perf_counter() - t_start
+        self.timing_table()
+        return row
+
+    def timing_table(self) -> None:
+        vals = np.array([self.timers[p] for p in PHASES])
+        mn = np.empty_like(vals)
+        mx = np.empty_like(vals)
+        sm = np.empty_like(vals)
+        self.comm.Allreduce(vals, mn, op=MPI.MIN)
+        self.comm.Allreduce(vals, mx, op=MPI.MAX)
+        self.comm.Allreduce(vals, sm, op=MPI.SUM)
+        if not self.log:
+            return
+        wall = max(self.wall_seconds, 1e-12)
+        self.log(
+            f"loop time {wall:.3f} s for {self.n_steps} steps of {self.n_total} particles "
+            f"({self.n_total * self.n_steps / wall:.3g} particle-steps/s), "
+            f"{self.n_rebuilds} rebuilds, start-up {self.startup_seconds:.2f} s"
+        )
+        self.log(f"{'section':<10} {'min[s]':>9} {'avg[s]':>9} {'max[s]':>9} {'%':>6}")
+        for i, p in enumerate(PHASES):
+            self.log(
+                f"{p:<10} {mn[i]:>9.3f} {sm[i] / self.size:>9.3f} {mx[i]:>9.3f} "
+                f"{100 * sm[i] / self.size / wall:>6.1f}"
+            )
+
+    # ------------------------------------------------------------------
+    def gather(self) -> dict:
+        """Owned state of all ranks on rank 0, sorted by global id (tests, small runs only)."""
+        st = self.store
+        n = st.n_owned
+        parts = self.comm.gather(
+            (st.gid[:n].copy(), st.x[:n].copy(), st.v.copy(), st.state.copy(), st.nbr_gid.copy(),
+             st.x0.copy()),
+            root=0,
+        )
+        if self.rank != 0:
+            return {}
+        gid = np.concatenate([p[0] for p in parts])
+        o = np.argsort(gid)
+        return {
+            "gid": gid[o],
+            "x": np.concatenate([p[1] for p in parts])[o],
+            "v": np.concatenate([p[2] for p in parts])[o],
+            "state": np.concatenate([p[3] for p in parts])[o],
+            "nbr_gid": np.concatenate([p[4] for p in parts])[o],
+            "x0": np.concatenate([p[5] for p in parts])[o],
+        }
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(max(seconds, 0.0)))
+    return f"{s // 3600:d}:{(s % 3600) // 60:02d}:{s % 60:02d}"
+
+
+def excepthook_abort(comm) -> None:
+    """Make an uncaught exception on any rank abort the whole job (no deadlock)."""
+    prev = sys.excepthook
+
+    def hook(t, v, tb):
+        prev(t, v, tb)
+        sys.stderr.flush()
+        comm.Abort(1)
+
+    sys.excepthook = hook

@@ -1,0 +1,44 @@
+"""Run a deck on all ranks of COMM_WORLD and dump the final state by global id.
+
+usage: run_and_dump.py DECK OUT.npz [--set k=v ...]
+
+Also checks, on the full gathered state, that both endpoints of every bond
+agree on whether it is intact, and counts broken bonds whose endpoints
+started on different ranks and particles that migrated.
+"""
+
+import sys
+
+import numpy as np
+from mpi4py import MPI
+
+from pmpar import deck as deckmod
+from pmpar.body import make_lattice
+from pmpar.sim import Simulation, excepthook_abort
+
+comm = MPI.COMM_WORLD
+excepthook_abort(comm)
+deck_path, out = sys.argv[1], sys.argv[2]
+sets = [a for a in sys.argv[3:] if a != "--set"]
+d = deckmod.load(deck_path, sets)
+sim = Simulation(d, comm, log=None)
+x0_owner_cuts = sim.decomp.cuts.copy()
+sim.run()
+migrated = comm.allreduce(sim.n_migrated, op=MPI.SUM)
+g = sim.gather()
+if comm.Get_rank() == 0:
+    lat = make_lattice(d)
+    opp = lat.opposite
+    gid, state, nbr = g["gid"], g["state"], g["nbr_gid"]
+    assert np.array_equal(gid, np.arange(len(gid))), "global ids are not dense"
+    i, s = np.nonzero(nbr >= 0)
+    j = nbr[i, s]
+    # the partner's slot for the same bond is the opposite direction
+    assert np.array_equal(nbr[j, opp[s]], gid[i]), "bond tables are not symmetric"
+    disagree = int(np.count_nonzero(state[i, s] != state[j, opp[s]]))
+    broken = (state[i, s] == 2) & (gid[i] < j)
+    np.savez(
+        out, x=g["x"], v=g["v"], x0=g["x0"], state=state, nbr_gid=nbr, disagree=disagree,
+        n_broken=int(np.count_nonzero(broken)), migrated=migrated, ranks=comm.Get_size(),
+        cuts=x0_owner_cuts, bi=gid[i][broken], bj=j[broken],
+    )
