@@ -1,2 +1,3 @@
 """pmpar: MPI-parallel Particle Modeling of dynamic fracture."""
+
 __version__ = "0.1.0"

@@ -113,7 +113,9 @@ def build(deck, lat: Lattice, comm, axis: int, halo_width: float):
     counts = plane_histogram(deck, lat, axis, comm)
     n_total = int(counts.sum())
     if n_total == 0:
-        raise DeckError("region", "the body holds no particles (check lattice.size and the regions)")
+        raise DeckError(
+            "region", "the body holds no particles (check lattice.size and the regions)"
+        )
     decomp = SlabDecomposition(
         counts, lambda c: lat.plane_coordinate(axis, c), axis, comm.Get_size(), halo_width
     )

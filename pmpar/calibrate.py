@@ -32,9 +32,19 @@ import numpy as np
 from pmpar.errors import CalibrationError
 
 __all__ = [
-    "AtomicCalibration", "Calibration", "fcc_count", "from_atomic", "lj_force",
-    "lj_from_constants", "lj_from_modulus", "lj_potential", "lj_stiffness", "main",
-    "search_pq", "search_pq_atomic", "strength_ratio",
+    "AtomicCalibration",
+    "Calibration",
+    "fcc_count",
+    "from_atomic",
+    "lj_force",
+    "lj_from_constants",
+    "lj_from_modulus",
+    "lj_potential",
+    "lj_stiffness",
+    "main",
+    "search_pq",
+    "search_pq_atomic",
+    "strength_ratio",
 ]
 
 
@@ -174,11 +184,20 @@ def strength_ratio(p, q) -> float:
 def _build(p: float, q: float, G: float, H: float, r0: float) -> Calibration:
     if not (math.isfinite(G) and math.isfinite(H) and G > 0 and H > 0):
         raise CalibrationError(f"r0: G, H over/underflow for p={p:g}, q={q:g}, r0={r0:g}")
-    S0 = (q - p) * H * r0 ** (-q - 1.0)            # -dF/dr at r0 with Eq. 12
-    r_d = r0 * (q / p) ** (1.0 / (q - p))          # dF/dr(r_d) = 0
-    sigma = abs(float(lj_force(r_d, p, q, G, H))) / r0**2   # Eqs. 3-4, N = 1/r0^2
-    return Calibration(float(p), float(q), float(G), float(H), float(r0), float(S0),
-                       float(S0 / r0), float(r_d), float(sigma))  # E: Eq. 2
+    S0 = (q - p) * H * r0 ** (-q - 1.0)  # -dF/dr at r0 with Eq. 12
+    r_d = r0 * (q / p) ** (1.0 / (q - p))  # dF/dr(r_d) = 0
+    sigma = abs(float(lj_force(r_d, p, q, G, H))) / r0**2  # Eqs. 3-4, N = 1/r0^2
+    return Calibration(
+        float(p),
+        float(q),
+        float(G),
+        float(H),
+        float(r0),
+        float(S0),
+        float(S0 / r0),
+        float(r_d),
+        float(sigma),
+    )  # E: Eq. 2
 
 
 def lj_from_modulus(p, q, r0, E) -> Calibration:
@@ -198,7 +217,7 @@ def lj_from_modulus(p, q, r0, E) -> Calibration:
     """
     p, q = _check_pq(p, q)
     r0, E = _num("r0", r0), _num("E", E)
-    H = E * r0 ** (q + 2.0) / (q - p)              # E = (q-p) H r0^(-q-2)
+    H = E * r0 ** (q + 2.0) / (q - p)  # E = (q-p) H r0^(-q-2)
     return _build(p, q, H * r0 ** (p - q), H, r0)  # Eq. 12
 
 
@@ -216,8 +235,9 @@ def lj_from_constants(p, q, G, H) -> Calibration:
     return _build(p, q, G, H, r0)
 
 
-def search_pq(E, tensile_strength, r0, *, integer=True, p_range=(1, 20), q_max=40,
-              q_over_p=None, rtol=None) -> Calibration:
+def search_pq(
+    E, tensile_strength, r0, *, integer=True, p_range=(1, 20), q_max=40, q_over_p=None, rtol=None
+) -> Calibration:
     """Find ``(p, q)`` matching a target modulus and tensile strength.
 
     E is matched exactly by :func:`lj_from_modulus`, so only ``sigma_TS/E = f(p, q)``
@@ -258,8 +278,9 @@ def search_pq(E, tensile_strength, r0, *, integer=True, p_range=(1, 20), q_max=4
         if not f_hi <= target <= f_lo:
             raise CalibrationError(
                 f"tensile_strength: sigma_TS/E = {target:.4g} not reachable with q = {k:g} p, "
-                f"p in [{lo:g}, {hi:g}] (attainable {f_hi:.4g} .. {f_lo:.4g})")
-        for _ in range(200):                         # bisection on g(p) = f(p, k p) - target
+                f"p in [{lo:g}, {hi:g}] (attainable {f_hi:.4g} .. {f_lo:.4g})"
+            )
+        for _ in range(200):  # bisection on g(p) = f(p, k p) - target
             mid = 0.5 * (lo + hi)
             g = strength_ratio(mid, k * mid) - target
             if g == 0.0 or hi - lo <= 2e-16 * mid:
@@ -270,15 +291,19 @@ def search_pq(E, tensile_strength, r0, *, integer=True, p_range=(1, 20), q_max=4
         raise CalibrationError("q_over_p: required when integer=False (one equation, p and q)")
     else:
         q_max = int(q_max)
-        pairs = [(a, b) for a in range(math.ceil(lo), math.floor(hi) + 1)
-                 for b in range(a + 1, q_max + 1)]
+        pairs = [
+            (a, b)
+            for a in range(math.ceil(lo), math.floor(hi) + 1)
+            for b in range(a + 1, q_max + 1)
+        ]
         if not pairs:
             raise CalibrationError(f"q_max: no integer pairs p < q <= {q_max} in {p_range!r}")
         ratios = [strength_ratio(a, b) for a, b in pairs]
         if not min(ratios) <= target <= max(ratios):
             raise CalibrationError(
                 f"tensile_strength: sigma_TS/E = {target:.4g} outside the attainable "
-                f"{min(ratios):.4g} .. {max(ratios):.4g} of integer p < q <= {q_max}")
+                f"{min(ratios):.4g} .. {max(ratios):.4g} of integer p < q <= {q_max}"
+            )
         best = min(range(len(pairs)), key=lambda i: (abs(ratios[i] - target), i))
         cal = lj_from_modulus(*pairs[best], r0, E)
     cal = dataclasses.replace(cal, residual=abs(cal.tensile_strength - st) / st)
@@ -317,18 +342,18 @@ def _atomic(r0, p_a, q_a, m_a, volume, G_a, H_a, r_a, epsilon_a, n_pm) -> tuple:
     m_a = _num("m_a", m_a)
     if G_a is not None and H_a is not None and r_a is None and epsilon_a is None:
         G_a, H_a = _num("G_a", G_a), _num("H_a", H_a)
-        r_a = (H_a / G_a) ** (1.0 / (q_a - p_a))   # F_a(r_a) = 0
+        r_a = (H_a / G_a) ** (1.0 / (q_a - p_a))  # F_a(r_a) = 0
     elif r_a is not None and epsilon_a is not None and G_a is None and H_a is None:
         r_a, eps = _num("r_a", r_a), _num("epsilon_a", epsilon_a)
-        unit = _unit_energy(p_a, q_a, r_a)         # phi_a(r_a) = -epsilon_a
+        unit = _unit_energy(p_a, q_a, r_a)  # phi_a(r_a) = -epsilon_a
         if not unit < 0:
             raise CalibrationError(f"r_a: no bound well for p_a=1 at r_a={r_a:g} m")
         H_a = -eps / unit
         G_a = H_a * r_a ** (p_a - q_a)
     else:
         raise CalibrationError("G_a: give either (G_a, H_a) or (r_a, epsilon_a)")
-    n_atoms = fcc_count(volume, r_a)                                          # Eq. 7
-    n = fcc_count(volume, r0) if n_pm is None else int(_num("n_pm", n_pm))   # Eq. 9
+    n_atoms = fcc_count(volume, r_a)  # Eq. 7
+    n = fcc_count(volume, r0) if n_pm is None else int(_num("n_pm", n_pm))  # Eq. 9
     W = n_atoms * float(lj_potential(r_a, p_a, q_a, G_a, H_a))
     return W, n_atoms, n, m_a, r_a
 
@@ -343,14 +368,22 @@ def _equivalent(p, q, r0, W, n_atoms, n_pm, m_a, r_a) -> AtomicCalibration:
     if not H > 0:
         raise CalibrationError(
             f"r0: no positive H for p={p:g}, q={q:g}, r0={r0:g} m (phi(r0)/H={unit:.3g}, "
-            f"N* phi_a(r_a)={W:.3g} J; p=1 needs r0 < exp(-1/(q-1)) m)")
+            f"N* phi_a(r_a)={W:.3g} J; p=1 needs r0 < exp(-1/(q-1)) m)"
+        )
     base = _build(p, q, H * r0 ** (p - q), H, r0)
-    return AtomicCalibration(**base.as_dict(), mass=n_atoms * m_a / n_pm, n_atoms=n_atoms,
-                             n_particles=n_pm, r_a=r_a, atomic_energy=W)   # Eq. 10
+    return AtomicCalibration(
+        **base.as_dict(),
+        mass=n_atoms * m_a / n_pm,
+        n_atoms=n_atoms,
+        n_particles=n_pm,
+        r_a=r_a,
+        atomic_energy=W,
+    )  # Eq. 10
 
 
-def from_atomic(p, q, r0, *, p_a, q_a, m_a, volume, G_a=None, H_a=None, r_a=None,
-                epsilon_a=None, n_pm=None) -> AtomicCalibration:
+def from_atomic(
+    p, q, r0, *, p_a, q_a, m_a, volume, G_a=None, H_a=None, r_a=None, epsilon_a=None, n_pm=None
+) -> AtomicCalibration:
     """Calibrate G, H by MD equivalence of mass and energy (Eqs. 6-14, SI units).
 
     Parameters
@@ -376,12 +409,14 @@ def from_atomic(p, q, r0, *, p_a, q_a, m_a, volume, G_a=None, H_a=None, r_a=None
     """
     p, q = _check_pq(p, q)
     r0 = _num("r0", r0)
-    return _equivalent(p, q, r0, *_atomic(r0, p_a, q_a, m_a, volume, G_a, H_a, r_a,
-                                          epsilon_a, n_pm))
+    return _equivalent(
+        p, q, r0, *_atomic(r0, p_a, q_a, m_a, volume, G_a, H_a, r_a, epsilon_a, n_pm)
+    )
 
 
-def search_pq_atomic(E, tensile_strength, r0, *, p_range=(1, 20), q_max=40, rtol=None,
-                     **atomic) -> AtomicCalibration:
+def search_pq_atomic(
+    E, tensile_strength, r0, *, p_range=(1, 20), q_max=40, rtol=None, **atomic
+) -> AtomicCalibration:
     """Find integer ``(p, q)`` matching E and sigma_TS under MD equivalence.
 
     Here E is not free (it follows from Eq. 11), so E and sigma_TS are two conditions on
@@ -401,13 +436,13 @@ def search_pq_atomic(E, tensile_strength, r0, *, p_range=(1, 20), q_max=40, rtol
     keys = ("p_a", "q_a", "m_a", "volume", "G_a", "H_a", "r_a", "epsilon_a", "n_pm")
     if set(atomic) - set(keys):
         raise CalibrationError(f"atomic: unknown arguments {sorted(set(atomic) - set(keys))}")
-    setup = _atomic(r0, *(atomic.get(k) for k in keys))    # validated once
+    setup = _atomic(r0, *(atomic.get(k) for k in keys))  # validated once
     best = None
     for a in range(max(1, math.ceil(p_range[0])), math.floor(p_range[1]) + 1):
         for b in range(a + 1, int(q_max) + 1):
             try:
                 cal = _equivalent(float(a), float(b), r0, *setup)
-            except CalibrationError:                       # e.g. p = 1 without positive H
+            except CalibrationError:  # e.g. p = 1 without positive H
                 continue
             res = max(abs(cal.E - E) / E, abs(cal.tensile_strength - st) / st)
             if best is None or res < best.residual:
@@ -419,13 +454,27 @@ def search_pq_atomic(E, tensile_strength, r0, *, p_range=(1, 20), q_max=40, rtol
     return best
 
 
-_UNITS = {"p": "-", "q": "-", "G": "N m^p", "H": "N m^q", "r0": "m", "S0": "N/m", "E": "Pa",
-          "r_d": "m", "tensile_strength": "Pa", "residual": "-", "mass": "kg", "n_atoms": "-",
-          "n_particles": "-", "r_a": "m", "atomic_energy": "J"}
+_UNITS = {
+    "p": "-",
+    "q": "-",
+    "G": "N m^p",
+    "H": "N m^q",
+    "r0": "m",
+    "S0": "N/m",
+    "E": "Pa",
+    "r_d": "m",
+    "tensile_strength": "Pa",
+    "residual": "-",
+    "mass": "kg",
+    "n_atoms": "-",
+    "n_particles": "-",
+    "r_a": "m",
+    "atomic_energy": "J",
+}
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message):                          # bad arguments -> exit status 2 upstream
+    def error(self, message):  # bad arguments -> exit status 2 upstream
         raise CalibrationError(f"{self.prog}: {message}")
 
 
@@ -437,16 +486,29 @@ def main(argv: list[str] | None = None) -> int:
     CalibrationError
         Bad or incomplete arguments, or no solution (the outer CLI exits with status 2).
     """
-    ap = _Parser(prog="pmpar calibrate", allow_abbrev=False,
-                 description="Calibrate the PM force law (Eq. 1), SI units.")
-    for name, hlp in [("--p", "attractive exponent"), ("--q", "repulsive exponent"),
-                      ("--r0", "PM spacing [m]"), ("--E", "Young's modulus [Pa]"),
-                      ("--tensile-strength", "tensile strength [Pa]"), ("--G", "[N m^p]"),
-                      ("--H", "[N m^q]"), ("--q-over-p", "continuous search with q = k p"),
-                      ("--p-a", "atomic p (default 7)"), ("--q-a", "atomic q (default 13)"),
-                      ("--G-a", "[N m^p_a]"), ("--H-a", "[N m^q_a]"), ("--r-a", "[m]"),
-                      ("--epsilon-a", "atomic well depth [J]"), ("--m-a", "atomic mass [kg]"),
-                      ("--rtol", "max residual of a search")]:
+    ap = _Parser(
+        prog="pmpar calibrate",
+        allow_abbrev=False,
+        description="Calibrate the PM force law (Eq. 1), SI units.",
+    )
+    for name, hlp in [
+        ("--p", "attractive exponent"),
+        ("--q", "repulsive exponent"),
+        ("--r0", "PM spacing [m]"),
+        ("--E", "Young's modulus [Pa]"),
+        ("--tensile-strength", "tensile strength [Pa]"),
+        ("--G", "[N m^p]"),
+        ("--H", "[N m^q]"),
+        ("--q-over-p", "continuous search with q = k p"),
+        ("--p-a", "atomic p (default 7)"),
+        ("--q-a", "atomic q (default 13)"),
+        ("--G-a", "[N m^p_a]"),
+        ("--H-a", "[N m^q_a]"),
+        ("--r-a", "[m]"),
+        ("--epsilon-a", "atomic well depth [J]"),
+        ("--m-a", "atomic mass [kg]"),
+        ("--rtol", "max residual of a search"),
+    ]:
         ap.add_argument(name, type=float, help=hlp)
     ap.add_argument("--p-max", type=float, default=20.0, help="largest p of a search")
     ap.add_argument("--q-max", type=int, default=40, help="largest q of an integer search")
@@ -460,9 +522,17 @@ def main(argv: list[str] | None = None) -> int:
     if has_pq and (a.p is None or a.q is None):
         raise CalibrationError("--p: give both --p and --q")
     if a.atomic:
-        atomic = dict(p_a=7.0 if a.p_a is None else a.p_a, q_a=13.0 if a.q_a is None else a.q_a,
-                      m_a=a.m_a, volume=a.volume, G_a=a.G_a, H_a=a.H_a, r_a=a.r_a,
-                      epsilon_a=a.epsilon_a, n_pm=a.n_pm)
+        atomic = dict(
+            p_a=7.0 if a.p_a is None else a.p_a,
+            q_a=13.0 if a.q_a is None else a.q_a,
+            m_a=a.m_a,
+            volume=a.volume,
+            G_a=a.G_a,
+            H_a=a.H_a,
+            r_a=a.r_a,
+            epsilon_a=a.epsilon_a,
+            n_pm=a.n_pm,
+        )
         if a.m_a is None or a.volume is None or a.r0 is None:
             raise CalibrationError("--atomic: needs --r0, --m-a and --volume A B C")
         if has_pq:

@@ -22,12 +22,22 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a deck (under mpirun for several ranks)")
     r.add_argument("deck", help="TOML input deck")
     r.add_argument("-o", "--outdir", default=None, help="output directory (default: deck name)")
-    r.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override a deck key (repeatable), e.g. --set run.steps=100")
-    r.add_argument("--unsafe-dt", action="store_true",
-                   help="accept an explicit run.dt above the stability limit")
-    r.add_argument("--overwrite", action="store_true",
-                   help="replace an existing output directory's results")
+    r.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a deck key (repeatable), e.g. --set run.steps=100",
+    )
+    r.add_argument(
+        "--unsafe-dt",
+        action="store_true",
+        help="accept an explicit run.dt above the stability limit",
+    )
+    r.add_argument(
+        "--overwrite", action="store_true", help="replace an existing output directory's results"
+    )
     r.add_argument("--quiet", action="store_true", help="no thermo lines")
     sub.add_parser("info", help="versions, MPI library, parallel HDF5, numba threads")
     sub.add_parser("calibrate", help="PM force-law calibration (Eqs. 2-14)", add_help=False)
@@ -77,10 +87,14 @@ def _info() -> int:
     print(f"mpi4py {__import__('mpi4py').__version__}, MPI {MPI.Get_version()}: {lib}")
     print(f"ranks in this job: {MPI.COMM_WORLD.Get_size()}")
     mpi = h5py.get_config().mpi
-    print(f"h5py {h5py.__version__}, HDF5 {h5py.version.hdf5_version}, parallel (MPI): "
-          f"{'yes' if mpi else 'NO - parallel output impossible'}")
-    print(f"numba threads: {numba.config.NUMBA_NUM_THREADS} (NUMBA_NUM_THREADS), "
-          f"threading layer: {numba.config.THREADING_LAYER}")
+    print(
+        f"h5py {h5py.__version__}, HDF5 {h5py.version.hdf5_version}, parallel (MPI): "
+        f"{'yes' if mpi else 'NO - parallel output impossible'}"
+    )
+    print(
+        f"numba threads: {numba.config.NUMBA_NUM_THREADS} (NUMBA_NUM_THREADS), "
+        f"threading layer: {numba.config.THREADING_LAYER}"
+    )
     return 0 if mpi else 1
 
 

@@ -270,8 +270,12 @@ def _shape(t: dict, where: str, dim: int, extra: set[str]) -> Shape:
         raise DeckError(_join(where, "shape"), "'circle' is for 2D lattices; use 'sphere' in 3D")
     if kind == "sphere" and dim != 3:
         raise DeckError(_join(where, "shape"), "'sphere' is for 3D lattices; use 'circle' in 2D")
-    used = {"all": set(), "box": {"min", "max"}, "circle": {"center", "radius"},
-            "sphere": {"center", "radius"}}[kind]
+    used = {
+        "all": set(),
+        "box": {"min", "max"},
+        "circle": {"center", "radius"},
+        "sphere": {"center", "radius"},
+    }[kind]
     for k in ("min", "max", "center", "radius"):
         if k in t and k not in used:
             raise DeckError(_join(where, k), f"not used by shape {kind!r}")
@@ -311,12 +315,18 @@ def _material(t: dict, where: str) -> MaterialDeck:
         if (vals["E"] is None) == (vals["S0"] is None):
             raise DeckError(_join(where, "E"), "law 'linear' needs exactly one of E or S0")
         if r_t is None:
-            raise DeckError(_join(where, "r_t"), "missing key (law 'linear' needs a tension failure position)")
+            raise DeckError(
+                _join(where, "r_t"), "missing key (law 'linear' needs a tension failure position)"
+            )
     else:
         if p is None or q is None:
-            raise DeckError(_join(where, "p" if p is None else "q"), "missing key (law 'lj' needs p and q)")
+            raise DeckError(
+                _join(where, "p" if p is None else "q"), "missing key (law 'lj' needs p and q)"
+            )
         if not q > p:
-            raise DeckError(_join(where, "q"), f"must be > p (Eq. 1 needs q > p >= 1), got p={p:g}, q={q:g}")
+            raise DeckError(
+                _join(where, "q"), f"must be > p (Eq. 1 needs q > p >= 1), got p={p:g}, q={q:g}"
+            )
         if "S0" in t:
             raise DeckError(_join(where, "S0"), "not used by law 'lj': give E, or G and H")
         has_gh = (vals["G"] is not None, vals["H"] is not None)
@@ -362,7 +372,9 @@ def parse(raw: dict, source: str = "") -> Deck:
         regions.append(RegionDeck(mat, _shape(t, w, dim, {"material"})))
     if not regions:
         if len(materials) > 1:
-            raise DeckError("region", "missing section: with several materials, say where each one is")
+            raise DeckError(
+                "region", "missing section: with several materials, say where each one is"
+            )
         regions.append(RegionDeck(materials[0].name, Shape("all")))
 
     boundaries = []
@@ -373,7 +385,9 @@ def parse(raw: dict, source: str = "") -> Deck:
             vel = _vec(t, w, "velocity", dim, required=True)
         else:
             if "velocity" in t:
-                raise DeckError(_join(w, "velocity"), "not used by kind 'fixed' (velocity held at zero)")
+                raise DeckError(
+                    _join(w, "velocity"), "not used by kind 'fixed' (velocity held at zero)"
+                )
             vel = (0.0,) * dim
         boundaries.append(BoundaryDeck(bk, _shape(t, w, dim, {"kind", "velocity"}), vel))
 
@@ -383,7 +397,9 @@ def parse(raw: dict, source: str = "") -> Deck:
     for i, t in enumerate(_tables(it, "initial", "region")):
         w = f"initial.region[{i}]"
         vregions.append(
-            VelocityRegion(_shape(t, w, dim, {"velocity"}), _vec(t, w, "velocity", dim, required=True))
+            VelocityRegion(
+                _shape(t, w, dim, {"velocity"}), _vec(t, w, "velocity", dim, required=True)
+            )
         )
     initial = InitialDeck(
         velocity=_vec(it, "initial", "velocity", dim, default=(0.0,) * dim),
@@ -401,12 +417,15 @@ def parse(raw: dict, source: str = "") -> Deck:
     dt = rt.get("dt", "auto")
     if isinstance(dt, str):
         if dt != "auto":
-            raise DeckError("run.dt", f"must be \"auto\" or a time step in seconds, got {dt!r}")
+            raise DeckError("run.dt", f'must be "auto" or a time step in seconds, got {dt!r}')
     else:
         dt = _float(rt, "run", "dt", gt=0.0)
     dt_safety = _float(rt, "run", "dt_safety", 0.5, gt=0.0)
     if dt_safety > 1.0:
-        raise DeckError("run.dt_safety", f"must be in (0, 1] (fraction of the stability limit), got {dt_safety:g}")
+        raise DeckError(
+            "run.dt_safety",
+            f"must be in (0, 1] (fraction of the stability limit), got {dt_safety:g}",
+        )
     run = RunDeck(t_end, steps, dt, dt_safety, _int(rt, "run", "thermo_every", 100, ge=1))
 
     ot = _table(raw, "", "output")
@@ -418,8 +437,16 @@ def parse(raw: dict, source: str = "") -> Deck:
     axis = _str(dc, "decomposition", "axis", "auto", choices=("auto", "x", "y", "z")[: dim + 1])
     skin = _float(dc, "decomposition", "skin", 0.3, gt=0.0)
     return Deck(
-        lattice, materials, tuple(regions), tuple(boundaries), initial, run, output,
-        DecompositionDeck(axis, skin), raw=raw, source=source,
+        lattice,
+        materials,
+        tuple(regions),
+        tuple(boundaries),
+        initial,
+        run,
+        output,
+        DecompositionDeck(axis, skin),
+        raw=raw,
+        source=source,
     )
 
 
@@ -451,7 +478,9 @@ def apply_set(raw: dict, assignment: str) -> None:
                 node[p] = {}
             node = node[p]
             if isinstance(node, list) and i + 1 == len(parts) - 1:
-                raise DeckError(".".join(parts[: i + 1]), "is an array: give an index, e.g. material.0.E")
+                raise DeckError(
+                    ".".join(parts[: i + 1]), "is an array: give an index, e.g. material.0.E"
+                )
         else:
             raise DeckError(".".join(parts[: i + 1]), "is not a table")
     if not isinstance(node, dict):

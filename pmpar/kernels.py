@@ -89,7 +89,8 @@ def bond_forces(x, gid, mat, n_owned, nbr, state, pair_law, laws, f, want_energy
     n_broken : int
         Bonds that broke now, counted at their smaller-id endpoint.
     e_broken : float
-        Potential energy those bonds held when they broke [J].
+        Potential energy those bonds held at their failure length (``r_t`` or
+        ``r_c``) [J]: the fracture energy taken out of the system.
     n_slots_broken : int
         Slots of owned particles that broke now (both endpoints counted).
     """
@@ -123,7 +124,10 @@ def bond_forces(x, gid, mat, n_owned, nbr, state, pair_law, laws, f, want_energy
                 n_slots += 1
                 if gid[i] < gid[j]:
                     n_broken += 1
-                    e_broken += phi
+                    # the energy the bond held at its failure length: a bond can
+                    # overshoot r_t within one step, but never carried force there
+                    r_fail = laws[law, _RT] if r > laws[law, _RT] else laws[law, _RC]
+                    e_broken += _force_and_phi(law, r_fail, laws)[1]
                 continue
             c = F / r  # Eq. 5: F along r_ji / r_ij
             fi0 += c * d0

@@ -34,19 +34,26 @@ from dataclasses import dataclass
 import numpy as np
 
 # Neighbour offsets in integer coordinates, in slot order.
-_TRI_OFFSETS = np.array(
-    [(2, 0), (1, 1), (-1, 1), (-2, 0), (-1, -1), (1, -1)], dtype=np.int64
-)
+_TRI_OFFSETS = np.array([(2, 0), (1, 1), (-1, 1), (-2, 0), (-1, -1), (1, -1)], dtype=np.int64)
 _TRI_OPPOSITE = np.array([3, 4, 5, 0, 1, 2], dtype=np.int64)
 
 _FCC_OFFSETS = np.array(
     [
         # in-plane, counter-clockwise from +x
-        (2, 0, 0), (1, 3, 0), (-1, 3, 0), (-2, 0, 0), (-1, -3, 0), (1, -3, 0),
+        (2, 0, 0),
+        (1, 3, 0),
+        (-1, 3, 0),
+        (-2, 0, 0),
+        (-1, -3, 0),
+        (1, -3, 0),
         # to the layer above (over the three triangle centroids)
-        (1, 1, 1), (-1, 1, 1), (0, -2, 1),
+        (1, 1, 1),
+        (-1, 1, 1),
+        (0, -2, 1),
         # to the layer below (negatives of the above, same order)
-        (-1, -1, -1), (1, -1, -1), (0, 2, -1),
+        (-1, -1, -1),
+        (1, -1, -1),
+        (0, 2, -1),
     ],
     dtype=np.int64,
 )
@@ -146,9 +153,7 @@ class Lattice:
                 i_lo, i_hi = max(0, (a - 1) // 2 - 1), min(i_hi, b // 2)
             else:
                 j_lo, j_hi = a, b - 1
-            i, j = np.meshgrid(
-                np.arange(i_lo, i_hi + 1), np.arange(j_lo, j_hi + 1), indexing="ij"
-            )
+            i, j = np.meshgrid(np.arange(i_lo, i_hi + 1), np.arange(j_lo, j_hi + 1), indexing="ij")
             ic = np.stack([2 * i + (j & 1), j], axis=-1).reshape(-1, 2)
         else:
             # i = -1 is needed: X = 2 i + 2 on odd rows of B layers reaches X = 0

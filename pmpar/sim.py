@@ -99,7 +99,7 @@ class Simulation:
                 raise StabilityError(
                     f"run.dt: {self.dt:.4g} s is above the stability limit "
                     f"{self.dt_limit:.4g} s of this lattice (2/omega_max); "
-                    f"use dt = \"auto\" or pass --unsafe-dt"
+                    f'use dt = "auto" or pass --unsafe-dt'
                 )
         if run.steps is not None:
             self.n_steps = int(run.steps)
@@ -160,8 +160,16 @@ class Simulation:
             t2 = time.perf_counter()
             tm["halo"] += t2 - t
         pe, nb, eb, nslots = kernels.bond_forces(
-            st.x, st.gid, st.mat, st.n_owned, st.nbr, st.state, self.pair_law,
-            self.law_table, self.f, want_energy,
+            st.x,
+            st.gid,
+            st.mat,
+            st.n_owned,
+            st.nbr,
+            st.state,
+            self.pair_law,
+            self.law_table,
+            self.f,
+            want_energy,
         )
         if nslots:
             self.broken_local += nb
@@ -176,8 +184,17 @@ class Simulation:
         dt = self.dt if advance else 0.0
         if advance:
             ke, md2 = kernels.leapfrog(
-                st.x, st.v, self.f, st.mat, self.mass_of_mat, st.n_owned, dt, first,
-                st.bc, self.bc_vel, self.x_ref,
+                st.x,
+                st.v,
+                self.f,
+                st.mat,
+                self.mass_of_mat,
+                st.n_owned,
+                dt,
+                first,
+                st.bc,
+                self.bc_vel,
+                self.x_ref,
             )
         else:
             ke = self._whole_step_ke()
@@ -212,9 +229,13 @@ class Simulation:
         glob = np.empty_like(loc)
         self.comm.Allreduce(loc, glob, op=MPI.SUM)
         return {
-            "step": self.step_index, "time": self.step_index * self.dt,
-            "kinetic": glob[0], "potential": glob[1], "total": glob[0] + glob[1],
-            "broken_energy": glob[2], "broken_bonds": int(round(glob[3])),
+            "step": self.step_index,
+            "time": self.step_index * self.dt,
+            "kinetic": glob[0],
+            "potential": glob[1],
+            "total": glob[0] + glob[1],
+            "broken_energy": glob[2],
+            "broken_bonds": int(round(glob[3])),
         }
 
     def header(self) -> None:
@@ -314,8 +335,14 @@ class Simulation:
         st = self.store
         n = st.n_owned
         parts = self.comm.gather(
-            (st.gid[:n].copy(), st.x[:n].copy(), st.v.copy(), st.state.copy(), st.nbr_gid.copy(),
-             st.x0.copy()),
+            (
+                st.gid[:n].copy(),
+                st.x[:n].copy(),
+                st.v.copy(),
+                st.state.copy(),
+                st.nbr_gid.copy(),
+                st.x0.copy(),
+            ),
             root=0,
         )
         if self.rank != 0:

@@ -17,17 +17,17 @@ from pmpar import calibrate as cal
 from pmpar.errors import CalibrationError, PmparError
 
 PQ = [(3, 5), (5, 10), (7, 14), (1, 2), (6, 12), (2.5, 7.25)]
-R0 = 0.005          # m
-E = 3.0e10          # Pa
+R0 = 0.005  # m
+E = 3.0e10  # Pa
 
 # Argon-like Lennard-Jones 6-12 atoms (force exponents p_a = 7, q_a = 13), SI units.
-EPS_A = 1.65e-21    # J
-SIGMA_A = 3.4e-10   # m
-M_A = 6.63e-26      # kg
+EPS_A = 1.65e-21  # J
+SIGMA_A = 3.4e-10  # m
+M_A = 6.63e-26  # kg
 G_A = 24.0 * EPS_A * SIGMA_A**6
 H_A = 48.0 * EPS_A * SIGMA_A**12
 R_A = 2.0 ** (1.0 / 6.0) * SIGMA_A
-BOX = (0.01, 0.012, 0.008)   # m
+BOX = (0.01, 0.012, 0.008)  # m
 
 
 def force(r, p, q, G, H):
@@ -58,15 +58,15 @@ def test_modulus_calibration_satisfies_conditions(p, q):
     f = lambda r: force(r, p, q, c.G, c.H)  # noqa: E731
     scale = c.G / R0**p
     assert c.r0 == R0
-    assert abs(f(R0)) <= 1e-12 * scale                                 # Eq. 12
+    assert abs(f(R0)) <= 1e-12 * scale  # Eq. 12
     h = 1e-5 * R0
-    assert -fd(f, R0, h) == pytest.approx(c.S0, rel=1e-7)              # S0 = -dF/dr(r0)
-    assert c.S0 == pytest.approx(E * R0, rel=1e-12)                    # Eq. 2
+    assert -fd(f, R0, h) == pytest.approx(c.S0, rel=1e-7)  # S0 = -dF/dr(r0)
+    assert c.S0 == pytest.approx(E * R0, rel=1e-12)  # Eq. 2
     assert c.E == pytest.approx(E, rel=1e-12)
-    assert abs(fd(f, c.r_d, h)) <= 1e-7 * c.S0                         # dF/dr(r_d) = 0
+    assert abs(fd(f, c.r_d, h)) <= 1e-7 * c.S0  # dF/dr(r_d) = 0
     grid = np.linspace(0.95 * R0, 4.0 * R0, 200001)
     fg = force(grid, p, q, c.G, c.H)
-    assert fg.min() >= f(c.r_d) * (1 + 1e-9)                           # F(r_d) is the minimum
+    assert fg.min() >= f(c.r_d) * (1 + 1e-9)  # F(r_d) is the minimum
     assert abs(grid[np.argmin(fg)] - c.r_d) <= 2 * (grid[1] - grid[0])
     assert c.tensile_strength == pytest.approx(abs(f(c.r_d)) / R0**2, rel=1e-12)  # Eq. 4
     assert c.tensile_strength > 0
@@ -131,7 +131,7 @@ def test_continuous_search_matches_target(ratio):
 
 def test_search_impossible_targets():
     with pytest.raises(CalibrationError, match="tensile_strength"):
-        cal.search_pq(E, 1e-4 * E, R0)            # concrete-like ratio: beyond any LJ pair
+        cal.search_pq(E, 1e-4 * E, R0)  # concrete-like ratio: beyond any LJ pair
     with pytest.raises(CalibrationError, match="tensile_strength"):
         cal.search_pq(E, 1e-4 * E, R0, q_over_p=2)
     with pytest.raises(CalibrationError, match="tensile_strength"):
@@ -160,21 +160,22 @@ def _atomic(p, q, r0, **kw):
     return cal.from_atomic(p, q, r0, p_a=7, q_a=13, m_a=M_A, volume=BOX, G_a=G_A, H_a=H_A, **kw)
 
 
-@pytest.mark.parametrize(("p", "q", "r0"), [(7, 14, 1e-3), (3, 5, 5e-4), (1, 2, 1e-3),
-                                            (1, 6, 2e-3), (2.5, 9, 1e-3)])
+@pytest.mark.parametrize(
+    ("p", "q", "r0"), [(7, 14, 1e-3), (3, 5, 5e-4), (1, 2, 1e-3), (1, 6, 2e-3), (2.5, 9, 1e-3)]
+)
 def test_atomic_equivalence_conditions(p, q, r0):
     c = _atomic(p, q, r0)
     n_star, n = eq7_count(BOX, R_A), eq7_count(BOX, r0)
-    assert c.n_atoms == n_star and c.n_particles == n                  # Eqs. 7, 9
+    assert c.n_atoms == n_star and c.n_particles == n  # Eqs. 7, 9
     assert c.r_a == pytest.approx(R_A, rel=1e-12)
     phi_a = phi(R_A, 7, 13, G_A, H_A)
-    assert phi_a == pytest.approx(-EPS_A, rel=1e-12)                   # LJ well depth
+    assert phi_a == pytest.approx(-EPS_A, rel=1e-12)  # LJ well depth
     lhs, rhs = n * phi(r0, p, q, c.G, c.H), n_star * phi_a
-    assert lhs == pytest.approx(rhs, rel=1e-12)                        # Eq. 11
+    assert lhs == pytest.approx(rhs, rel=1e-12)  # Eq. 11
     assert c.atomic_energy == pytest.approx(rhs, rel=1e-12)
-    assert abs(force(r0, p, q, c.G, c.H)) <= 1e-12 * c.G / r0**p      # Eq. 12
-    assert c.mass * n == pytest.approx(n_star * M_A, rel=1e-12)        # Eq. 10
-    assert c.E == pytest.approx(c.S0 / r0, rel=1e-12)                  # Eq. 2
+    assert abs(force(r0, p, q, c.G, c.H)) <= 1e-12 * c.G / r0**p  # Eq. 12
+    assert c.mass * n == pytest.approx(n_star * M_A, rel=1e-12)  # Eq. 10
+    assert c.E == pytest.approx(c.S0 / r0, rel=1e-12)  # Eq. 2
     assert -fd(lambda y: force(y, p, q, c.G, c.H), r0, 1e-5 * r0) == pytest.approx(c.S0, rel=1e-7)
     rd = c.r_d
     assert c.tensile_strength == pytest.approx(abs(force(rd, p, q, c.G, c.H)) / r0**2, rel=1e-12)
@@ -209,10 +210,10 @@ def test_printed_eqs_13_14(p, q):
     r0 = 1e-3
     c = _atomic(p, q, r0)
     W, N = c.atomic_energy, c.n_particles
-    if p == 1:   # Eq. 13 with N multiplying the whole denominator
+    if p == 1:  # Eq. 13 with N multiplying the whole denominator
         h13 = W * (1 - q) / (N * ((1 - q) * r0 ** (1 - q) * math.log(r0) - r0 ** (1 - q)))
         assert c.H == pytest.approx(h13, rel=1e-12)
-    else:        # Eq. 14
+    else:  # Eq. 14
         h14 = W * (1 - p) * (1 - q) / (N * (p - q)) * r0 ** (q - 1)
         assert c.H == pytest.approx(h14, rel=1e-12)
     g_printed = c.H * r0 ** (1 - q)
@@ -221,7 +222,7 @@ def test_printed_eqs_13_14(p, q):
         assert g_printed == pytest.approx(c.G, rel=1e-12)
         assert residual <= 1e-12
     else:
-        assert residual > 0.5      # printed G: F(r0) far from 0 (relative to each term)
+        assert residual > 0.5  # printed G: F(r0) far from 0 (relative to each term)
         # printed E of Eq. 14, evaluated with the consistent G, equals S0/r0
         e14 = -p * c.G * r0 ** (-p - 2) + q * c.H * r0 ** (-q - 2)
         assert e14 == pytest.approx(c.E, rel=1e-12)
@@ -256,26 +257,47 @@ def test_main_table_search_and_atomic(capsys):
     cal.main(["--E", "3e10", "--tensile-strength", repr(st), "--r0", "0.005", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert (out["p"], out["q"]) == (5, 10)
-    cal.main(["--E", "3e10", "--tensile-strength", "1.5e9", "--r0", "0.005", "--q-over-p", "2",
-              "--json"])
+    cal.main(
+        ["--E", "3e10", "--tensile-strength", "1.5e9", "--r0", "0.005", "--q-over-p", "2", "--json"]
+    )
     assert json.loads(capsys.readouterr().out)["p"] == pytest.approx(5, rel=1e-10)
-    cal.main(["--atomic", "--p", "7", "--q", "14", "--r0", "1e-3", "--m-a", repr(M_A),
-              "--volume", *map(repr, BOX), "--r-a", repr(R_A), "--epsilon-a", repr(EPS_A),
-              "--json"])
+    cal.main(
+        [
+            "--atomic",
+            "--p",
+            "7",
+            "--q",
+            "14",
+            "--r0",
+            "1e-3",
+            "--m-a",
+            repr(M_A),
+            "--volume",
+            *map(repr, BOX),
+            "--r-a",
+            repr(R_A),
+            "--epsilon-a",
+            repr(EPS_A),
+            "--json",
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert KEYS | {"mass", "residual"} <= set(out)
     assert out["mass"] == pytest.approx(_atomic(7, 14, 1e-3).mass, rel=1e-10)
 
 
-@pytest.mark.parametrize("argv", [
-    ["--p", "7", "--r0", "0.005", "--E", "3e10"],
-    ["--p", "14", "--q", "7", "--r0", "0.005", "--E", "3e10"],
-    ["--E", "3e10", "--tensile-strength", "3e6", "--r0", "0.005"],
-    ["--E", "3e10"],
-    ["--bogus"],
-    ["--p", "seven"],
-    ["--atomic", "--p", "7", "--q", "14", "--r0", "1e-3"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--p", "7", "--r0", "0.005", "--E", "3e10"],
+        ["--p", "14", "--q", "7", "--r0", "0.005", "--E", "3e10"],
+        ["--E", "3e10", "--tensile-strength", "3e6", "--r0", "0.005"],
+        ["--E", "3e10"],
+        ["--bogus"],
+        ["--p", "seven"],
+        ["--atomic", "--p", "7", "--q", "14", "--r0", "1e-3"],
+    ],
+)
 def test_main_bad_arguments_raise(argv, capsys):
     with pytest.raises(CalibrationError) as info:
         cal.main(argv)

@@ -124,7 +124,7 @@ def test_fcc_elastic_constants_closed_form():
 
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
 def test_highest_mode_bounds_a_finite_body(kind):
-    """omega_max^2 = c k/m of the bulk bounds the stiffness matrix of a finite body, and is reached."""
+    """omega_max^2 = c k/m of the bulk bounds the stiffness of a finite body and is reached."""
     size = (0.12, 0.1) if kind == "triangular" else (0.06, 0.05, 0.05)
     lat = Lattice(kind, 0.01, size, (0.0,) * len(size), 0.01)
     ic, x = _all_sites(lat)
@@ -142,8 +142,8 @@ def test_highest_mode_bounds_a_finite_body(kind):
             j = srt[p[i]]
             e = (x[j] - x[i]) / lat.r0
             b = np.outer(e, e)
-            K[i * d:(i + 1) * d, i * d:(i + 1) * d] += b
-            K[i * d:(i + 1) * d, j * d:(j + 1) * d] -= b
+            K[i * d : (i + 1) * d, i * d : (i + 1) * d] += b
+            K[i * d : (i + 1) * d, j * d : (j + 1) * d] -= b
     lam = np.linalg.eigvalsh(K).max()
     c = lat.max_omega2_factor()
     assert c == pytest.approx(6.0 if kind == "triangular" else 8.0, rel=1e-9)

@@ -9,8 +9,16 @@ import pytest
 from conftest import ROOT, SCRIPTS
 
 DECK = str(ROOT / "jobs" / "punch.toml")
-SETS = ["--set", "lattice.spacing=0.005", "--set", "run.steps=300", "--set", "run.t_end=0",
-        "--set", "output.every=100"]
+SETS = [
+    "--set",
+    "lattice.spacing=0.005",
+    "--set",
+    "run.steps=300",
+    "--set",
+    "run.t_end=0",
+    "--set",
+    "output.every=100",
+]
 
 
 def _sets():
@@ -29,8 +37,16 @@ def dumps(tmp_path_factory):
 
     for n in (1, 2, 3):
         path = tmp / f"dump{n}.npz"
-        r = run_mpi(n, [str(SCRIPTS / "run_and_dump.py"), str(deck), str(path),
-                        "--set", "lattice.spacing=0.005"])
+        r = run_mpi(
+            n,
+            [
+                str(SCRIPTS / "run_and_dump.py"),
+                str(deck),
+                str(path),
+                "--set",
+                "lattice.spacing=0.005",
+            ],
+        )
         assert r.returncode == 0, r.stderr[-3000:]
         out[n] = dict(np.load(path))
     return out
@@ -66,17 +82,33 @@ def test_endpoints_agree_and_the_run_exercises_the_parallel_paths(dumps, n):
 @pytest.mark.mpi
 def test_h5md_output_identical_on_1_2_3_ranks(tmp_path, mpirun):
     deck = tmp_path / "punch.toml"
-    deck.write_text((ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", "steps = 200"))
+    deck.write_text(
+        (ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", "steps = 200")
+    )
     frames = {}
     for n in (1, 2, 3):
         out = tmp_path / f"out{n}"
-        r = mpirun(n, ["-m", "pmpar", "run", str(deck), "-o", str(out), "--quiet",
-                       "--set", "lattice.spacing=0.005", "--set", "output.every=100"])
+        r = mpirun(
+            n,
+            [
+                "-m",
+                "pmpar",
+                "run",
+                str(deck),
+                "-o",
+                str(out),
+                "--quiet",
+                "--set",
+                "lattice.spacing=0.005",
+                "--set",
+                "output.every=100",
+            ],
+        )
         assert r.returncode == 0, r.stderr[-3000:]
         with h5py.File(out / "particles.h5", "r") as f:
             frames[n] = {
-                k: f[f"particles/all/{k}/value"][()] for k in ("position", "velocity",
-                                                               "fracture_density")
+                k: f[f"particles/all/{k}/value"][()]
+                for k in ("position", "velocity", "fracture_density")
             }
             frames[n]["id"] = f["particles/all/id"][()]
             frames[n]["step"] = f["particles/all/position/step"][()]

@@ -20,8 +20,16 @@ def _two_particle_force(law_table, pair, r, d=2):
     state = np.ones((2, 1), dtype=np.int8)
     f = np.zeros((2, d))
     pe, nb, eb, ns = kernels.bond_forces(
-        x, np.array([0, 1], dtype=np.int64), np.zeros(2, np.int32), 2, nbr, state, pair,
-        law_table, f, True,
+        x,
+        np.array([0, 1], dtype=np.int64),
+        np.zeros(2, np.int32),
+        2,
+        nbr,
+        state,
+        pair,
+        law_table,
+        f,
+        True,
     )
     return f, pe, state, nb, eb
 
@@ -53,12 +61,13 @@ def test_kernel_force_law_matches_equation(m):
         assert np.all(state == kernels.INTACT) and nb == 0
         # F = -dphi/dr
         h = 1e-7 * r0
-        assert F == pytest.approx(-(law.phi(r + h) - law.phi(r - h)) / (2 * h), rel=1e-4,
-                                  abs=1e-6 * law.S0 * r0)
+        assert F == pytest.approx(
+            -(law.phi(r + h) - law.phi(r - h)) / (2 * h), rel=1e-4, abs=1e-6 * law.S0 * r0
+        )
     # breaking past r_t (and below r_c if set), counted once, energy recorded
     f, pe, state, nb, eb = _two_particle_force(table, pair, law.r_t * 1.0001)
     assert np.all(state == kernels.BROKEN_NOW) and nb == 1 and np.all(f == 0.0)
-    assert eb == pytest.approx(float(law.phi(law.r_t * 1.0001)), rel=1e-9)
+    assert eb == pytest.approx(float(law.phi(law.r_t)), rel=1e-9)
     if law.r_c > 0:
         _, _, state, nb, _ = _two_particle_force(table, pair, law.r_c * 0.9999)
         assert np.all(state == kernels.BROKEN_NOW) and nb == 1
@@ -107,7 +116,7 @@ def test_momentum_conserved_without_boundaries():
     sim = make_sim(TRI_LJ, ["run.steps=200"])
     m = sim.mass_of_mat[sim.store.mat]
     p0 = (m[:, None] * sim.store.v).sum(axis=0)
-    for k in range(200):
+    for _ in range(200):
         sim.step()
     # v is at the half step; momentum of the half-step velocities is conserved exactly
     # up to rounding because internal forces cancel pairwise

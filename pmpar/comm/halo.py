@@ -60,17 +60,21 @@ class Halo:
         self.send_r = np.nonzero(coord >= self.hi - self.width)[0] if self.right >= 0 else none
         cnt_l = np.array([len(self.send_l)], dtype=np.int64)
         cnt_r = np.array([len(self.send_r)], dtype=np.int64)
-        got_l, got_r = self._exchange(cnt_l, cnt_r, 1 if self.left >= 0 else 0,
-                                      1 if self.right >= 0 else 0, np.int64, ())
+        got_l, got_r = self._exchange(
+            cnt_l, cnt_r, 1 if self.left >= 0 else 0, 1 if self.right >= 0 else 0, np.int64, ()
+        )
         n_l = int(got_l[0]) if len(got_l) else 0
         n_r = int(got_r[0]) if len(got_r) else 0
         d = store.x.shape[1]
-        gl, gr = self._exchange(store.gid[:n][self.send_l], store.gid[:n][self.send_r],
-                                n_l, n_r, np.int64, ())
-        ml, mr = self._exchange(store.mat[:n][self.send_l], store.mat[:n][self.send_r],
-                                n_l, n_r, np.int32, ())
-        xl, xr = self._exchange(store.x[:n][self.send_l], store.x[:n][self.send_r],
-                                n_l, n_r, np.float64, (d,))
+        gl, gr = self._exchange(
+            store.gid[:n][self.send_l], store.gid[:n][self.send_r], n_l, n_r, np.int64, ()
+        )
+        ml, mr = self._exchange(
+            store.mat[:n][self.send_l], store.mat[:n][self.send_r], n_l, n_r, np.int32, ()
+        )
+        xl, xr = self._exchange(
+            store.x[:n][self.send_l], store.x[:n][self.send_r], n_l, n_r, np.float64, (d,)
+        )
         store.gid = np.concatenate([store.gid[:n], gl, gr])
         store.mat = np.concatenate([store.mat[:n], ml, mr])
         store.x = np.ascontiguousarray(np.concatenate([store.x[:n], xl, xr]))
@@ -88,7 +92,7 @@ class Halo:
 
 
 def map_partners(store) -> int:
-    """Local row of every bond partner (``store.nbr``); returns intact bonds whose partner is missing.
+    """Set ``store.nbr`` (local row of every bond partner); return intact bonds missing one.
 
     Partners are found by global id among owned and ghost rows (sorted
     search: no array of global size on any rank).

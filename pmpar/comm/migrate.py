@@ -43,8 +43,10 @@ def migrate(comm, decomp, store) -> int:
             rc = recv_counts * rowbytes
             sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
             rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
-            comm.Alltoallv([rows.view(np.uint8).reshape(-1), (sc, sd), MPI.BYTE],
-                           [recv.view(np.uint8).reshape(-1), (rc, rd), MPI.BYTE])
+            comm.Alltoallv(
+                [rows.view(np.uint8).reshape(-1), (sc, sd), MPI.BYTE],
+                [recv.view(np.uint8).reshape(-1), (rc, rd), MPI.BYTE],
+            )
             new[k] = np.concatenate([a[keep], recv])
         owned = new
     srt = np.argsort(owned["gid"], kind="stable")

@@ -45,8 +45,10 @@ class H5MDWriter:
         if comm.Get_rank() == 0:
             try:
                 if self.path.exists() and not overwrite:
-                    problem = (f"output: {self.path} exists; pass --overwrite to replace it "
-                               f"or -o to write elsewhere")
+                    problem = (
+                        f"output: {self.path} exists; pass --overwrite to replace it "
+                        f"or -o to write elsewhere"
+                    )
                 else:
                     outdir.mkdir(parents=True, exist_ok=True)
                     if not os.access(outdir, os.W_OK):
@@ -89,8 +91,13 @@ class H5MDWriter:
             g = part.create_group(name)
             g.create_dataset("step", (0,), maxshape=(None,), dtype=np.int64, chunks=(256,))
             g.create_dataset("time", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
-            g.create_dataset("value", (0, n) + tail, maxshape=(None, n) + tail,
-                             dtype=np.float64, chunks=(1, chunk) + tail)
+            g.create_dataset(
+                "value",
+                (0, n) + tail,
+                maxshape=(None, n) + tail,
+                dtype=np.float64,
+                chunks=(1, chunk) + tail,
+            )
             self.ds[name] = g
         for name, dt in (("id", np.int64), ("mass", np.float64), ("species", np.int32)):
             self.ds[name] = part.create_dataset(name, (n,), dtype=dt)
@@ -111,8 +118,7 @@ class H5MDWriter:
         p.attrs["dt_limit"] = sim.dt_limit
         for law in sim.laws:
             g = p.create_group(f"material/{law.name}")
-            for k in ("r0", "S0", "E", "G", "H", "p", "q", "r_t", "r_c", "r_d",
-                      "tensile_strength"):
+            for k in ("r0", "S0", "E", "G", "H", "p", "q", "r_t", "r_c", "r_d", "tensile_strength"):
                 g.attrs[k] = float(getattr(law, k))
             g.attrs["law"] = "linear" if law.kind == 0 else "lj"
         st = sim.store
@@ -129,7 +135,7 @@ class H5MDWriter:
         fspace.select_none()
         shape = dset.shape
         lead = () if frame is None else (frame,)
-        tail = shape[len(lead) + 1:]
+        tail = shape[len(lead) + 1 :]
         if len(gid):
             brk = np.nonzero(np.diff(gid) != 1)[0] + 1
             starts = np.concatenate([[0], brk])
@@ -183,4 +189,3 @@ class H5MDWriter:
         if self.f:
             self.f.close()
             self.f = None
-

@@ -99,8 +99,17 @@ class BondLaw:
 
     def row(self) -> list[float]:
         return [
-            float(self.kind), self.r0, self.S0, self.G, self.H, self.p, self.q,
-            self.r_t, self.r_c, 0.0 if self.kind == LAW_LINEAR
+            float(self.kind),
+            self.r0,
+            self.S0,
+            self.G,
+            self.H,
+            self.p,
+            self.q,
+            self.r_t,
+            self.r_c,
+            0.0
+            if self.kind == LAW_LINEAR
             else float(_lj_phi(self.r0, self.G, self.H, self.p, self.q)),
         ]
 

@@ -13,7 +13,18 @@ def from_deck(m, index: int, r0: float) -> BondLaw:
     r_t = m.r_t * r0
     r_c = (m.r_c or 0.0) * r0
     return BondLaw(
-        name=m.name, index=index, kind=LAW_LINEAR, r0=r0, S0=S0, E=S0 / r0,
-        G=0.0, H=0.0, p=0.0, q=0.0, r_t=r_t, r_c=r_c, r_d=r_t,
+        name=m.name,
+        index=index,
+        kind=LAW_LINEAR,
+        r0=r0,
+        S0=S0,
+        E=S0 / r0,
+        G=0.0,
+        H=0.0,
+        p=0.0,
+        q=0.0,
+        r_t=r_t,
+        r_c=r_c,
+        r_d=r_t,
         tensile_strength=S0 * (r_t - r0) / r0**2,
     )

@@ -28,7 +28,18 @@ def from_deck(m, index: int, r0: float) -> BondLaw:
             )
     r_t = (m.r_t * r0) if m.r_t is not None else c.r_d
     return BondLaw(
-        name=m.name, index=index, kind=LAW_LJ, r0=r0, S0=c.S0, E=c.E,
-        G=c.G, H=c.H, p=float(m.p), q=float(m.q), r_t=r_t, r_c=(m.r_c or 0.0) * r0,
-        r_d=c.r_d, tensile_strength=c.tensile_strength,
+        name=m.name,
+        index=index,
+        kind=LAW_LJ,
+        r0=r0,
+        S0=c.S0,
+        E=c.E,
+        G=c.G,
+        H=c.H,
+        p=float(m.p),
+        q=float(m.q),
+        r_t=r_t,
+        r_c=(m.r_c or 0.0) * r0,
+        r_d=c.r_d,
+        tensile_strength=c.tensile_strength,
     )

@@ -38,7 +38,17 @@ if comm.Get_rank() == 0:
     disagree = int(np.count_nonzero(state[i, s] != state[j, opp[s]]))
     broken = (state[i, s] == 2) & (gid[i] < j)
     np.savez(
-        out, x=g["x"], v=g["v"], x0=g["x0"], state=state, nbr_gid=nbr, disagree=disagree,
-        n_broken=int(np.count_nonzero(broken)), migrated=migrated, ranks=comm.Get_size(),
-        cuts=x0_owner_cuts, bi=gid[i][broken], bj=j[broken],
+        out,
+        x=g["x"],
+        v=g["v"],
+        x0=g["x0"],
+        state=state,
+        nbr_gid=nbr,
+        disagree=disagree,
+        n_broken=int(np.count_nonzero(broken)),
+        migrated=migrated,
+        ranks=comm.Get_size(),
+        cuts=x0_owner_cuts,
+        bi=gid[i][broken],
+        bj=j[broken],
     )

@@ -1,0 +1,81 @@
+"""Command line: info, a failing rank aborts the job, demo deck runs on 2 ranks."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+from conftest import ROOT, SCRIPTS
+
+
+def test_info_reports_parallel_hdf5(capsys):
+    from pmpar.cli import main
+
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    assert "parallel (MPI): yes" in out
+    assert "Open MPI" in out or "MPI" in out
+    assert "numba threads" in out
+
+
+@pytest.mark.mpi
+def test_exception_on_one_rank_aborts_the_job(mpirun):
+    r = mpirun(2, [str(SCRIPTS / "fail_on_one_rank.py")], timeout=120)
+    assert r.returncode != 0
+    assert "injected failure on the last rank" in r.stderr
+
+
+@pytest.mark.mpi
+def test_too_many_ranks_for_the_body_is_a_clean_error(tmp_path, mpirun):
+    deck = tmp_path / "thin.toml"
+    deck.write_text(
+        (ROOT / "jobs" / "punch.toml")
+        .read_text()
+        .replace("t_end = 4.0e-4", "steps = 2")
+        .replace("size = [0.20, 0.30]", "size = [0.20, 0.006]")
+    )
+    r = mpirun(
+        3,
+        [
+            "-m",
+            "pmpar",
+            "run",
+            str(deck),
+            "-o",
+            str(tmp_path / "o"),
+            "--quiet",
+            "--set",
+            'decomposition.axis="y"',
+        ],
+        timeout=120,
+    )
+    assert r.returncode == 2, r.stderr
+    # mpirun adds its own banner about the non-zero exit; pmpar says one line, once
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("pmpar:")]
+    assert lines == [lines[0]] and lines[0].startswith("pmpar: error: decomposition:"), r.stderr
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.mpi
+def test_demo_deck_runs_on_two_ranks_and_reports_progress(tmp_path, mpirun):
+    r = mpirun(
+        2,
+        [
+            "-m",
+            "pmpar",
+            "run",
+            str(ROOT / "jobs" / "punch.toml"),
+            "-o",
+            str(tmp_path / "demo"),
+            "--set",
+            "run.t_end=2e-5",
+        ],
+        timeout=240,
+    )
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "p-steps/s" in out and "ETA" in out
+    for section in ("force", "integrate", "halo", "rebuild", "output"):
+        assert f"\n{section} " in out
+    assert f"results: {tmp_path / 'demo' / 'particles.h5'}" in out
+    assert sys.executable
