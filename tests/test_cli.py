@@ -79,3 +79,10 @@ def test_demo_deck_runs_on_two_ranks_and_reports_progress(tmp_path, mpirun):
         assert f"\n{section} " in out
     assert f"results: {tmp_path / 'demo' / 'particles.h5'}" in out
     assert sys.executable
+
+
+@pytest.mark.mpi
+def test_migration_across_several_slabs(mpirun):
+    r = mpirun(3, [str(SCRIPTS / "migrate_far.py"), str(ROOT / "jobs" / "punch.toml")])
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "ok" in r.stdout

@@ -6,24 +6,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-from conftest import ROOT, SCRIPTS
-
-DECK = str(ROOT / "jobs" / "punch.toml")
-SETS = [
-    "--set",
-    "lattice.spacing=0.005",
-    "--set",
-    "run.steps=300",
-    "--set",
-    "run.t_end=0",
-    "--set",
-    "output.every=100",
-]
-
-
-def _sets():
-    # run.steps replaces t_end: drop t_end from the deck by overriding via a steps-only deck
-    return SETS
+from conftest import ROOT, SCRIPTS, run_mpi
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +16,6 @@ def dumps(tmp_path_factory):
     text = (ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", "steps = 300")
     deck.write_text(text)
     out = {}
-    from conftest import run_mpi
-
     for n in (1, 2, 3):
         path = tmp / f"dump{n}.npz"
         r = run_mpi(
@@ -45,6 +26,8 @@ def dumps(tmp_path_factory):
                 str(path),
                 "--set",
                 "lattice.spacing=0.005",
+                "--set",
+                "initial.random_velocity=2.0",
             ],
         )
         assert r.returncode == 0, r.stderr[-3000:]
