@@ -16,8 +16,15 @@ from pathlib import Path
 from .errors import PmparError
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line and exit status 2 like every user error."""
+
+    def error(self, message):
+        raise PmparError(f"{self.prog}: {message} (see '{self.prog} --help')")
+
+
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="pmpar", description="Parallel Particle Modeling (PM)")
+    ap = _Parser(prog="pmpar", description="Parallel Particle Modeling (PM)")
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a deck (under mpirun for several ranks)")
     r.add_argument("deck", help="TOML input deck")
@@ -48,10 +55,18 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "calibrate":
         return _guard(lambda: _calibrate(argv[1:]))
-    args = _parser().parse_args(argv)
+    try:
+        args = _parser().parse_args(argv)
+    except PmparError as e:
+        err = e
+        return _guard(lambda: _raise(err))
     if args.command == "info":
         return _guard(_info)
     return _guard(lambda: _run(args))
+
+
+def _raise(e):
+    raise e
 
 
 def _guard(fn) -> int:
@@ -108,11 +123,11 @@ def _run(args) -> int:
     excepthook_abort(comm)
     d = deckmod.load(args.deck, args.sets)
     outdir = Path(args.outdir) if args.outdir else Path(Path(args.deck).stem)
-    sim = Simulation(d, comm, unsafe_dt=args.unsafe_dt, log=None if args.quiet else print)
-    writer = None
-    from .io.writer import open_writer
+    from .io.writer import H5MDWriter, check_outdir
 
-    writer = open_writer(sim, outdir, overwrite=args.overwrite, deck_text=d.source)
+    check_outdir(comm, outdir, args.overwrite, append=False)  # before the expensive set-up
+    sim = Simulation(d, comm, unsafe_dt=args.unsafe_dt, log=None if args.quiet else print)
+    writer = H5MDWriter(sim, outdir, overwrite=args.overwrite)
     try:
         last = sim.run(writer)
     finally:

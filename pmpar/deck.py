@@ -11,8 +11,11 @@ Lengths are in metres, masses in kg, times in s, pressures and moduli in Pa.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
+import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +29,11 @@ from .lattice import KINDS
 LAWS = ("linear", "lj")
 SHAPES = ("all", "box", "circle", "sphere")
 AXES = {"x": 0, "y": 1, "z": 2}
+_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")
+#: largest body pmpar agrees to build (a guard against unit typos in lattice.spacing)
+MAX_SITES = 10**11
+#: per-particle fields an output frame can hold
+FIELDS = ("position", "velocity", "fracture_density")
 
 
 # --------------------------------------------------------------------------
@@ -86,7 +94,7 @@ def _float(d, where, key, default=None, *, required=False, gt=None, ge=None, lt=
     return v
 
 
-def _int(d, where, key, default=None, *, required=False, ge=None):
+def _int(d, where, key, default=None, *, required=False, ge=None, le=None):
     name = _join(where, key)
     if key not in d:
         if required:
@@ -97,6 +105,8 @@ def _int(d, where, key, default=None, *, required=False, ge=None):
         raise DeckError(name, f"must be an integer, got {v!r}")
     if ge is not None and v < ge:
         raise DeckError(name, f"must be >= {ge}, got {v}")
+    if le is not None and v > le:
+        raise DeckError(name, f"must be <= {le}, got {v}")
     return v
 
 
@@ -227,7 +237,10 @@ class RunDeck:
 
 @dataclass(frozen=True)
 class OutputDeck:
-    every: int
+    every: int  # steps between snapshots (0: first and last frame only)
+    fields: tuple  # per-particle fields written each frame
+    checkpoint_every: int  # steps between checkpoints (0: none by step count)
+    checkpoint_minutes: float  # wall-clock minutes between checkpoints (0: none by time)
 
 
 @dataclass(frozen=True)
@@ -248,6 +261,11 @@ class Deck:
     decomposition: DecompositionDeck
     raw: dict = field(repr=False, compare=False, default_factory=dict)
     source: str = field(repr=False, compare=False, default="")
+    sets: tuple = field(repr=False, compare=False, default=())
+
+    def effective_json(self) -> str:
+        """The deck after ``--set`` overrides, as canonical JSON (recorded in the results)."""
+        return json.dumps(self.raw, sort_keys=True, default=str)
 
     @property
     def dim(self) -> int:
@@ -263,8 +281,11 @@ class Deck:
 _TOP = {"lattice", "material", "region", "boundary", "initial", "run", "output", "decomposition"}
 
 
+_SHAPE_KEYS = {"shape", "min", "max", "center", "radius"}
+
+
 def _shape(t: dict, where: str, dim: int, extra: set[str]) -> Shape:
-    _check_keys(t, where, {"shape", "min", "max", "center", "radius"} | extra)
+    _check_keys(t, where, _SHAPE_KEYS | extra)
     kind = _str(t, where, "shape", "all", choices=SHAPES)
     if kind == "circle" and dim != 2:
         raise DeckError(_join(where, "shape"), "'circle' is for 2D lattices; use 'sphere' in 3D")
@@ -295,6 +316,11 @@ def _shape(t: dict, where: str, dim: int, extra: set[str]) -> Shape:
 def _material(t: dict, where: str) -> MaterialDeck:
     _check_keys(t, where, {"name", "density", "law", "E", "S0", "p", "q", "G", "H", "r_t", "r_c"})
     name = _str(t, where, "name", required=True)
+    if not _NAME.fullmatch(name):
+        raise DeckError(
+            _join(where, "name"),
+            f"must be letters, digits, '_' or '-' (starting with a letter), got {name!r}",
+        )
     if name == "void":
         raise DeckError(_join(where, "name"), "'void' is reserved (it removes particles)")
     density = _float(t, where, "density", required=True, gt=0.0)
@@ -351,6 +377,15 @@ def parse(raw: dict, source: str = "") -> Deck:
         raise DeckError("lattice.thickness", "only for 2D lattices (an FCC body has its own depth)")
     thickness = _float(lt, "lattice", "thickness", spacing if dim == 2 else 0.0, gt=0.0)
     lattice = LatticeDeck(kind, spacing, size, origin, thickness)
+    sites = math.prod(s / spacing + 1 for s in size) * (
+        2 / math.sqrt(3) if dim == 2 else math.sqrt(2)
+    )
+    if sites > MAX_SITES:
+        raise DeckError(
+            "lattice.spacing",
+            f"{spacing:g} m in a box of {list(size)} m gives ~{sites:.2g} lattice sites "
+            f"(more than {MAX_SITES:.0e}): check the units (metres)",
+        )
 
     mts = _tables(raw, "", "material")
     if not mts:
@@ -364,6 +399,7 @@ def parse(raw: dict, source: str = "") -> Deck:
     regions = []
     for i, t in enumerate(_tables(raw, "", "region")):
         w = f"region[{i}]"
+        _check_keys(t, w, _SHAPE_KEYS | {"material"})
         mat = _str(t, w, "material", required=True)
         if mat != "void" and mat not in names:
             close = difflib.get_close_matches(mat, names, n=1)
@@ -380,6 +416,7 @@ def parse(raw: dict, source: str = "") -> Deck:
     boundaries = []
     for i, t in enumerate(_tables(raw, "", "boundary")):
         w = f"boundary[{i}]"
+        _check_keys(t, w, _SHAPE_KEYS | {"kind", "velocity"})
         bk = _str(t, w, "kind", required=True, choices=("fixed", "velocity"))
         if bk == "velocity":
             vel = _vec(t, w, "velocity", dim, required=True)
@@ -396,6 +433,7 @@ def parse(raw: dict, source: str = "") -> Deck:
     vregions = []
     for i, t in enumerate(_tables(it, "initial", "region")):
         w = f"initial.region[{i}]"
+        _check_keys(t, w, _SHAPE_KEYS | {"velocity"})
         vregions.append(
             VelocityRegion(
                 _shape(t, w, dim, {"velocity"}), _vec(t, w, "velocity", dim, required=True)
@@ -404,7 +442,7 @@ def parse(raw: dict, source: str = "") -> Deck:
     initial = InitialDeck(
         velocity=_vec(it, "initial", "velocity", dim, default=(0.0,) * dim),
         random_velocity=_float(it, "initial", "random_velocity", 0.0, ge=0.0),
-        seed=_int(it, "initial", "seed", 1, ge=0),
+        seed=_int(it, "initial", "seed", 1, ge=0, le=2**63 - 1),
         regions=tuple(vregions),
     )
 
@@ -429,8 +467,23 @@ def parse(raw: dict, source: str = "") -> Deck:
     run = RunDeck(t_end, steps, dt, dt_safety, _int(rt, "run", "thermo_every", 100, ge=1))
 
     ot = _table(raw, "", "output")
-    _check_keys(ot, "output", {"every"})
-    output = OutputDeck(every=_int(ot, "output", "every", 100, ge=0))
+    _check_keys(ot, "output", {"every", "fields", "checkpoint_every", "checkpoint_minutes"})
+    fields = ot.get("fields", list(FIELDS))
+    if not isinstance(fields, list) or not all(isinstance(f, str) for f in fields):
+        raise DeckError("output.fields", f"must be a list of field names, got {fields!r}")
+    for f in fields:
+        if f not in FIELDS:
+            close = difflib.get_close_matches(f, FIELDS, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise DeckError(
+                "output.fields", f"unknown field {f!r}{hint}; known: {', '.join(FIELDS)}"
+            )
+    output = OutputDeck(
+        every=_int(ot, "output", "every", 100, ge=0),
+        fields=tuple(dict.fromkeys(fields)),
+        checkpoint_every=_int(ot, "output", "checkpoint_every", 0, ge=0),
+        checkpoint_minutes=_float(ot, "output", "checkpoint_minutes", 0.0, ge=0.0),
+    )
 
     dc = _table(raw, "", "decomposition")
     _check_keys(dc, "decomposition", {"axis", "skin"})
@@ -495,6 +548,10 @@ def load(path: str | Path, sets: list[str] | tuple = ()) -> Deck:
         text = p.read_text()
     except FileNotFoundError:
         raise DeckError(str(path), "deck file not found") from None
+    except UnicodeDecodeError as e:
+        raise DeckError(
+            str(path), f"deck is not UTF-8 text ({e.reason} at byte {e.start})"
+        ) from None
     except OSError as e:
         raise DeckError(str(path), f"cannot read deck: {e.strerror}") from None
     return loads(text, sets, name=str(path))
@@ -507,4 +564,5 @@ def loads(text: str, sets: list[str] | tuple = (), name: str = "<deck>") -> Deck
         raise DeckError(name, f"TOML syntax error: {e}") from None
     for s in sets:
         apply_set(raw, s)
-    return parse(raw, source=text)
+    d = parse(raw, source=text)
+    return dataclasses.replace(d, sets=tuple(sets))

@@ -157,10 +157,14 @@ def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref):
         Kinetic energy at the whole step ``k`` from ``v_k = v_{k-1/2} + dt/2 a_k`` [J].
     max_disp2 : float
         Largest squared displacement since ``x_ref`` [m^2] (for halo rebuilds).
+    w_ext : float
+        Work done on the body by the held (boundary) particles' supports in this
+        step [J]: ``sum m (v_held - v_free) . v_held``.
     """
     d = x.shape[1]
     ke = 0.0
     max_disp2 = 0.0
+    w_ext = 0.0
     half = 0.5 * dt
     for i in range(n_owned):
         m = mass_of_mat[mat[i]]
@@ -176,6 +180,9 @@ def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref):
                 vk = v[i, c] + half * a
                 vn = v[i, c] + dt * a  # Eq. 17
             if b >= 0:
+                # the support supplies the impulse m (v_held - v_free) and moves
+                # with its particle over the drift: work (impulse) . v_held
+                w_ext += m * (bc_vel[b, c] - vn) * bc_vel[b, c]
                 vk = bc_vel[b, c]
                 vn = bc_vel[b, c]
             v[i, c] = vn
@@ -186,7 +193,7 @@ def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref):
         ke += 0.5 * m * v2
         if disp2 > max_disp2:
             max_disp2 = disp2
-    return ke, max_disp2
+    return ke, max_disp2, w_ext
 
 
 @njit(cache=True)

@@ -87,8 +87,16 @@ class Simulation:
         self.halo_width = max(law.r_t for law in self.laws) + self.skin
         self.axis = body.choose_axis(deck)
 
+        self.decomp, self.store, self.n_total = body.build(
+            deck, lat, self.comm, self.axis, self.halo_width
+        )
+        # only materials that are really in the body constrain the time step
+        local = np.bincount(self.store.mat, minlength=len(self.laws)).astype(np.int64)
+        present = np.empty_like(local)
+        self.comm.Allreduce(local, present, op=MPI.SUM)
+        used = [i for i in range(len(self.laws)) if present[i] > 0]
         self.dt_limit, self.omega_eq19, self.omega_factor = stability(
-            lat, self.laws, self.mass_of_mat
+            lat, [self.laws[i] for i in used], self.mass_of_mat[used]
         )
         run = deck.run
         if run.dt == "auto":
@@ -104,17 +112,21 @@ class Simulation:
         if run.steps is not None:
             self.n_steps = int(run.steps)
         else:
-            self.n_steps = int(math.ceil(run.t_end / self.dt - 1e-9))
+            n = run.t_end / self.dt
+            if n > 1e12:
+                raise StabilityError(
+                    f"run.t_end: {run.t_end:g} s at dt = {self.dt:.3g} s is {n:.3g} steps"
+                )
+            self.n_steps = int(math.ceil(n - 1e-9))
 
-        self.decomp, self.store, self.n_total = body.build(
-            deck, lat, self.comm, self.axis, self.halo_width
-        )
         _, self.bc_vel = body.boundary_index(deck, np.zeros((0, lat.dim)))
         self.halo = Halo(self.comm, self.decomp, self.halo_width)
         self.step_index = 0
         self.time = 0.0
         self.broken_local = 0  # bonds broken, counted at their smaller-id endpoint
         self.e_broken_local = 0.0
+        self.w_ext_local = 0.0  # work done by supports (held boundary particles)
+        self._w_before = 0.0
         self.n_rebuilds = 0
         self.n_migrated = 0
         self._need_rebuild = True
@@ -150,6 +162,7 @@ class Simulation:
         """
         st = self.store
         tm = self.timers
+        self._w_before = self.w_ext_local  # work done up to this whole step
         t = time.perf_counter()
         if self._need_rebuild:
             self.rebuild()
@@ -183,7 +196,7 @@ class Simulation:
         first = self.step_index == 0
         dt = self.dt if advance else 0.0
         if advance:
-            ke, md2 = kernels.leapfrog(
+            ke, md2, w = kernels.leapfrog(
                 st.x,
                 st.v,
                 self.f,
@@ -196,6 +209,7 @@ class Simulation:
                 self.bc_vel,
                 self.x_ref,
             )
+            self.w_ext_local += w
         else:
             ke = self._whole_step_ke()
             md2 = 0.0
@@ -225,7 +239,7 @@ class Simulation:
     # ------------------------------------------------------------------
     def totals(self, ke: float, pe: float) -> dict:
         """Global energies and broken bonds (one ``Allreduce``)."""
-        loc = np.array([ke, pe, self.e_broken_local, float(self.broken_local)])
+        loc = np.array([ke, pe, self.e_broken_local, float(self.broken_local), self._w_before])
         glob = np.empty_like(loc)
         self.comm.Allreduce(loc, glob, op=MPI.SUM)
         return {
@@ -236,6 +250,7 @@ class Simulation:
             "total": glob[0] + glob[1],
             "broken_energy": glob[2],
             "broken_bonds": int(round(glob[3])),
+            "external_work": glob[4],
         }
 
     def header(self) -> None:
@@ -285,7 +300,7 @@ class Simulation:
         for k in range(self.step_index, self.n_steps + 1):
             last = k == self.n_steps
             want = last or k % every == 0
-            if writer is not None and (last or (out_every and k % out_every == 0)):
+            if writer is not None and (k == 0 or last or (out_every and k % out_every == 0)):
                 # positions at step k are current; velocities written are v_{k-1/2}
                 t = time.perf_counter()
                 if self._need_rebuild:

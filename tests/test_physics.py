@@ -213,3 +213,60 @@ def test_stability_limit_is_the_real_one():
 
     assert run(0.95) < 1e-2
     assert run(1.1) > 1e3
+
+
+PULL = """
+[lattice]
+kind = "triangular"
+spacing = 0.01
+size = [0.3, 0.1]
+[[material]]
+name = "m"
+density = 1000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.5
+[[boundary]]
+kind = "velocity"
+velocity = [-0.5, 0.0]
+shape = "box"
+min = [0.0, 0.0]
+max = [0.001, 0.1]
+[[boundary]]
+kind = "velocity"
+velocity = [0.5, 0.0]
+shape = "box"
+min = [0.299, 0.0]
+max = [0.3, 0.1]
+[run]
+steps = 1
+dt_safety = {safety}
+"""
+
+
+def _pull_balance(safety):
+    sim = make_sim(PULL.format(safety=safety))
+    n = int(round(2e-3 / sim.dt))
+    sim.n_steps = n
+    rows = []
+    for k in range(n + 1):
+        ke, pe = sim.step(want_energy=True, advance=k < n)
+        rows.append(sim.totals(ke, pe))
+    e = np.array([r["total"] - rows[0]["total"] for r in rows])
+    w = np.array([r["external_work"] for r in rows])
+    return e, w
+
+
+def test_work_of_moving_supports_balances_the_energy():
+    """A plate pulled at both ends: E(t) - E(0) = W_ext(t).
+
+    The supports start impulsively (a velocity jump at t = 0), which leaves a
+    small error floor (~3e-4 of W at small dt); the rest shrinks with dt.
+    """
+    e1, w1 = _pull_balance(0.4)
+    e2, w2 = _pull_balance(0.2)
+    assert w1[-1] > 0 and e1[-1] > 0.5 * w1[-1]
+    err1 = np.abs(e1 - w1).max() / w1[-1]
+    err2 = np.abs(e2 - w2).max() / w2[-1]
+    assert err1 < 3e-3
+    assert err2 < 0.6 * err1, (err1, err2)

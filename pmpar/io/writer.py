@@ -2,20 +2,21 @@
 
 All ranks write their own rows at once (``driver="mpio"``, collective
 transfers); nothing is gathered to rank 0. Rows are global ids, so a file is
-the same whatever the number of ranks. Each rank's owned ids are sorted, so
-its rows form a few contiguous runs, selected together as one hyperslab
-union and written in one collective call per field.
+the same whatever the number of ranks (see :mod:`pmpar.io.parallel`).
 
-Layout (H5MD 1.1)::
+Layout (H5MD 1.1; documented in docs/output.md)::
 
-    /h5md                        version = [1, 1], author/, creator/
-    /particles/all/box           dimension, boundary; edges
-    /particles/all/id, mass, species          (static, [N])
-    /particles/all/position/{step,time,value}  value [T][N][D]
-    /particles/all/velocity/{step,time,value}  half-step velocity v_{k-1/2} (v_0 at k = 0)
+    /h5md                               version = [1, 1], author/, creator/
+    /particles/all/box                  dimension, boundary; edges [m]
+    /particles/all/id, mass, species    static, [N]; species names in an attribute
+    /particles/all/position/{step,time,value}          value [T][N][D] [m]
+    /particles/all/velocity/{step,time,value}          [T][N][D] [m/s], v_{k-1/2} (v_0 at k = 0)
     /particles/all/fracture_density/{step,time,value}  [T][N], Eq. 20
-    /observables/<name>/{step,time,value}      thermo time series
-    /parameters                  deck text, version, ranks, dt, law constants
+    /observables/<name>/{step,time,value}              thermo time series
+    /connectivity/broken_bonds          [M][4+D]: id_i, id_j, step, time, midpoint
+    /parameters                         deck text, version, ranks, dt, law constants
+
+Every frame and every thermo row is flushed to disk before the run goes on.
 """
 
 from __future__ import annotations
@@ -28,51 +29,101 @@ import numpy as np
 
 from .. import __version__
 from ..errors import RunError
+from .parallel import append_table, write_rows
 
-OBSERVABLES = ("kinetic", "potential", "total", "broken_energy", "broken_bonds")
+OBSERVABLES = (
+    "kinetic",
+    "potential",
+    "total",
+    "broken_energy",
+    "external_work",
+    "broken_bonds",
+)
+UNITS = {
+    "kinetic": "J",
+    "potential": "J",
+    "total": "J",
+    "broken_energy": "J",
+    "external_work": "J",
+    "broken_bonds": "1",
+}
 
 
-def open_writer(sim, outdir, overwrite: bool = False, deck_text: str = ""):
-    return H5MDWriter(sim, Path(outdir), overwrite, deck_text)
+def check_outdir(comm, outdir: Path, overwrite: bool, append: bool) -> Path:
+    """Rank 0 checks the output directory, every rank gets the same verdict."""
+    path = outdir / "particles.h5"
+    problem = None
+    if comm.Get_rank() == 0:
+        try:
+            if append:
+                if not path.exists():
+                    problem = f"restart: {path} does not exist (the run to continue writes there)"
+            elif path.exists() and not overwrite:
+                problem = (
+                    f"output: {path} exists; pass --overwrite to replace it "
+                    f"or -o to write elsewhere"
+                )
+            else:
+                outdir.mkdir(parents=True, exist_ok=True)
+                if not os.access(outdir, os.W_OK):
+                    problem = f"output: directory {outdir} is not writable"
+        except OSError as e:
+            problem = f"output: cannot create {outdir}: {e.strerror}"
+    problem = comm.bcast(problem, root=0)
+    if problem:
+        raise RunError(problem)
+    if not h5py.get_config().mpi:
+        raise RunError("output: h5py was built without MPI; run 'make env' (see README)")
+    return path
 
 
 class H5MDWriter:
-    def __init__(self, sim, outdir: Path, overwrite: bool, deck_text: str):
-        comm = sim.comm
-        self.comm = comm
-        self.path = outdir / "particles.h5"
-        problem = None
-        if comm.Get_rank() == 0:
-            try:
-                if self.path.exists() and not overwrite:
-                    problem = (
-                        f"output: {self.path} exists; pass --overwrite to replace it "
-                        f"or -o to write elsewhere"
-                    )
-                else:
-                    outdir.mkdir(parents=True, exist_ok=True)
-                    if not os.access(outdir, os.W_OK):
-                        problem = f"output: directory {outdir} is not writable"
-            except OSError as e:
-                problem = f"output: cannot create {outdir}: {e.strerror}"
-        problem = comm.bcast(problem, root=0)
-        if problem:
-            raise RunError(problem)
-        if not h5py.get_config().mpi:
-            raise RunError("output: h5py was built without MPI; run 'make env' (see README)")
-        try:
-            self.f = h5py.File(self.path, "w", driver="mpio", comm=comm)
-        except OSError as e:
-            raise RunError(f"output: cannot create {self.path}: {e}") from None
+    """Writes frames, observables and broken bonds of ``sim`` into ``outdir``.
+
+    Parameters
+    ----------
+    sim : pmpar.sim.Simulation
+    outdir : Path
+    overwrite : bool
+        Replace an existing ``particles.h5``.
+    resume : dict or None
+        From a checkpoint: ``{"frames", "observations", "broken_rows"}`` to keep;
+        the file is opened for appending and anything written after the
+        checkpoint is cut off.
+    """
+
+    def __init__(self, sim, outdir, overwrite: bool = False, resume: dict | None = None):
+        self.comm = comm = sim.comm
+        self.outdir = Path(outdir)
+        self.path = check_outdir(comm, self.outdir, overwrite, append=resume is not None)
         self.n = sim.n_total
         self.dim = sim.lattice.dim
-        self.n_frames = 0
-        self.n_obs = 0
-        self._setup(sim, deck_text)
+        self.fields = sim.deck.output.fields
+        self._events: list[np.ndarray] = []
+        try:
+            self.f = h5py.File(self.path, "r+" if resume else "w", driver="mpio", comm=comm)
+        except OSError as e:
+            raise RunError(f"output: cannot open {self.path}: {e}") from None
+        if resume:
+            self._truncate(resume)
+        else:
+            self._setup(sim)
         sim.on_thermo = self.observe
+        sim.on_break = self.record_breaks
 
     # ------------------------------------------------------------------
-    def _setup(self, sim, deck_text):
+    def _series(self, parent, name, shape_tail=(), chunk_tail=None, dtype=np.float64):
+        g = parent.create_group(name)
+        g.create_dataset("step", (0,), maxshape=(None,), dtype=np.int64, chunks=(256,))
+        g.create_dataset("time", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
+        g["time"].attrs["unit"] = "s"
+        chunks = (1,) + tuple(chunk_tail) if chunk_tail is not None else (256,)
+        g.create_dataset(
+            "value", (0,) + shape_tail, maxshape=(None,) + shape_tail, dtype=dtype, chunks=chunks
+        )
+        return g
+
+    def _setup(self, sim):
         f, n, d = self.f, self.n, self.dim
         h = f.create_group("h5md")
         h.attrs["version"] = np.array([1, 1], dtype=np.int32)
@@ -86,106 +137,156 @@ class H5MDWriter:
         box.attrs["boundary"] = np.array(["none"] * d, dtype=h5py.string_dtype())
         box.create_dataset("edges", data=np.asarray(sim.lattice.size, dtype=np.float64))
         chunk = max(1, min(n, 65536))
-        self.ds = {}
-        for name, tail in (("position", (d,)), ("velocity", (d,)), ("fracture_density", ())):
-            g = part.create_group(name)
-            g.create_dataset("step", (0,), maxshape=(None,), dtype=np.int64, chunks=(256,))
-            g.create_dataset("time", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
-            g.create_dataset(
-                "value",
-                (0, n) + tail,
-                maxshape=(None, n) + tail,
-                dtype=np.float64,
-                chunks=(1, chunk) + tail,
-            )
-            self.ds[name] = g
+        tails = {"position": (d,), "velocity": (d,), "fracture_density": ()}
+        units = {"position": "m", "velocity": "m s-1", "fracture_density": "1"}
+        for name in self.fields:
+            g = self._series(part, name, (n,) + tails[name], (chunk,) + tails[name])
+            g["value"].attrs["unit"] = units[name]
         for name, dt in (("id", np.int64), ("mass", np.float64), ("species", np.int32)):
-            self.ds[name] = part.create_dataset(name, (n,), dtype=dt)
-        self.ds["species"].attrs["names"] = np.array(
+            part.create_dataset(name, (n,), dtype=dt)
+        part["mass"].attrs["unit"] = "kg"
+        part["species"].attrs["names"] = np.array(
             [m.name for m in sim.deck.materials], dtype=h5py.string_dtype()
         )
         obs = f.create_group("observables")
         for name in OBSERVABLES:
-            g = obs.create_group(name)
-            g.create_dataset("step", (0,), maxshape=(None,), dtype=np.int64, chunks=(256,))
-            g.create_dataset("time", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
-            g.create_dataset("value", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
+            self._series(obs, name)["value"].attrs["unit"] = UNITS[name]
+        con = f.create_group("connectivity")
+        bb = con.create_dataset(
+            "broken_bonds",
+            (0, 4 + d),
+            maxshape=(None, 4 + d),
+            dtype=np.float64,
+            chunks=(4096, 4 + d),
+        )
+        bb.attrs["columns"] = np.array(
+            ["id_i", "id_j", "step", "time", "x", "y", "z"][: 4 + d], dtype=h5py.string_dtype()
+        )
+        bb.attrs["position"] = "bond midpoint at the step it broke [m]"
         p = f.create_group("parameters")
-        p.attrs["deck"] = deck_text
+        p.attrs["deck"] = sim.deck.source
+        p.attrs["overrides"] = np.array(list(sim.deck.sets) or [""], dtype=h5py.string_dtype())
+        p.attrs["deck_effective"] = sim.deck.effective_json()
         p.attrs["pmpar_version"] = __version__
         p.attrs["ranks"] = np.int32(sim.size)
         p.attrs["dt"] = sim.dt
         p.attrs["dt_limit"] = sim.dt_limit
+        p.attrs["n_particles"] = np.int64(n)
         for law in sim.laws:
             g = p.create_group(f"material/{law.name}")
-            for k in ("r0", "S0", "E", "G", "H", "p", "q", "r_t", "r_c", "r_d", "tensile_strength"):
+            for k in ("r0", "S0", "E", "G", "H", "p", "q", "r_t", "r_c", "r_d"):
                 g.attrs[k] = float(getattr(law, k))
+            g.attrs["tensile_strength"] = float(law.tensile_strength)
             g.attrs["law"] = "linear" if law.kind == 0 else "lj"
+            g.attrs["mass"] = float(sim.mass_of_mat[law.index])
         st = sim.store
-        nown = st.n_owned
-        self._write_rows(self.ds["id"], None, st.gid[:nown], st.gid[:nown])
-        self._write_rows(self.ds["mass"], None, st.gid[:nown], sim.mass_of_mat[st.mat[:nown]])
-        self._write_rows(self.ds["species"], None, st.gid[:nown], st.mat[:nown])
+        k = st.n_owned
+        gid = st.gid[:k]
+        write_rows(part["id"], gid, gid)
+        write_rows(part["mass"], gid, sim.mass_of_mat[st.mat[:k]])
+        write_rows(part["species"], gid, st.mat[:k])
+        f.flush()
+
+    def _truncate(self, resume: dict) -> None:
+        part = self.f["particles/all"]
+        for name in self.fields:
+            if name not in part:
+                raise RunError(f"restart: {self.path} has no field {name!r} to append to")
+            for k in ("step", "time", "value"):
+                part[name][k].resize(resume["frames"], axis=0)
+        for name in OBSERVABLES:
+            for k in ("step", "time", "value"):
+                self.f["observables"][name][k].resize(resume["observations"], axis=0)
+        self.f["connectivity/broken_bonds"].resize(resume["broken_rows"], axis=0)
+        self.f["parameters"].attrs["ranks_restarted"] = np.int32(self.comm.Get_size())
         self.f.flush()
 
-    def _write_rows(self, dset, frame, gid, data):
-        """Collectively write ``data`` into rows ``gid`` (sorted) of ``dset`` (at ``frame``)."""
-        data = np.ascontiguousarray(data, dtype=dset.dtype)
-        fspace = dset.id.get_space()
-        fspace.select_none()
-        shape = dset.shape
-        lead = () if frame is None else (frame,)
-        tail = shape[len(lead) + 1 :]
-        if len(gid):
-            brk = np.nonzero(np.diff(gid) != 1)[0] + 1
-            starts = np.concatenate([[0], brk])
-            ends = np.concatenate([brk, [len(gid)]])
-            for a, b in zip(starts, ends, strict=True):
-                start = lead + (int(gid[a]),) + (0,) * len(tail)
-                count = (1,) * len(lead) + (int(b - a),) + tuple(tail)
-                fspace.select_hyperslab(start, count, op=h5py.h5s.SELECT_OR)
-        mshape = (max(len(gid), 1),) + tuple(tail)
-        mspace = h5py.h5s.create_simple(mshape)
-        if not len(gid):
-            mspace.select_none()
-            data = np.zeros(mshape, dtype=dset.dtype)
-        dxpl = h5py.h5p.create(h5py.h5p.DATASET_XFER)
-        dxpl.set_dxpl_mpio(h5py.h5fd.MPIO_COLLECTIVE)
-        dset.id.write(mspace, fspace, data, dxpl=dxpl)
+    @property
+    def n_frames(self) -> int:
+        return int(self.f["particles/all"][self.fields[0]]["step"].shape[0]) if self.fields else 0
 
+    @property
+    def n_observations(self) -> int:
+        return int(self.f["observables/total/step"].shape[0])
+
+    @property
+    def n_broken_rows(self) -> int:
+        return int(self.f["connectivity/broken_bonds"].shape[0])
+
+    # ------------------------------------------------------------------
     def frame(self, sim) -> None:
         """Append one frame of every field (collective)."""
+        self.flush_breaks()
         st = sim.store
-        n = st.n_owned
+        k = st.n_owned
+        gid = st.gid[:k]
+        data = {
+            "position": lambda: st.x[:k],
+            "velocity": lambda: st.v,
+            "fracture_density": st.fracture_density,
+        }
+        part = self.f["particles/all"]
         t = self.n_frames
-        gid = st.gid[:n]
-        fields = {"position": st.x[:n], "velocity": st.v, "fracture_density": st.fracture_density()}
-        for name, data in fields.items():
-            g = self.ds[name]
-            g["value"].resize(t + 1, axis=0)
-            g["step"].resize(t + 1, axis=0)
-            g["time"].resize(t + 1, axis=0)
-            self._write_rows(g["value"], t, gid, data)
+        for name in self.fields:
+            g = part[name]
+            for key in ("step", "time", "value"):
+                g[key].resize(t + 1, axis=0)
+            write_rows(g["value"], gid, data[name](), frame=t)
             if self.comm.Get_rank() == 0:
                 g["step"][t] = sim.step_index
                 g["time"][t] = sim.step_index * sim.dt
-        self.n_frames += 1
         self.f.flush()
 
     def observe(self, row: dict) -> None:
         """Append one thermo row to ``/observables`` (collective resize, rank 0 writes)."""
-        t = self.n_obs
+        self.flush_breaks()
+        t = self.n_observations
+        obs = self.f["observables"]
         for name in OBSERVABLES:
-            g = self.f["observables"][name]
+            g = obs[name]
             for k in ("step", "time", "value"):
                 g[k].resize(t + 1, axis=0)
             if self.comm.Get_rank() == 0:
                 g["step"][t] = row["step"]
                 g["time"][t] = row["time"]
                 g["value"][t] = row[name]
-        self.n_obs += 1
+        self.f.flush()
+
+    def record_breaks(self, sim, where) -> None:
+        """Keep this step's broken bonds (counted at their smaller-id endpoint)."""
+        rows, slots = where
+        st = sim.store
+        j = st.nbr[rows, slots]
+        lower = st.gid[rows] < st.gid[j]
+        rows, j = rows[lower], j[lower]
+        if not len(rows):
+            return
+        ev = np.empty((len(rows), 4 + self.dim))
+        ev[:, 0] = st.gid[rows]
+        ev[:, 1] = st.gid[j]
+        ev[:, 2] = sim.step_index
+        ev[:, 3] = sim.step_index * sim.dt
+        ev[:, 4:] = 0.5 * (st.x[rows] + st.x[j])
+        self._events.append(ev)
+
+    def flush_breaks(self) -> None:
+        """Append the buffered broken bonds of all ranks (collective)."""
+        ev = np.concatenate(self._events) if self._events else np.zeros((0, 4 + self.dim))
+        self._events = []
+        append_table(self.f["connectivity/broken_bonds"], ev, self.comm)
+
+    def resume_point(self) -> dict:
+        """What a checkpoint taken now must remember of this file (flushes breaks)."""
+        self.flush_breaks()
+        self.f.flush()
+        return {
+            "frames": self.n_frames,
+            "observations": self.n_observations,
+            "broken_rows": self.n_broken_rows,
+        }
 
     def close(self) -> None:
         if self.f:
+            self.flush_breaks()
             self.f.close()
             self.f = None
