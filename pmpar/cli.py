@@ -46,6 +46,12 @@ def _parser() -> argparse.ArgumentParser:
         "--overwrite", action="store_true", help="replace an existing output directory's results"
     )
     r.add_argument("--quiet", action="store_true", help="no thermo lines")
+    r.add_argument(
+        "--restart",
+        metavar="CHECKPOINT",
+        default=None,
+        help="continue from OUTDIR/checkpoint.h5 (any number of ranks), appending to its run",
+    )
     sub.add_parser("info", help="versions, MPI library, parallel HDF5, numba threads")
     sub.add_parser("calibrate", help="PM force-law calibration (Eqs. 2-14)", add_help=False)
     return ap
@@ -122,14 +128,21 @@ def _run(args) -> int:
     comm = MPI.COMM_WORLD
     excepthook_abort(comm)
     d = deckmod.load(args.deck, args.sets)
-    outdir = Path(args.outdir) if args.outdir else Path(Path(args.deck).stem)
+    if args.restart:
+        ck = Path(args.restart)
+        outdir = Path(args.outdir) if args.outdir else ck.parent
+    else:
+        outdir = Path(args.outdir) if args.outdir else Path(Path(args.deck).stem)
+    from .io import checkpoint
     from .io.writer import H5MDWriter, check_outdir
 
-    check_outdir(comm, outdir, args.overwrite, append=False)  # before the expensive set-up
+    # before the expensive set-up: refuse to clobber, or find the run to continue
+    check_outdir(comm, outdir, args.overwrite, append=bool(args.restart))
     sim = Simulation(d, comm, unsafe_dt=args.unsafe_dt, log=None if args.quiet else print)
-    writer = H5MDWriter(sim, outdir, overwrite=args.overwrite)
+    resume = checkpoint.read(sim, ck) if args.restart else None
+    writer = H5MDWriter(sim, outdir, overwrite=args.overwrite, resume=resume)
     try:
-        last = sim.run(writer)
+        last = sim.run(writer, checkpoint_path=outdir / "checkpoint.h5")
     finally:
         writer.close()
     if comm.Get_rank() == 0:

@@ -42,3 +42,7 @@ class StabilityError(PmparError):
 
 class RunError(PmparError):
     """A run that cannot start or go on (e.g. too many ranks for the body)."""
+
+
+class RestartError(PmparError):
+    """A restart file that is missing, foreign, or does not match the deck."""

@@ -290,17 +290,49 @@ class Simulation:
                 f"{row['broken_bonds']:>8d} {rate:>10.3g} {_hms(eta):>8}"
             )
 
-    def run(self, writer=None) -> dict:
-        """Run all steps; returns the last thermo row."""
+    def run(self, writer=None, checkpoint_path=None) -> dict:
+        """Run from the current step to the last; returns the last thermo row.
+
+        Parameters
+        ----------
+        writer : pmpar.io.writer.H5MDWriter or None
+            Receives frames every ``output.every`` steps (and the first and last).
+        checkpoint_path : path or None
+            Where ``output.checkpoint_every`` / ``checkpoint_minutes`` checkpoints
+            go (one is also written at the last step, so that a run can be extended).
+        """
+        from .io import checkpoint
+
         self.header()
         every = self.deck.run.thermo_every
-        out_every = self.deck.output.every
+        out = self.deck.output
+        ck_every, ck_minutes = out.checkpoint_every, out.checkpoint_minutes
+        checkpointing = checkpoint_path is not None and (ck_every or ck_minutes)
+        start = self.step_index
+        if start > self.n_steps:
+            raise RunError(
+                f"run.steps: the run is already at step {start}, past its last step "
+                f"{self.n_steps}; give a larger run.steps or run.t_end to go on"
+            )
         t_start = time.perf_counter()
+        t_last_ck = t_start
         row = None
-        for k in range(self.step_index, self.n_steps + 1):
+        for k in range(start, self.n_steps + 1):
             last = k == self.n_steps
             want = last or k % every == 0
-            if writer is not None and (k == 0 or last or (out_every and k % out_every == 0)):
+            if checkpointing and k > start:
+                due = last or (ck_every and k % ck_every == 0)
+                if ck_minutes:
+                    late = time.perf_counter() - t_last_ck >= 60.0 * ck_minutes
+                    due = due or self.comm.bcast(late if self.rank == 0 else None, root=0)
+                if due:
+                    t = time.perf_counter()
+                    point = writer.resume_point() if writer is not None else {}
+                    point = {"frames": 0, "observations": 0, "broken_rows": 0} | point
+                    checkpoint.write(self, checkpoint_path, point)
+                    t_last_ck = time.perf_counter()
+                    self.timers["output"] += t_last_ck - t
+            if writer is not None and (k == 0 or last or (out.every and k % out.every == 0)):
                 # positions at step k are current; velocities written are v_{k-1/2}
                 t = time.perf_counter()
                 if self._need_rebuild:
@@ -309,10 +341,10 @@ class Simulation:
                 self.timers["output"] += time.perf_counter() - t
             ke, pe = self.step(want_energy=want, advance=not last)
             if want:
-                done = k + 1 - 0
+                done = k + 1 - start
                 el = time.perf_counter() - t_start
                 rate = self.n_total * done / el if el > 0 else 0.0
-                eta = (self.n_steps - k) * el / done if done else 0.0
+                eta = (self.n_steps - k) * el / done
                 row = self.totals(ke, pe)
                 row["step"] = k
                 row["time"] = k * self.dt

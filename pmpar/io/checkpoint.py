@@ -1,0 +1,164 @@
+"""Checkpoint and restart on any number of ranks.
+
+``OUTDIR/checkpoint.h5`` holds everything a run needs to go on bitwise as if
+it had never stopped: per particle (rows = global id) position ``x_k``,
+half-step velocity ``v_{k-1/2}``, material, partner ids, bond states,
+original bond counts, boundary index and reference position; and the step,
+``dt``, the global broken-bond count, fracture energy and external work, and
+how far ``particles.h5`` had got. Random numbers are a pure function of
+(seed, id), so there is no generator state to keep.
+
+It is written collectively to ``checkpoint.h5.tmp`` and then renamed, so a
+kill at any moment leaves the previous checkpoint whole.
+
+On restart every rank reads an equal block of rows, whatever the number of
+ranks that wrote them, and migration sends each particle to the slab that
+holds it now; the first step then rebuilds ghosts as usual.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+from mpi4py import MPI
+
+from .. import __version__
+from ..comm.store import TRAVEL
+from ..errors import RestartError, RunError
+from .parallel import write_rows
+
+FORMAT = "pmpar-checkpoint"
+FORMAT_VERSION = 1
+#: deck sections that must be the same to continue a run (run and output may change)
+PHYSICS = ("lattice", "material", "region", "boundary", "initial", "decomposition")
+
+
+def _sections(deck) -> dict:
+    return {k: json.dumps(deck.raw.get(k), sort_keys=True, default=str) for k in PHYSICS}
+
+
+def write(sim, path: Path, resume_point: dict) -> None:
+    """Write a checkpoint of ``sim`` (collective): tmp file, then rename."""
+    comm = sim.comm
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    st = sim.store
+    n = st.n_owned
+    tot = np.array([float(sim.broken_local), sim.e_broken_local, sim.w_ext_local])
+    glob = np.empty_like(tot)
+    comm.Allreduce(tot, glob, op=MPI.SUM)
+    err = None
+    try:
+        with h5py.File(tmp, "w", driver="mpio", comm=comm) as f:
+            a = f.attrs
+            a["format"] = FORMAT
+            a["format_version"] = FORMAT_VERSION
+            a["pmpar_version"] = __version__
+            a["step"] = np.int64(sim.step_index)
+            a["dt"] = sim.dt
+            a["n_particles"] = np.int64(sim.n_total)
+            a["dim"] = np.int32(sim.lattice.dim)
+            a["ranks"] = np.int32(sim.size)
+            a["broken_bonds"] = np.int64(round(glob[0]))
+            a["broken_energy"] = glob[1]
+            a["external_work"] = glob[2]
+            for k, v in resume_point.items():
+                a[f"output_{k}"] = np.int64(v)
+            for k, v in _sections(sim.deck).items():
+                a[f"deck_{k}"] = v
+            gid = st.gid[:n]
+            for name in TRAVEL:
+                arr = getattr(st, name)[:n]
+                ds = f.create_dataset(name, (sim.n_total,) + arr.shape[1:], dtype=arr.dtype)
+                write_rows(ds, gid, arr)
+    except OSError as e:
+        err = f"checkpoint: cannot write {tmp}: {e}"
+    errs = comm.allgather(err)
+    first = next((e for e in errs if e), None)
+    if first:
+        if comm.Get_rank() == 0 and tmp.exists():
+            tmp.unlink()
+        raise RunError(first + " (the previous checkpoint is untouched)")
+    comm.Barrier()
+    if comm.Get_rank() == 0:
+        os.replace(tmp, path)
+    comm.Barrier()
+
+
+def read(sim, path: Path) -> dict:
+    """Load a checkpoint into ``sim`` (collective). Returns the output resume point."""
+    comm = sim.comm
+    path = Path(path)
+    problem = None
+    if comm.Get_rank() == 0:
+        problem = _check(sim, path)
+    problem = comm.bcast(problem, root=0)
+    if problem:
+        raise RestartError(problem)
+    r, p = comm.Get_rank(), comm.Get_size()
+    n = sim.n_total
+    lo, hi = (n * r) // p, (n * (r + 1)) // p
+    with h5py.File(path, "r", driver="mpio", comm=comm) as f:
+        arrays = {}
+        for name in TRAVEL:
+            ds = f[name]
+            with ds.collective:
+                arrays[name] = np.ascontiguousarray(ds[lo:hi])
+        a = dict(f.attrs)
+    st = sim.store
+    st.set_owned(arrays)
+    sim.step_index = int(a["step"])
+    sim.time = sim.step_index * sim.dt
+    root = r == 0
+    sim.broken_local = int(a["broken_bonds"]) if root else 0
+    sim.e_broken_local = float(a["broken_energy"]) if root else 0.0
+    sim.w_ext_local = float(a["external_work"]) if root else 0.0
+    sim._need_rebuild = True
+    return {
+        "frames": int(a["output_frames"]),
+        "observations": int(a["output_observations"]),
+        "broken_rows": int(a["output_broken_rows"]),
+    }
+
+
+def _check(sim, path: Path) -> str | None:
+    """Rank 0: is ``path`` a checkpoint of this deck? ``None`` if so, else the problem."""
+    if not path.exists():
+        return f"restart: {path} not found"
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        return f"restart: {path} is not an HDF5 file"
+    with f:
+        a = f.attrs
+        if a.get("format") != FORMAT:
+            return f"restart: {path} is not a pmpar checkpoint"
+        if int(a.get("format_version", -1)) != FORMAT_VERSION:
+            return (
+                f"restart: {path} has checkpoint format {a.get('format_version')}; "
+                f"pmpar {__version__} reads format {FORMAT_VERSION}"
+            )
+        mine = _sections(sim.deck)
+        for k in PHYSICS:
+            if a.get(f"deck_{k}") != mine[k]:
+                return (
+                    f"restart: the deck's [{k}] differs from the one that wrote {path}; "
+                    f"only [run] and [output] may change on restart"
+                )
+        if int(a["n_particles"]) != sim.n_total:
+            return (
+                f"restart: {path} holds {int(a['n_particles'])} particles, the deck {sim.n_total}"
+            )
+        if float(a["dt"]) != sim.dt:
+            return (
+                f"run.dt: the checkpoint was written with dt = {float(a['dt']):.17g} s, this "
+                f"deck gives {sim.dt:.17g} s; a bitwise continuation needs the same dt"
+            )
+        missing = [k for k in TRAVEL if k not in f]
+        if missing:
+            return f"restart: {path} lacks {', '.join(missing)}"
+    return None

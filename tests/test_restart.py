@@ -1,0 +1,208 @@
+"""Checkpoint/restart: bitwise continuation on another rank count, kills, bad restarts."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+from conftest import ROOT, mpi_env, run_mpi
+
+SETS = [
+    "--set", "lattice.spacing=0.005",
+    "--set", "output.every=100",
+    "--set", "output.checkpoint_every=150",
+    "--quiet",
+]  # fmt: skip
+
+
+def _deck(tmp_path):
+    p = tmp_path / "deck.toml"
+    p.write_text(
+        (ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", "steps = 400")
+    )
+    return p
+
+
+def _run(n, deck, *args):
+    r = run_mpi(n, ["-m", "pmpar", "run", str(deck), *SETS, *args])
+    return r
+
+
+def _arrays(path):
+    with h5py.File(path, "r") as f:
+        out = {
+            k: f[f"particles/all/{k}/value"][()]
+            for k in ("position", "velocity", "fracture_density")
+        }
+        out["steps"] = f["particles/all/position/step"][()]
+        bb = f["connectivity/broken_bonds"][()]
+        out["broken"] = bb[np.lexsort((bb[:, 1], bb[:, 0], bb[:, 2]))]
+        out["obs_broken"] = f["observables/broken_bonds/value"][()]
+        out["obs_steps"] = f["observables/total/step"][()]
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ref")
+    deck = _deck(tmp)
+    r = _run(2, deck, "-o", str(tmp / "full"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    return deck, _arrays(tmp / "full" / "particles.h5")
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("n_restart", [3, 1])
+def test_restart_on_another_rank_count_is_bitwise(reference, tmp_path, n_restart):
+    deck, ref = reference
+    out = tmp_path / "part"
+    r = _run(2, deck, "-o", str(out), "--set", "run.steps=250")  # checkpoints at 150, 250
+    assert r.returncode == 0, r.stderr[-2000:]
+    # continue from the step-150 checkpoint: keep a copy of it, the 250 one replaces it
+    r = _run(2, deck, "-o", str(tmp_path / "p150"), "--set", "run.steps=150")
+    assert r.returncode == 0, r.stderr[-2000:]
+    for src in (out, tmp_path / "p150"):
+        r = _run(n_restart, deck, "--restart", str(src / "checkpoint.h5"))
+        assert r.returncode == 0, r.stderr[-2000:]
+        got = _arrays(src / "particles.h5")
+        for k in (
+            "position",
+            "velocity",
+            "fracture_density",
+            "steps",
+            "broken",
+            "obs_broken",
+            "obs_steps",
+        ):
+            assert np.array_equal(got[k], ref[k]), (src.name, k)
+        with h5py.File(src / "checkpoint.h5", "r") as f:
+            assert int(f.attrs["step"]) == 400  # a checkpoint at the end, to extend the run
+
+
+@pytest.mark.mpi
+def test_sigkill_mid_run_keeps_the_last_checkpoint_and_the_output(reference, tmp_path):
+    deck, _ = reference
+    out = tmp_path / "killed"
+    cmd = [
+        "mpirun",
+        "-n",
+        "2",
+        sys.executable,
+        "-m",
+        "pmpar",
+        "run",
+        str(deck),
+        "-o",
+        str(out),
+        *SETS,
+        "--set",
+        "output.checkpoint_every=50",
+        "--set",
+        "run.steps=100000",
+    ]
+    p = subprocess.Popen(
+        cmd,
+        env=mpi_env(),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.time() + 120
+        ck = out / "checkpoint.h5"
+        while time.time() < deadline:
+            if ck.exists():
+                with h5py.File(ck, "r") as f:
+                    if int(f.attrs["step"]) >= 200:
+                        break
+            time.sleep(0.2)
+        else:
+            pytest.fail("no checkpoint past step 200 within 120 s")
+    finally:
+        # SIGKILL every process of the job: the ranks, not only mpirun (which would
+        # leave them running); they are the processes whose command line names `out`
+        _kill_all(str(out))
+        p.wait(timeout=60)
+    assert not _pids(str(out)), "a rank survived SIGKILL"
+    with h5py.File(out / "particles.h5", "r") as f:  # the output still opens
+        assert f["particles/all/position/value"].shape[0] >= 3
+    with h5py.File(out / "checkpoint.h5", "r") as f:
+        step = int(f.attrs["step"])
+    assert step >= 200 and step % 50 == 0
+    end = f"run.steps={step + 100}"
+    r = _run(2, deck, "--restart", str(out / "checkpoint.h5"), "--set", end)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = _run(2, deck, "-o", str(tmp_path / "straight"), "--set", end)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = _arrays(out / "particles.h5")
+    want = _arrays(tmp_path / "straight" / "particles.h5")
+    for k in ("position", "velocity", "fracture_density", "broken", "steps"):
+        assert np.array_equal(got[k], want[k]), k
+
+
+def _pids(tag: str) -> list[int]:
+    pids = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit() or int(d) == os.getpid():
+            continue
+        try:
+            cmd = open(f"/proc/{d}/cmdline", "rb").read().replace(b"\0", b" ").decode()
+            state = open(f"/proc/{d}/stat").read().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        if tag in cmd and state != "Z":
+            pids.append(int(d))
+    return pids
+
+
+def _kill_all(tag: str) -> None:
+    for _ in range(50):
+        pids = _pids(tag)
+        if not pids:
+            return
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.1)
+
+
+def _one_error(r, *needles):
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("pmpar:")]
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    for s in needles:
+        assert s in lines[0], lines[0]
+
+
+@pytest.mark.mpi
+def test_bad_restarts_are_one_line_errors_and_destroy_nothing(reference, tmp_path):
+    deck, _ = reference
+    out = tmp_path / "run"
+    r = _run(2, deck, "-o", str(out), "--set", "run.steps=150")
+    assert r.returncode == 0, r.stderr[-2000:]
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    _one_error(_run(2, deck, "--restart", str(out / "nope.h5"), "-o", str(out)), "not found")
+    _one_error(_run(2, deck, "--restart", str(out / "particles.h5")), "not a pmpar checkpoint")
+    (tmp_path / "junk.h5").write_text("not hdf5")
+    _one_error(
+        _run(2, deck, "--restart", str(tmp_path / "junk.h5"), "-o", str(out)), "not an HDF5 file"
+    )
+    _one_error(
+        _run(2, deck, "--restart", str(out / "checkpoint.h5"), "--set", "material.0.E=3.1e10"),
+        "[material]",
+    )
+    _one_error(
+        _run(2, deck, "--restart", str(out / "checkpoint.h5"), "-o", str(tmp_path / "x")),
+        "does not exist",
+    )
+    after = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert after == before
