@@ -81,8 +81,13 @@ def _guard(fn) -> int:
     except PmparError as e:
         from mpi4py import MPI
 
-        if MPI.COMM_WORLD.Get_rank() == 0:
-            print(f"pmpar: error: {e}", file=sys.stderr, flush=True)
+        rank = MPI.COMM_WORLD.Get_rank()
+        if rank == 0 or not e.collective:
+            where = "" if e.collective or MPI.COMM_WORLD.Get_size() == 1 else f"rank {rank}: "
+            print(f"pmpar: error: {where}{e}", file=sys.stderr, flush=True)
+        if not e.collective and MPI.COMM_WORLD.Get_size() > 1:
+            # the other ranks may be waiting for this one in a collective call
+            MPI.COMM_WORLD.Abort(e.exit_status)
         return e.exit_status
 
 
@@ -141,10 +146,10 @@ def _run(args) -> int:
     sim = Simulation(d, comm, unsafe_dt=args.unsafe_dt, log=None if args.quiet else print)
     resume = checkpoint.read(sim, ck) if args.restart else None
     writer = H5MDWriter(sim, outdir, overwrite=args.overwrite, resume=resume)
-    try:
-        last = sim.run(writer, checkpoint_path=outdir / "checkpoint.h5")
-    finally:
-        writer.close()
+    # a full disk fails on some rank as an OutputError, printed by that rank; it
+    # exits with status 2 and mpirun ends the others
+    last = sim.run(writer, checkpoint_path=outdir / "checkpoint.h5")
+    writer.close()
     if comm.Get_rank() == 0:
         print(f"results: {writer.path}  ({last['broken_bonds']} bonds broken)", flush=True)
     return 0

@@ -10,9 +10,15 @@ from __future__ import annotations
 
 
 class PmparError(Exception):
-    """Base class of user-facing errors (bad input, impossible request)."""
+    """Base class of user-facing errors (bad input, impossible request).
+
+    ``collective`` errors are raised identically on every rank (deck checks,
+    checks after an ``Allreduce``): rank 0 alone prints them. Others (a disk
+    that fills up under one rank) are printed by the rank that met them.
+    """
 
     exit_status = 2
+    collective = True
 
 
 class DeckError(PmparError):
@@ -42,6 +48,12 @@ class StabilityError(PmparError):
 
 class RunError(PmparError):
     """A run that cannot start or go on (e.g. too many ranks for the body)."""
+
+
+class OutputError(RunError):
+    """Writing results failed on this rank (full disk, vanished directory, ...)."""
+
+    collective = False
 
 
 class RestartError(PmparError):

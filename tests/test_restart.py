@@ -206,3 +206,41 @@ def test_bad_restarts_are_one_line_errors_and_destroy_nothing(reference, tmp_pat
     )
     after = {p.name: p.read_bytes() for p in out.iterdir()}
     assert after == before
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 1 MiB tmpfs: a disk that fills up (needs root, as on the CI machine)."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], capture_output=True, text=True
+    )
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("n", [1, 2])
+def test_full_disk_is_one_line_and_exit_2_without_a_hang(reference, tiny_disk, n):
+    deck, _ = reference
+    r = run_mpi(
+        n,
+        [
+            "-m",
+            "pmpar",
+            "run",
+            str(deck),
+            "-o",
+            str(tiny_disk / "out"),
+            "--quiet",
+            "--set",
+            "lattice.spacing=0.005",
+            "--set",
+            "output.every=10",
+        ],
+        timeout=120,
+    )
+    _one_error(r, "output:", "failed")

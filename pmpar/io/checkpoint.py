@@ -28,7 +28,7 @@ from mpi4py import MPI
 
 from .. import __version__
 from ..comm.store import TRAVEL
-from ..errors import RestartError, RunError
+from ..errors import OutputError, RestartError
 from .parallel import write_rows
 
 FORMAT = "pmpar-checkpoint"
@@ -75,14 +75,14 @@ def write(sim, path: Path, resume_point: dict) -> None:
                 arr = getattr(st, name)[:n]
                 ds = f.create_dataset(name, (sim.n_total,) + arr.shape[1:], dtype=arr.dtype)
                 write_rows(ds, gid, arr)
-    except OSError as e:
-        err = f"checkpoint: cannot write {tmp}: {e}"
+    except (OSError, RuntimeError) as e:  # h5py raises either on a full disk
+        err = f"checkpoint: cannot write {tmp}: {str(e).splitlines()[0] if str(e) else e!r}"
     errs = comm.allgather(err)
     first = next((e for e in errs if e), None)
     if first:
         if comm.Get_rank() == 0 and tmp.exists():
             tmp.unlink()
-        raise RunError(first + " (the previous checkpoint is untouched)")
+        raise OutputError(first + " (the previous checkpoint is untouched)")
     comm.Barrier()
     if comm.Get_rank() == 0:
         os.replace(tmp, path)

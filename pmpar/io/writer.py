@@ -21,6 +21,7 @@ Every frame and every thermo row is flushed to disk before the run goes on.
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -28,8 +29,24 @@ import h5py
 import numpy as np
 
 from .. import __version__
-from ..errors import RunError
+from ..errors import OutputError, RunError
 from .parallel import append_table, write_rows
+from .xdmf import write_text_atomic, xdmf_text
+
+
+def _io(method):
+    """HDF5 failures while writing (h5py raises OSError or RuntimeError) -> one line."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kw):
+        try:
+            return method(self, *args, **kw)
+        except (OSError, RuntimeError) as e:
+            msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+            raise OutputError(f"output: writing {self.path} failed: {msg}") from None
+
+    return wrapper
+
 
 OBSERVABLES = (
     "kinetic",
@@ -108,6 +125,11 @@ class H5MDWriter:
             self._truncate(resume)
         else:
             self._setup(sim)
+        self.xmf_path = self.outdir / "particles.xmf"
+        if self.fields:
+            g = self.f["particles/all"][self.fields[0]]
+            self._steps = [int(v) for v in g["step"][()]]
+            self._times = [float(v) for v in g["time"][()]]
         sim.on_thermo = self.observe
         sim.on_break = self.record_breaks
 
@@ -214,6 +236,7 @@ class H5MDWriter:
         return int(self.f["connectivity/broken_bonds"].shape[0])
 
     # ------------------------------------------------------------------
+    @_io
     def frame(self, sim) -> None:
         """Append one frame of every field (collective)."""
         self.flush_breaks()
@@ -236,7 +259,20 @@ class H5MDWriter:
                 g["step"][t] = sim.step_index
                 g["time"][t] = sim.step_index * sim.dt
         self.f.flush()
+        self._steps.append(sim.step_index)
+        self._times.append(sim.step_index * sim.dt)
+        self._write_xmf()
 
+    def _write_xmf(self) -> None:
+        """Rank 0 rewrites the XDMF sidecar for the frames on disk (atomic replace)."""
+        if self.comm.Get_rank() != 0 or "position" not in self.fields:
+            return
+        text = xdmf_text(
+            self.n, self.dim, self._times, self._steps, self.fields, h5_name=self.path.name
+        )
+        write_text_atomic(self.xmf_path, text)
+
+    @_io
     def observe(self, row: dict) -> None:
         """Append one thermo row to ``/observables`` (collective resize, rank 0 writes)."""
         self.flush_breaks()
@@ -269,12 +305,14 @@ class H5MDWriter:
         ev[:, 4:] = 0.5 * (st.x[rows] + st.x[j])
         self._events.append(ev)
 
+    @_io
     def flush_breaks(self) -> None:
         """Append the buffered broken bonds of all ranks (collective)."""
         ev = np.concatenate(self._events) if self._events else np.zeros((0, 4 + self.dim))
         self._events = []
         append_table(self.f["connectivity/broken_bonds"], ev, self.comm)
 
+    @_io
     def resume_point(self) -> dict:
         """What a checkpoint taken now must remember of this file (flushes breaks)."""
         self.flush_breaks()
@@ -285,6 +323,7 @@ class H5MDWriter:
             "broken_rows": self.n_broken_rows,
         }
 
+    @_io
     def close(self) -> None:
         if self.f:
             self.flush_breaks()
