@@ -54,6 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub.add_parser("info", help="versions, MPI library, parallel HDF5, numba threads")
     sub.add_parser("calibrate", help="PM force-law calibration (Eqs. 2-14)", add_help=False)
+    sub.add_parser("plot", help="PNG pictures of a run (pmpar plot OUTDIR --help)", add_help=False)
     return ap
 
 
@@ -61,6 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "calibrate":
         return _guard(lambda: _calibrate(argv[1:]))
+    if argv and argv[0] == "plot":
+        from .io import plot
+
+        return _guard(lambda: plot.main(argv[1:]))
     try:
         args = _parser().parse_args(argv)
     except PmparError as e:

@@ -160,6 +160,12 @@ class Simulation:
         With ``advance=False`` only forces and the whole-step velocity are
         evaluated (used for the energies of the last step).
         """
+        pe = self.compute_forces(want_energy)
+        ke = self.integrate(advance)
+        return ke, pe
+
+    def compute_forces(self, want_energy: bool = False) -> float:
+        """Ghost update (or rebuild) and forces at ``x_k``, breaking bonds; returns PE [J]."""
         st = self.store
         tm = self.timers
         self._w_before = self.w_ext_local  # work done up to this whole step
@@ -191,10 +197,13 @@ class Simulation:
             if self.on_break is not None:
                 self.on_break(self, np.nonzero(now))
             st.state[now] = kernels.BROKEN
+        tm["force"] += time.perf_counter() - t2
+        return pe
+
+    def integrate(self, advance: bool = True) -> float:
+        """Leapfrog from step k to k+1 (Eqs. 16-18); returns KE at step k [J]."""
+        st = self.store
         t3 = time.perf_counter()
-        tm["force"] += t3 - t2
-        first = self.step_index == 0
-        dt = self.dt if advance else 0.0
         if advance:
             ke, md2, w = kernels.leapfrog(
                 st.x,
@@ -203,38 +212,40 @@ class Simulation:
                 st.mat,
                 self.mass_of_mat,
                 st.n_owned,
-                dt,
-                first,
+                self.dt,
+                self.step_index == 0,
                 st.bc,
                 self.bc_vel,
                 self.x_ref,
             )
             self.w_ext_local += w
         else:
-            ke = self._whole_step_ke()
+            vk = self.whole_step_velocity()
+            m = self.mass_of_mat[st.mat[: st.n_owned]]
+            ke = float(0.5 * np.sum(m[:, None] * vk * vk))
             md2 = 0.0
-        tm["integrate"] += time.perf_counter() - t3
+        self.timers["integrate"] += time.perf_counter() - t3
         if advance:
             # one collective per step: does anyone need a rebuild?
             limit = (0.5 * self.skin) ** 2
             self._need_rebuild = bool(self.comm.allreduce(md2 > limit, op=MPI.LOR))
             self.step_index += 1
             self.time = self.step_index * self.dt
-        return ke, pe
+        return ke
 
-    def _whole_step_ke(self) -> float:
+    def whole_step_velocity(self) -> np.ndarray:
+        """``v_k = v_{k-1/2} + dt/2 a_k`` of the owned particles (after the forces at k) [m/s]."""
         st = self.store
         n = st.n_owned
-        m = self.mass_of_mat[st.mat[:n]]
         if self.step_index == 0:
-            vk = st.v
+            vk = st.v.copy()
         else:
+            m = self.mass_of_mat[st.mat[:n]]
             vk = st.v + (0.5 * self.dt) * self.f / m[:, None]
         held = st.bc >= 0
         if np.any(held):
-            vk = vk.copy()
             vk[held] = self.bc_vel[st.bc[held]]
-        return float(0.5 * np.sum(m[:, None] * vk * vk))
+        return vk
 
     # ------------------------------------------------------------------
     def totals(self, ke: float, pe: float) -> dict:
@@ -332,14 +343,13 @@ class Simulation:
                     checkpoint.write(self, checkpoint_path, point)
                     t_last_ck = time.perf_counter()
                     self.timers["output"] += t_last_ck - t
+            pe = self.compute_forces(want_energy=want)
             if writer is not None and (k == 0 or last or (out.every and k % out.every == 0)):
-                # positions at step k are current; velocities written are v_{k-1/2}
+                # x_k, v_k and the bonds broken by x_k
                 t = time.perf_counter()
-                if self._need_rebuild:
-                    self.rebuild()
                 writer.frame(self)
                 self.timers["output"] += time.perf_counter() - t
-            ke, pe = self.step(want_energy=want, advance=not last)
+            ke = self.integrate(advance=not last)
             if want:
                 done = k + 1 - start
                 el = time.perf_counter() - t_start

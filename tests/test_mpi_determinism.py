@@ -28,6 +28,8 @@ def dumps(tmp_path_factory):
                 "lattice.spacing=0.005",
                 "--set",
                 "initial.random_velocity=2.0",
+                "--set",
+                "initial.region.0.velocity=[0.0, -150.0]",  # fast: fragments migrate
             ],
         )
         assert r.returncode == 0, r.stderr[-3000:]

@@ -10,7 +10,7 @@ Layout (H5MD 1.1; documented in docs/output.md)::
     /particles/all/box                  dimension, boundary; edges [m]
     /particles/all/id, mass, species    static, [N]; species names in an attribute
     /particles/all/position/{step,time,value}          value [T][N][D] [m]
-    /particles/all/velocity/{step,time,value}          [T][N][D] [m/s], v_{k-1/2} (v_0 at k = 0)
+    /particles/all/velocity/{step,time,value}          [T][N][D] [m/s], whole-step v_k
     /particles/all/fracture_density/{step,time,value}  [T][N], Eq. 20
     /observables/<name>/{step,time,value}              thermo time series
     /connectivity/broken_bonds          [M][4+D]: id_i, id_j, step, time, midpoint
@@ -158,6 +158,7 @@ class H5MDWriter:
         box.attrs["dimension"] = np.int32(d)
         box.attrs["boundary"] = np.array(["none"] * d, dtype=h5py.string_dtype())
         box.create_dataset("edges", data=np.asarray(sim.lattice.size, dtype=np.float64))
+        box.attrs["pmpar_origin"] = np.asarray(sim.lattice.origin, dtype=np.float64)
         chunk = max(1, min(n, 65536))
         tails = {"position": (d,), "velocity": (d,), "fracture_density": ()}
         units = {"position": "m", "velocity": "m s-1", "fracture_density": "1"}
@@ -198,6 +199,8 @@ class H5MDWriter:
             g = p.create_group(f"material/{law.name}")
             for k in ("r0", "S0", "E", "G", "H", "p", "q", "r_t", "r_c", "r_d"):
                 g.attrs[k] = float(getattr(law, k))
+            for k in ("r_t", "r_c", "r_d"):  # the deck gives these in units of r0
+                g.attrs[f"{k}_over_r0"] = float(getattr(law, k)) / law.r0
             g.attrs["tensile_strength"] = float(law.tensile_strength)
             g.attrs["law"] = "linear" if law.kind == 0 else "lj"
             g.attrs["mass"] = float(sim.mass_of_mat[law.index])
@@ -245,7 +248,7 @@ class H5MDWriter:
         gid = st.gid[:k]
         data = {
             "position": lambda: st.x[:k],
-            "velocity": lambda: st.v,
+            "velocity": sim.whole_step_velocity,
             "fracture_density": st.fracture_density,
         }
         part = self.f["particles/all"]

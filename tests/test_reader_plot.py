@@ -1,0 +1,294 @@
+"""open_run reads a real run's particles.h5; pmpar plot draws it.
+
+The runs are the demo deck at a coarse spacing (2778 particles, ~190 steps),
+made with ``python -m pmpar run`` in a subprocess (and under ``mpirun -n 2``
+for the test marked ``mpi``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from pmpar.errors import RunError
+from pmpar.io import plot
+from pmpar.io.reader import STANDARD_SERIES, midpoints, open_run
+
+SPACING = 0.005  # [m]
+SIZE = (0.20, 0.30)  # [m], jobs/punch.toml
+HOLE = ((0.10, 0.06), 0.02)  # void disc of jobs/punch.toml: centre [m], radius [m]
+SETS = (
+    f"lattice.spacing={SPACING}",
+    "run.t_end=1e-4",
+    "output.every=100",
+    "run.thermo_every=50",
+)
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env.update(
+        OMPI_ALLOW_RUN_AS_ROOT="1",
+        OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+        OMPI_MCA_rmaps_base_oversubscribe="1",
+        OMP_NUM_THREADS="1",
+        OPENBLAS_NUM_THREADS="1",
+        PYTHONPATH=str(ROOT) + os.pathsep + env.get("PYTHONPATH", ""),
+    )
+    return env
+
+
+def pmpar_run(outdir, sets=(), ranks: int = 1):
+    """``python -m pmpar run jobs/punch.toml`` into ``outdir`` (on ``ranks`` ranks)."""
+    cmd = [sys.executable, "-m", "pmpar", "run", "jobs/punch.toml", "-o", str(outdir), "--quiet"]
+    for s in (*SETS, *sets):
+        cmd += ["--set", s]
+    if ranks > 1:
+        mpirun = shutil.which("mpirun")
+        if mpirun is None:
+            pytest.fail("mpirun not found: run 'make env'")
+        cmd = [mpirun, "-n", str(ranks)] + cmd
+    try:
+        r = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"pmpar run hung for more than 120 s: {' '.join(cmd)}")
+    assert r.returncode == 0, r.stderr
+    return outdir
+
+
+def lattice_sites() -> np.ndarray:
+    """The deck's particles, computed independently: triangular sites minus the hole."""
+    h = SPACING * np.sqrt(3.0) / 2.0
+    j = np.arange(int(SIZE[1] / h + 1e-9) + 1)
+    i = np.arange(int(SIZE[0] / SPACING) + 2)
+    ii, jj = np.meshgrid(i, j)
+    x = SPACING * (ii + (jj % 2) / 2.0)
+    y = h * jj
+    keep = (x <= SIZE[0] + 1e-12) & (np.hypot(x - HOLE[0][0], y - HOLE[0][1]) >= HOLE[1])
+    return np.stack([x[keep], y[keep]], axis=-1)
+
+
+def nearest_distances(x: np.ndarray) -> np.ndarray:
+    """Distance of every point to its nearest other point [m] (chunked brute force)."""
+    out = np.empty(len(x))
+    for a in range(0, len(x), 512):
+        d2 = np.sum((x[a : a + 512, None, :] - x[None, :, :]) ** 2, axis=-1)
+        d2[np.arange(d2.shape[0]), np.arange(a, a + d2.shape[0])] = np.inf
+        out[a : a + 512] = np.sqrt(d2.min(axis=1))
+    return out
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    return pmpar_run(tmp_path_factory.mktemp("punch") / "out")
+
+
+@pytest.fixture
+def run(run_dir):
+    with open_run(run_dir) as r:
+        yield r
+
+
+# ----------------------------------------------------------------------
+def test_shapes_match_the_deck(run):
+    n = len(lattice_sites())
+    assert (run.n_particles, run.dim) == (n, 2)
+    assert run.fields == ("position", "velocity", "fracture_density")
+    assert run.frames == 3 and run.steps[0] == 0 and run.steps[1] == 100
+    assert np.all(np.diff(run.steps) > 0)
+    np.testing.assert_allclose(run.times, run.steps * run.dt, rtol=1e-12)
+    for k in range(run.frames):
+        assert run.position(k).shape == (n, 2)
+        assert run.field("velocity", k).shape == (n, 2)
+        assert run.field("fracture_density", k).shape == (n,)
+    assert run.ids.shape == run.mass.shape == run.species.shape == (n,)
+    assert run.species_names == ["concrete"] and np.all(run.species == 0)
+    np.testing.assert_allclose(run.box, SIZE)
+    assert run.spacing == SPACING
+    assert run.parameters["ranks"] == 1 and run.parameters["n_particles"] == n
+    assert set(run.materials) == {"concrete"}
+    assert run.materials["concrete"]["E"] == 30.0e9
+    np.testing.assert_allclose(run.mass, run.materials["concrete"]["mass"])
+
+
+def test_frame_zero_is_the_lattice(run):
+    x0 = run.position(0)
+    np.testing.assert_array_equal(run.ids, np.arange(run.n_particles))
+    assert nearest_distances(x0).min() >= 0.999 * SPACING
+    want = lattice_sites()
+    key = lambda p: np.lexsort((p[:, 0].round(9), p[:, 1].round(9)))  # noqa: E731
+    np.testing.assert_allclose(x0[key(x0)], want[key(want)], atol=1e-12)
+
+
+def test_negative_frames_count_from_the_end(run):
+    np.testing.assert_array_equal(run.position(-1), run.position(run.frames - 1))
+    np.testing.assert_array_equal(run.field("fracture_density"), run.field("fracture_density", 2))
+    with pytest.raises(RunError, match="no frame 3"):
+        run.position(3)
+    with pytest.raises(RunError, match="no field 'stress'"):
+        run.field("stress")
+
+
+def test_fracture_density_is_a_fraction_that_grows(run):
+    f0, f = run.field("fracture_density", 0), run.field("fracture_density", -1)
+    assert np.all(f0 == 0.0)
+    assert np.all((f >= 0.0) & (f <= 1.0)) and f.max() > 0.0
+    np.testing.assert_array_equal(run.fracture_density_from_log(-1), f)
+
+
+def test_series_have_the_standard_six_with_increasing_times(run):
+    assert run.series_names[:6] == list(STANDARD_SERIES)
+    for name in STANDARD_SERIES:
+        t, v = run.series(name)
+        assert len(t) == len(v) >= 3
+        assert np.all(np.diff(t) > 0)
+    _, k = run.series("kinetic")
+    _, p = run.series("potential")
+    _, tot = run.series("total")
+    np.testing.assert_allclose(tot, k + p, rtol=1e-12)
+    assert run.series_unit("kinetic") == "J"
+    with pytest.raises(RunError, match="no series 'probe'"):
+        run.series("probe")
+
+
+def test_broken_bonds_are_sorted_and_match_the_count(run):
+    bb = run.broken_bonds()
+    key = np.stack([bb["step"], bb["id_i"], bb["id_j"]], axis=-1)
+    assert np.all(np.diff(np.lexsort(key.T[::-1])) == 1)  # already in (step, i, j) order
+    _, count = run.series("broken_bonds")
+    assert len(bb) == int(count[-1]) > 0
+    n = run.n_particles
+    assert np.all((bb["id_i"] >= 0) & (bb["id_i"] < bb["id_j"]) & (bb["id_j"] < n))
+    assert np.all((bb["step"] >= 1) & (bb["step"] <= run.steps[-1]))
+    np.testing.assert_allclose(bb["time"], bb["step"] * run.dt, rtol=1e-12)
+    mp = midpoints(bb)
+    lo, hi = np.zeros(2), np.asarray(SIZE)
+    margin = 0.1 * (hi - lo)
+    assert np.all((mp >= lo - margin) & (mp <= hi + margin))
+    # a bond joins two particles one spacing apart at t = 0
+    x0 = run.position(0)
+    r = np.linalg.norm(x0[bb["id_i"]] - x0[bb["id_j"]], axis=1)
+    np.testing.assert_allclose(r, SPACING, rtol=1e-9)
+
+
+def test_open_run_errors_name_the_path(tmp_path, run_dir):
+    missing = tmp_path / "nope"
+    with pytest.raises(RunError, match=str(missing)):
+        open_run(missing)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(RunError, match="particles.h5 does not exist"):
+        open_run(empty)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "particles.h5").write_text("not hdf5")
+    with pytest.raises(RunError, match="not an HDF5 file"):
+        open_run(bad)
+    other = tmp_path / "other"
+    other.mkdir()
+    with h5py.File(other / "particles.h5", "w") as f:
+        f["x"] = 1
+    with pytest.raises(RunError, match="not a pmpar H5MD file"):
+        open_run(other)
+    r = open_run(run_dir / "particles.h5")  # the file itself is accepted too
+    r.close()
+    with pytest.raises(RunError, match="closed"):
+        r.position(0)
+
+
+# ----------------------------------------------------------------------
+def _check_png(path):
+    import matplotlib.image
+
+    assert path.is_file() and path.stat().st_size > 10_000, path
+    img = matplotlib.image.imread(path)
+    assert img.ndim == 3 and np.ptp(img[..., :3]) > 0.5, f"{path} looks uniform"
+
+
+def test_plot_writes_the_pictures(run_dir, capsys):
+    assert plot.main([str(run_dir)]) == 0
+    printed = capsys.readouterr().out.split()
+    with open_run(run_dir) as r:
+        steps = r.steps
+    names = [f"body_{s}.png" for s in steps] + ["energy.png", "broken_bonds.png"]
+    for name in names:
+        _check_png(run_dir / "plots" / name)
+        assert str(run_dir / "plots" / name) in printed
+    assert not (run_dir / "plots" / "probes.png").exists()
+
+
+def test_plot_chosen_frames_and_extra_series(tmp_path, run_dir, capsys):
+    f5 = tmp_path / "run"
+    f5.mkdir()
+    shutil.copy(run_dir / "particles.h5", f5 / "particles.h5")
+    with h5py.File(f5 / "particles.h5", "r+") as f:
+        t = f["observables/kinetic/time"][()]
+        g = f.create_group("observables/probe_velocity")
+        g["step"] = f["observables/kinetic/step"][()]
+        g["time"] = t
+        g["value"] = np.stack([np.sin(t * 1e4), np.cos(t * 1e4)], axis=-1)
+        g["value"].attrs["unit"] = "m s-1"
+    with open_run(f5) as r:
+        assert r.series_names[-1] == "probe_velocity"
+        step1 = r.steps[1]
+    out = tmp_path / "png"
+    assert plot.main([str(f5), "--frames", "-1", "--times", "5e-5", "-o", str(out)]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in out.glob("body_*.png")) == sorted(
+        [f"body_{step1}.png", f"body_{r.steps[-1]}.png"]
+    )
+    _check_png(out / "probes.png")
+
+
+def test_plot_errors(tmp_path, capsys):
+    assert plot.main([str(tmp_path / "nope")]) == 2
+    assert str(tmp_path / "nope") in capsys.readouterr().err
+    assert plot.main([]) == 2
+    assert "pmpar plot" in capsys.readouterr().err
+
+
+def test_position_only_run_reads_and_plots(tmp_path, capsys):
+    out = pmpar_run(tmp_path / "pos", ['output.fields=["position"]', "output.every=0"])
+    with open_run(out) as r:
+        assert r.fields == ("position",) and r.frames == 2
+        with pytest.raises(RunError, match="no field 'velocity'"):
+            r.field("velocity")
+        f = r.fracture_density_from_log(-1)  # the fallback of the body pictures
+        assert 0.0 < f.max() <= 1.0
+        steps = r.steps
+    assert plot.main([str(out)]) == 0
+    capsys.readouterr()
+    for s in steps:
+        _check_png(out / "plots" / f"body_{s}.png")
+
+
+@pytest.mark.mpi
+def test_two_ranks_give_the_same_arrays(tmp_path, run_dir):
+    out = pmpar_run(tmp_path / "mpi2", ranks=2)
+    with open_run(run_dir) as a, open_run(out) as b:
+        assert b.parameters["ranks"] == 2
+        assert (a.fields, a.n_particles) == (b.fields, b.n_particles)
+        np.testing.assert_array_equal(a.steps, b.steps)
+        np.testing.assert_array_equal(a.times, b.times)
+        for name in ("ids", "mass", "species"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        for name in a.fields:
+            for k in range(a.frames):
+                np.testing.assert_array_equal(a.field(name, k), b.field(name, k), err_msg=name)
+        assert a.series_names == b.series_names
+        for name in a.series_names:
+            ta, va = a.series(name)
+            tb, vb = b.series(name)
+            np.testing.assert_array_equal(ta, tb)
+            # energies are sums over ranks (Allreduce): equal up to summation order
+            np.testing.assert_allclose(va, vb, rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_array_equal(a.broken_bonds(), b.broken_bonds())
+        ua, ub = a.broken_bonds(sort=False), b.broken_bonds(sort=False)
+        assert len(ua) == len(ub) and set(ua.tolist()) == set(ub.tolist())
