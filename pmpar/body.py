@@ -154,6 +154,7 @@ def build(deck, lat: Lattice, comm, axis: int, halo_width: float):
         n_bonds0=np.count_nonzero(state == INTACT, axis=1).astype(np.int8),
         bc=bc,
         x0=x_own.copy(),
+        area=np.zeros((len(io), sum(ld.kind == "blast" for ld in deck.loads))),
         n_owned=len(io),
     )
     srt = np.argsort(store.gid, kind="stable")

@@ -249,6 +249,53 @@ class DecompositionDeck:
     skin: float  # units of r0
 
 
+FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
+LOADS = ("blast", "indenter", "support")
+
+
+@dataclass(frozen=True)
+class BlastDeck:
+    """Eq. 21 pressure on an exposed face."""
+
+    kind: str  # "blast"
+    face: str  # "xmin" ... "zmax"
+    P0: float  # peak pressure [Pa]
+    td: float  # duration [s]
+    negative_phase: bool  # keep Eq. 21's negative pressure after td
+    shape: Shape  # limits the loaded part of the face (initial positions)
+    name: str
+
+
+@dataclass(frozen=True)
+class RigidDeck:
+    """A rigid indenter (moves under the reaction) or a fixed support."""
+
+    kind: str  # "indenter" | "support"
+    shape: str  # "circle" (2D), "sphere" | "cylinder" (3D)
+    radius: float  # [m]
+    position: tuple  # centre [m] (a point on the axis for a cylinder)
+    velocity: tuple  # [m/s] (indenter only)
+    mass: float  # [kg] (indenter only; 2D: per lattice.thickness of the slice)
+    stiffness: float | None  # contact K in F = K delta^2 [N/m^2]; None = from the materials
+    axis: str  # cylinder axis
+    name: str
+
+
+@dataclass(frozen=True)
+class ProbeDeck:
+    name: str
+    point: tuple  # [m]; the particle nearest to it at t = 0 is followed
+
+
+@dataclass(frozen=True)
+class MonitorDeck:
+    kind: str  # "debris"
+    name: str
+    axis: str  # normal of the plane
+    position: float  # plane coordinate [m]
+    side: str  # "above" (coordinate > position) | "below"
+
+
 @dataclass(frozen=True)
 class Deck:
     lattice: LatticeDeck
@@ -259,6 +306,9 @@ class Deck:
     run: RunDeck
     output: OutputDeck
     decomposition: DecompositionDeck
+    loads: tuple = ()
+    probes: tuple = ()
+    monitors: tuple = ()
     raw: dict = field(repr=False, compare=False, default_factory=dict)
     source: str = field(repr=False, compare=False, default="")
     sets: tuple = field(repr=False, compare=False, default=())
@@ -278,7 +328,50 @@ class Deck:
         raise KeyError(name)
 
 
-_TOP = {"lattice", "material", "region", "boundary", "initial", "run", "output", "decomposition"}
+_TOP = {
+    "lattice", "material", "region", "boundary", "initial", "run", "output", "decomposition",
+    "load", "probe", "monitor",
+}  # fmt: skip
+_NAMED = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def _name(t, where, default):
+    n = _str(t, where, "name", default)
+    if not _NAMED.fullmatch(n):
+        raise DeckError(_join(where, "name"), f"must be letters, digits and '_', got {n!r}")
+    return n
+
+
+def _load(t: dict, where: str, dim: int, i: int):
+    kind = _str(t, where, "kind", required=True, choices=LOADS)
+    if kind == "blast":
+        _check_keys(t, where, _SHAPE_KEYS | {"kind", "face", "P0", "td", "negative_phase", "name"})
+        face = _str(t, where, "face", required=True, choices=FACES[: 2 * dim])
+        neg = t.get("negative_phase", True)
+        if not isinstance(neg, bool):
+            raise DeckError(_join(where, "negative_phase"), f"must be true or false, got {neg!r}")
+        return BlastDeck(
+            kind, face, _float(t, where, "P0", required=True),
+            _float(t, where, "td", required=True, gt=0.0), neg,
+            _shape({k: v for k, v in t.items() if k in _SHAPE_KEYS}, where, dim, set()),
+            _name(t, where, f"blast{i}"),
+        )  # fmt: skip
+    keys = {"kind", "shape", "radius", "position", "stiffness", "axis", "name"}
+    if kind == "indenter":
+        keys |= {"velocity", "mass"}
+    _check_keys(t, where, keys)
+    shapes = ("circle",) if dim == 2 else ("sphere", "cylinder")
+    shape = _str(t, where, "shape", shapes[0], choices=shapes)
+    axis = _str(t, where, "axis", "z", choices=("x", "y", "z"))
+    if "axis" in t and shape != "cylinder":
+        raise DeckError(_join(where, "axis"), f"only for shape 'cylinder', not {shape!r}")
+    return RigidDeck(
+        kind, shape, _float(t, where, "radius", required=True, gt=0.0),
+        _vec(t, where, "position", dim, required=True),
+        _vec(t, where, "velocity", dim, (0.0,) * dim, required=kind == "indenter"),
+        _float(t, where, "mass", 0.0, required=kind == "indenter", gt=0.0),
+        _float(t, where, "stiffness", None, gt=0.0), axis, _name(t, where, f"{kind}{i}"),
+    )  # fmt: skip
 
 
 _SHAPE_KEYS = {"shape", "min", "max", "center", "radius"}
@@ -489,6 +582,29 @@ def parse(raw: dict, source: str = "") -> Deck:
     _check_keys(dc, "decomposition", {"axis", "skin"})
     axis = _str(dc, "decomposition", "axis", "auto", choices=("auto", "x", "y", "z")[: dim + 1])
     skin = _float(dc, "decomposition", "skin", 0.3, gt=0.0)
+    loads = tuple(_load(t, f"load[{i}]", dim, i) for i, t in enumerate(_tables(raw, "", "load")))
+    probes = []
+    for i, t in enumerate(_tables(raw, "", "probe")):
+        w = f"probe[{i}]"
+        _check_keys(t, w, {"name", "point"})
+        probes.append(ProbeDeck(_name(t, w, f"probe{i}"), _vec(t, w, "point", dim, required=True)))
+    monitors = []
+    for i, t in enumerate(_tables(raw, "", "monitor")):
+        w = f"monitor[{i}]"
+        _check_keys(t, w, {"kind", "name", "axis", "position", "side"})
+        _str(t, w, "kind", required=True, choices=("debris",))
+        monitors.append(
+            MonitorDeck(
+                "debris", _name(t, w, f"debris{i}"),
+                _str(t, w, "axis", required=True, choices=("x", "y", "z")[:dim]),
+                _float(t, w, "position", required=True),
+                _str(t, w, "side", "above", choices=("above", "below")),
+            )
+        )  # fmt: skip
+    names = [x.name for x in loads] + [x.name for x in probes] + [x.name for x in monitors]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise DeckError("probe", f"two loads, probes or monitors are named {n!r}")
     return Deck(
         lattice,
         materials,
@@ -498,6 +614,9 @@ def parse(raw: dict, source: str = "") -> Deck:
         run,
         output,
         DecompositionDeck(axis, skin),
+        loads=loads,
+        probes=tuple(probes),
+        monitors=tuple(monitors),
         raw=raw,
         source=source,
     )

@@ -120,6 +120,11 @@ class Simulation:
             self.n_steps = int(math.ceil(n - 1e-9))
 
         _, self.bc_vel = body.boundary_index(deck, np.zeros((0, lat.dim)))
+        from . import loads
+
+        self.loads = loads.build(self)
+        #: (name, shape, unit) of the time series loads, probes and monitors add
+        self.extra_observables = [o for ld in self.loads for o in ld.observables()]
         self.halo = Halo(self.comm, self.decomp, self.halo_width)
         self.step_index = 0
         self.time = 0.0
@@ -197,6 +202,8 @@ class Simulation:
             if self.on_break is not None:
                 self.on_break(self, np.nonzero(now))
             st.state[now] = kernels.BROKEN
+        for ld in self.loads:
+            ld.apply(self)
         tm["force"] += time.perf_counter() - t2
         return pe
 
@@ -219,6 +226,8 @@ class Simulation:
                 self.x_ref,
             )
             self.w_ext_local += w
+            for ld in self.loads:
+                ld.after_integrate(self)
         else:
             vk = self.whole_step_velocity()
             m = self.mass_of_mat[st.mat[: st.n_owned]]
@@ -344,6 +353,10 @@ class Simulation:
                     t_last_ck = time.perf_counter()
                     self.timers["output"] += t_last_ck - t
             pe = self.compute_forces(want_energy=want)
+            measured = {}
+            if want:
+                for ld in self.loads:
+                    measured.update(ld.measure(self))
             if writer is not None and (k == 0 or last or (out.every and k % out.every == 0)):
                 # x_k, v_k and the bonds broken by x_k
                 t = time.perf_counter()
@@ -358,6 +371,7 @@ class Simulation:
                 row = self.totals(ke, pe)
                 row["step"] = k
                 row["time"] = k * self.dt
+                row.update(measured)
                 self.thermo(row, rate, eta)
         self.wall_seconds = time.perf_counter() - t_start
         self.timing_table()

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 #: per-particle arrays that travel with a migrating particle
-TRAVEL = ("gid", "x", "v", "mat", "nbr_gid", "state", "n_bonds0", "bc", "x0")
+TRAVEL = ("gid", "x", "v", "mat", "nbr_gid", "state", "n_bonds0", "bc", "x0", "area")
 #: per-particle arrays copied to ghosts
 GHOST = ("gid", "x", "mat")
 
@@ -33,6 +33,7 @@ class Store:
     n_bonds0: np.ndarray  # (n_owned,) int8, bonds at the start (Eq. 20 denominator)
     bc: np.ndarray  # (n_owned,) int16, boundary-condition index or -1
     x0: np.ndarray  # (n_owned, d) float64, reference (initial) position [m]
+    area: np.ndarray  # (n_owned, n_blast) float64, tributary area per pressure load [m^2]
     n_owned: int
     nbr: np.ndarray | None = None  # (n_owned, z) int32 local row of partner, -1 none
 

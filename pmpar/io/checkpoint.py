@@ -34,7 +34,7 @@ from .parallel import write_rows
 FORMAT = "pmpar-checkpoint"
 FORMAT_VERSION = 1
 #: deck sections that must be the same to continue a run (run and output may change)
-PHYSICS = ("lattice", "material", "region", "boundary", "initial", "decomposition")
+PHYSICS = ("lattice", "material", "region", "boundary", "initial", "decomposition", "load")
 
 
 def _sections(deck) -> dict:
@@ -70,11 +70,14 @@ def write(sim, path: Path, resume_point: dict) -> None:
                 a[f"output_{k}"] = np.int64(v)
             for k, v in _sections(sim.deck).items():
                 a[f"deck_{k}"] = v
+            for ld in sim.loads:  # identical on every rank (rigid bodies are replicated)
+                a[f"load_{ld.name}"] = np.asarray(ld.state(), dtype=np.float64)
             gid = st.gid[:n]
             for name in TRAVEL:
                 arr = getattr(st, name)[:n]
                 ds = f.create_dataset(name, (sim.n_total,) + arr.shape[1:], dtype=arr.dtype)
-                write_rows(ds, gid, arr)
+                if int(np.prod(arr.shape[1:])) > 0:  # (N, 0) arrays (no blast) hold nothing
+                    write_rows(ds, gid, arr)
     except (OSError, RuntimeError) as e:  # h5py raises either on a full disk
         err = f"checkpoint: cannot write {tmp}: {str(e).splitlines()[0] if str(e) else e!r}"
     errs = comm.allgather(err)
@@ -106,9 +109,14 @@ def read(sim, path: Path) -> dict:
         arrays = {}
         for name in TRAVEL:
             ds = f[name]
+            if ds.size == 0:
+                arrays[name] = np.zeros((hi - lo,) + ds.shape[1:], dtype=ds.dtype)
+                continue
             with ds.collective:
                 arrays[name] = np.ascontiguousarray(ds[lo:hi])
         a = dict(f.attrs)
+    for ld in sim.loads:
+        ld.set_state(a.get(f"load_{ld.name}", np.zeros(0)))
     st = sim.store
     st.set_owned(arrays)
     sim.step_index = int(a["step"])

@@ -116,6 +116,7 @@ class H5MDWriter:
         self.n = sim.n_total
         self.dim = sim.lattice.dim
         self.fields = sim.deck.output.fields
+        self.series = list(OBSERVABLES) + [o[0] for o in sim.extra_observables]
         self._events: list[np.ndarray] = []
         try:
             self.f = h5py.File(self.path, "r+" if resume else "w", driver="mpio", comm=comm)
@@ -139,7 +140,7 @@ class H5MDWriter:
         g.create_dataset("step", (0,), maxshape=(None,), dtype=np.int64, chunks=(256,))
         g.create_dataset("time", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
         g["time"].attrs["unit"] = "s"
-        chunks = (1,) + tuple(chunk_tail) if chunk_tail is not None else (256,)
+        chunks = (1,) + tuple(chunk_tail) if chunk_tail is not None else (256,) + shape_tail
         g.create_dataset(
             "value", (0,) + shape_tail, maxshape=(None,) + shape_tail, dtype=dtype, chunks=chunks
         )
@@ -174,6 +175,8 @@ class H5MDWriter:
         obs = f.create_group("observables")
         for name in OBSERVABLES:
             self._series(obs, name)["value"].attrs["unit"] = UNITS[name]
+        for name, shape, unit in sim.extra_observables:
+            self._series(obs, name, tuple(shape))["value"].attrs["unit"] = unit
         con = f.create_group("connectivity")
         bb = con.create_dataset(
             "broken_bonds",
@@ -219,7 +222,7 @@ class H5MDWriter:
                 raise RunError(f"restart: {self.path} has no field {name!r} to append to")
             for k in ("step", "time", "value"):
                 part[name][k].resize(resume["frames"], axis=0)
-        for name in OBSERVABLES:
+        for name in self.series:
             for k in ("step", "time", "value"):
                 self.f["observables"][name][k].resize(resume["observations"], axis=0)
         self.f["connectivity/broken_bonds"].resize(resume["broken_rows"], axis=0)
@@ -281,7 +284,7 @@ class H5MDWriter:
         self.flush_breaks()
         t = self.n_observations
         obs = self.f["observables"]
-        for name in OBSERVABLES:
+        for name in self.series:
             g = obs[name]
             for k in ("step", "time", "value"):
                 g[k].resize(t + 1, axis=0)

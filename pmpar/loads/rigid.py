@@ -1,0 +1,123 @@
+"""Rigid bodies in contact with the particles: indenters and supports.
+
+A rigid circle (2D), sphere or cylinder (3D) of radius ``R`` pushes every
+particle closer than ``R`` to its centre (or axis) outward with the
+repulsive law of LAMMPS' ``fix indent``::
+
+    F(delta) = K delta^2,   delta = R - r > 0,   potential K delta^3 / 3
+
+``K`` defaults to ``5 S0 / r0`` of the stiffest material in the body, so the
+contact stiffness ``2 K delta`` reaches one bond stiffness at a penetration
+of 0.1 r0. An *indenter* has a mass and moves under the reaction of the
+particles (leapfrog with the body's dt: ``V_{k+1/2} = V_{k-1/2} + dt F_k/M``);
+a *support* does not move. No gravity acts. In 2D the indenter's mass is
+the mass of the slice of thickness ``lattice.thickness`` the model
+represents.
+
+The force on the rigid body is the sum over contacts in global-id order
+(``Allgatherv`` of the few contact forces, then a sorted sum), so its motion
+is bitwise the same on any number of ranks. Recorded for an indenter, along
+its initial direction of motion ``e``: contact load ``-F . e`` [N],
+displacement ``(X - X0) . e`` [m], speed ``V . e`` [m/s] and energy absorbed
+``M (|V0|^2 - |V|^2) / 2`` [J] — the four curves of the paper's Fig. 5.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+
+class Rigid:
+    def __init__(self, sim, deck):
+        self.deck = deck
+        self.name = deck.name
+        self.moving = deck.kind == "indenter"
+        self.R = deck.radius
+        self.M = deck.mass
+        s0 = max(law.S0 for law in sim.laws)
+        self.K = deck.stiffness if deck.stiffness is not None else 5.0 * s0 / sim.lattice.r0
+        self.X = np.array(deck.position, dtype=np.float64)
+        self.V = np.array(deck.velocity, dtype=np.float64)  # v_0, then v_{k+1/2}
+        self.X0 = self.X.copy()
+        v0 = np.linalg.norm(self.V)
+        self.e = self.V / v0 if v0 > 0 else np.zeros_like(self.V)
+        self.E0 = 0.5 * self.M * float(self.V @ self.V)
+        self.mask = np.ones(len(self.X), dtype=bool)
+        if deck.shape == "cylinder":
+            self.mask["xyz".index(deck.axis)] = False
+        d = len(self.X)
+        self.F = np.zeros(d)  # force of the particles on the rigid body at step k
+        self.Vk = self.V.copy()
+        self._gid = np.zeros(0, dtype=np.int64)
+        self._f = np.zeros((0, d))
+
+    def observables(self):
+        if self.moving:
+            return [
+                (f"{self.name}_load", (), "N"),
+                (f"{self.name}_displacement", (), "m"),
+                (f"{self.name}_velocity", (), "m s-1"),
+                (f"{self.name}_energy", (), "J"),
+            ]
+        return [(f"{self.name}_force", (len(self.X),), "N")]
+
+    def apply(self, sim) -> None:
+        st = sim.store
+        n = st.n_owned
+        d = st.x[:n] - self.X
+        d[:, ~self.mask] = 0.0
+        r2 = np.einsum("ij,ij->i", d, d)
+        rows = np.nonzero(r2 < self.R * self.R)[0]
+        r = np.sqrt(r2[rows])
+        delta = self.R - r
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fv = (self.K * delta * delta / np.where(r > 0, r, 1.0))[:, None] * d[rows]
+        sim.f[rows] += fv
+        self.rows, self.fv = rows, fv
+        # the reaction on the rigid body: an ordered sum over all ranks' contacts
+        comm = sim.comm
+        gid = st.gid[rows]
+        counts = np.array(comm.allgather(len(rows)), dtype=np.int64)
+        tot = int(counts.sum())
+        g_all = np.empty(tot, dtype=np.int64)
+        f_all = np.empty((tot, fv.shape[1]))
+        displ = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        comm.Allgatherv(gid, [g_all, (counts, displ), MPI.INT64_T])
+        dd = fv.shape[1]
+        comm.Allgatherv(np.ascontiguousarray(fv),
+                        [f_all, (counts * dd, displ * dd), MPI.DOUBLE])
+        order = np.argsort(g_all, kind="stable")
+        self.F = -np.sum(f_all[order], axis=0) if tot else np.zeros(dd)
+        self.n_contacts = tot
+        if self.moving:
+            if sim.step_index == 0:
+                self.Vk = self.V.copy()
+            else:
+                self.Vk = self.V + (0.5 * sim.dt / self.M) * self.F
+
+    def after_integrate(self, sim) -> None:
+        v = sim.store.v[self.rows]
+        sim.w_ext_local += float(np.sum(self.fv * v)) * sim.dt
+        if self.moving:
+            h = 0.5 * sim.dt if sim.step_index == 0 else sim.dt  # Eq. 16 on the first step
+            self.V = self.V + (h / self.M) * self.F
+            self.X = self.X + sim.dt * self.V
+
+    def measure(self, sim) -> dict:
+        if not self.moving:
+            return {f"{self.name}_force": -self.F}
+        return {
+            f"{self.name}_load": float(-self.F @ self.e),
+            f"{self.name}_displacement": float((self.X - self.X0) @ self.e),
+            f"{self.name}_velocity": float(self.Vk @ self.e),
+            f"{self.name}_energy": self.E0 - 0.5 * self.M * float(self.Vk @ self.Vk),
+        }
+
+    def state(self):
+        return np.concatenate([self.X, self.V])
+
+    def set_state(self, a) -> None:
+        d = len(self.X)
+        self.X = np.array(a[:d], dtype=np.float64)
+        self.V = np.array(a[d:], dtype=np.float64)
