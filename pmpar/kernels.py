@@ -143,7 +143,7 @@ def bond_forces(x, gid, mat, n_owned, nbr, state, pair_law, laws, f, want_energy
 
 
 @njit(cache=True)
-def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref):
+def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, state):
     """One leapfrog step (Eqs. 16-18) of the owned particles, in place.
 
     On entry ``v`` holds ``v_{k-1/2}`` (or ``v_0`` when ``first``), ``f`` the
@@ -156,7 +156,8 @@ def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref):
     ke : float
         Kinetic energy at the whole step ``k`` from ``v_k = v_{k-1/2} + dt/2 a_k`` [J].
     max_disp2 : float
-        Largest squared displacement since ``x_ref`` [m^2] (for halo rebuilds).
+        Largest squared displacement since ``x_ref`` of a particle that still has
+        an intact bond [m^2] (for halo rebuilds).
     w_ext : float
         Work done on the body by the held (boundary) particles' supports in this
         step [J]: ``sum m (v_held - v_free) . v_held``.
@@ -192,7 +193,12 @@ def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref):
             disp2 += dd * dd
         ke += 0.5 * m * v2
         if disp2 > max_disp2:
-            max_disp2 = disp2
+            # only bonded particles need fresh ghosts: a fragment of one particle
+            # flying away does not force rebuilds (it migrates at the next one)
+            for s in range(state.shape[1]):
+                if state[i, s] == INTACT:
+                    max_disp2 = disp2
+                    break
     return ke, max_disp2, w_ext
 
 

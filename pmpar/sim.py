@@ -224,6 +224,7 @@ class Simulation:
                 st.bc,
                 self.bc_vel,
                 self.x_ref,
+                st.state,
             )
             self.w_ext_local += w
             for ld in self.loads:
