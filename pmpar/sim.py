@@ -352,6 +352,8 @@ class Simulation:
                     point = {"frames": 0, "observations": 0, "broken_rows": 0} | point
                     checkpoint.write(self, checkpoint_path, point)
                     t_last_ck = time.perf_counter()
+                    if self.log:
+                        self.log(f"checkpoint: step {k} -> {checkpoint_path}")
                     self.timers["output"] += t_last_ck - t
             pe = self.compute_forces(want_energy=want)
             measured = {}

@@ -244,3 +244,29 @@ def test_full_disk_is_one_line_and_exit_2_without_a_hang(reference, tiny_disk, n
         timeout=120,
     )
     _one_error(r, "output:", "failed")
+
+
+@pytest.mark.mpi
+def test_wall_clock_checkpoints(reference, tmp_path):
+    deck, _ = reference
+    r = run_mpi(
+        2,
+        [
+            "-m",
+            "pmpar",
+            "run",
+            str(deck),
+            "-o",
+            str(tmp_path / "o"),
+            "--set",
+            "lattice.spacing=0.005",
+            "--set",
+            "output.checkpoint_minutes=1e-5",
+        ],
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("checkpoint: step")]
+    assert len(lines) > 3  # every step is 'late' after 0.6 ms of wall clock
+    assert lines[-1].startswith("checkpoint: step 400 ")
+    with h5py.File(tmp_path / "o" / "checkpoint.h5", "r") as f:
+        assert int(f.attrs["step"]) == 400
