@@ -85,8 +85,7 @@ class Rigid:
         displ = np.concatenate([[0], np.cumsum(counts)[:-1]])
         comm.Allgatherv(gid, [g_all, (counts, displ), MPI.INT64_T])
         dd = fv.shape[1]
-        comm.Allgatherv(np.ascontiguousarray(fv),
-                        [f_all, (counts * dd, displ * dd), MPI.DOUBLE])
+        comm.Allgatherv(np.ascontiguousarray(fv), [f_all, (counts * dd, displ * dd), MPI.DOUBLE])
         order = np.argsort(g_all, kind="stable")
         self.F = -np.sum(f_all[order], axis=0) if tot else np.zeros(dd)
         self.n_contacts = tot

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..calibrate import lj_force, lj_potential, lj_stiffness
+
 LAW_LINEAR = 0
 LAW_LJ = 1
 
@@ -62,15 +64,15 @@ class BondLaw:
         r = np.asarray(r, dtype=np.float64)
         if self.kind == LAW_LINEAR:
             return -self.S0 * (r - self.r0)
-        return -self.G * r ** (-self.p) + self.H * r ** (-self.q)
+        return lj_force(r, self.p, self.q, self.G, self.H)
 
     def phi(self, r):
         """Bond potential energy [J], zero at ``r0``; ``F = -dphi/dr``."""
         r = np.asarray(r, dtype=np.float64)
         if self.kind == LAW_LINEAR:
             return 0.5 * self.S0 * (r - self.r0) ** 2
-        return _lj_phi(r, self.G, self.H, self.p, self.q) - _lj_phi(
-            self.r0, self.G, self.H, self.p, self.q
+        return lj_potential(r, self.p, self.q, self.G, self.H) - lj_potential(
+            self.r0, self.p, self.q, self.G, self.H
         )
 
     def stiffness(self, r):
@@ -78,7 +80,7 @@ class BondLaw:
         r = np.asarray(r, dtype=np.float64)
         if self.kind == LAW_LINEAR:
             return np.full_like(r, self.S0)
-        return -self.p * self.G * r ** (-self.p - 1) + self.q * self.H * r ** (-self.q - 1)
+        return lj_stiffness(r, self.p, self.q, self.G, self.H)
 
     @property
     def failure_force(self) -> float:
@@ -110,12 +112,5 @@ class BondLaw:
             self.r_c,
             0.0
             if self.kind == LAW_LINEAR
-            else float(_lj_phi(self.r0, self.G, self.H, self.p, self.q)),
+            else float(lj_potential(self.r0, self.p, self.q, self.G, self.H)),
         ]
-
-
-def _lj_phi(r, G, H, p, q):
-    """Eq. 8 with the sign of the repulsive term fixed so that ``F = -dphi/dr``."""
-    if p == 1.0:
-        return G * np.log(r) - H * r ** (1.0 - q) / (1.0 - q)
-    return G * r ** (1.0 - p) / (1.0 - p) - H * r ** (1.0 - q) / (1.0 - q)
