@@ -133,10 +133,12 @@ def _run(args) -> int:
     from mpi4py import MPI
 
     from . import deck as deckmod
+    from .comm.launch import check_world, warm_kernels
     from .sim import Simulation, excepthook_abort
 
     comm = MPI.COMM_WORLD
     excepthook_abort(comm)
+    check_world(comm)
     d = deckmod.load(args.deck, args.sets)
     if args.restart:
         ck = Path(args.restart)
@@ -148,6 +150,7 @@ def _run(args) -> int:
 
     # before the expensive set-up: refuse to clobber, or find the run to continue
     check_outdir(comm, outdir, args.overwrite, append=bool(args.restart))
+    warm_kernels(comm)
     sim = Simulation(d, comm, unsafe_dt=args.unsafe_dt, log=None if args.quiet else print)
     resume = checkpoint.read(sim, ck) if args.restart else None
     writer = H5MDWriter(sim, outdir, overwrite=args.overwrite, resume=resume)

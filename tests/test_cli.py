@@ -86,3 +86,39 @@ def test_migration_across_several_slabs(mpirun):
     r = mpirun(3, [str(SCRIPTS / "migrate_far.py"), str(ROOT / "jobs" / "punch.toml")])
     assert r.returncode == 0, r.stderr[-3000:]
     assert "ok" in r.stdout
+
+
+def test_n_copies_of_a_one_rank_job_are_refused(tmp_path):
+    """srun with an MPI lacking PMI support starts N singletons: each must refuse."""
+    import os
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PMI_"))}
+    env.update(SLURM_STEP_NUM_TASKS="4", SLURM_PROCID="2", PYTHONPATH=str(ROOT))
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pmpar",
+            "run",
+            str(ROOT / "jobs" / "punch.toml"),
+            "-o",
+            str(tmp_path / "o"),
+            "--quiet",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2
+    assert r.stderr.startswith("pmpar: error: launch: the launcher started 4 tasks")
+    assert not (tmp_path / "o").exists()
+
+
+def test_launcher_environment_is_read():
+    from pmpar.comm.launch import expected_ranks
+
+    assert expected_ranks({}) is None
+    assert expected_ranks({"OMPI_COMM_WORLD_SIZE": "3"}) == ("OMPI_COMM_WORLD_SIZE", 3)
+    assert expected_ranks({"SLURM_STEP_NUM_TASKS": "8", "PMI_SIZE": "8"})[1] == 8
