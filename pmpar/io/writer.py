@@ -141,8 +141,17 @@ class H5MDWriter:
         g.create_dataset("time", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
         g["time"].attrs["unit"] = "s"
         chunks = (1,) + tuple(chunk_tail) if chunk_tail is not None else (256,) + shape_tail
+        # per-particle frames: every row is written right after the resize, so HDF5
+        # need not zero-fill new chunks first (which doubles the bytes written;
+        # scaling/README.md)
+        fill = {"fill_time": "never"} if chunk_tail is not None else {}
         g.create_dataset(
-            "value", (0,) + shape_tail, maxshape=(None,) + shape_tail, dtype=dtype, chunks=chunks
+            "value",
+            (0,) + shape_tail,
+            maxshape=(None,) + shape_tail,
+            dtype=dtype,
+            chunks=chunks,
+            **fill,
         )
         return g
 
