@@ -244,6 +244,13 @@ class OutputDeck:
 
 
 @dataclass(frozen=True)
+class ContactDeck:
+    enabled: bool  # repulsion between unbonded particles
+    distance: float  # contact distance, units of r0
+    stiffness: float  # factor on the pair law's S0
+
+
+@dataclass(frozen=True)
 class DecompositionDeck:
     axis: str  # "auto" | "x" | "y" | "z"
     skin: float  # units of r0
@@ -309,6 +316,7 @@ class Deck:
     loads: tuple = ()
     probes: tuple = ()
     monitors: tuple = ()
+    contact: ContactDeck = ContactDeck(True, 1.0, 1.0)
     raw: dict = field(repr=False, compare=False, default_factory=dict)
     source: str = field(repr=False, compare=False, default="")
     sets: tuple = field(repr=False, compare=False, default=())
@@ -330,7 +338,7 @@ class Deck:
 
 _TOP = {
     "lattice", "material", "region", "boundary", "initial", "run", "output", "decomposition",
-    "load", "probe", "monitor",
+    "load", "probe", "monitor", "contact",
 }  # fmt: skip
 _NAMED = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 
@@ -601,6 +609,21 @@ def parse(raw: dict, source: str = "") -> Deck:
                 _str(t, w, "side", "above", choices=("above", "below")),
             )
         )  # fmt: skip
+    ct = _table(raw, "", "contact")
+    _check_keys(ct, "contact", {"enabled", "distance", "stiffness"})
+    enabled = ct.get("enabled", True)
+    if not isinstance(enabled, bool):
+        raise DeckError("contact.enabled", f"must be true or false, got {enabled!r}")
+    contact = ContactDeck(
+        enabled,
+        _float(ct, "contact", "distance", 1.0, gt=0.0),
+        _float(ct, "contact", "stiffness", 1.0, gt=0.0),
+    )
+    if contact.distance > 1.0 + 1e-12:
+        raise DeckError(
+            "contact.distance",
+            f"must be <= 1 (units of r0; nearest neighbours are bonded), got {contact.distance:g}",
+        )
     names = [x.name for x in loads] + [x.name for x in probes] + [x.name for x in monitors]
     for i, n in enumerate(names):
         if n in names[:i]:
@@ -617,6 +640,7 @@ def parse(raw: dict, source: str = "") -> Deck:
         loads=loads,
         probes=tuple(probes),
         monitors=tuple(monitors),
+        contact=contact,
         raw=raw,
         source=source,
     )

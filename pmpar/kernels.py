@@ -143,7 +143,7 @@ def bond_forces(x, gid, mat, n_owned, nbr, state, pair_law, laws, f, want_energy
 
 
 @njit(cache=True)
-def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, state):
+def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, state, everyone):
     """One leapfrog step (Eqs. 16-18) of the owned particles, in place.
 
     On entry ``v`` holds ``v_{k-1/2}`` (or ``v_0`` when ``first``), ``f`` the
@@ -193,8 +193,11 @@ def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, s
             disp2 += dd * dd
         ke += 0.5 * m * v2
         if disp2 > max_disp2:
-            # only bonded particles need fresh ghosts: a fragment of one particle
-            # flying away does not force rebuilds (it migrates at the next one)
+            if everyone:  # contact: every particle needs fresh neighbour lists
+                max_disp2 = disp2
+                continue
+            # without contact only bonded particles need fresh ghosts: a lone
+            # particle flying away does not force rebuilds (it migrates at the next)
             for s in range(state.shape[1]):
                 if state[i, s] == INTACT:
                     max_disp2 = disp2
@@ -235,3 +238,161 @@ def uniform(seed: int, purpose: int, ids: np.ndarray, k: int) -> np.ndarray:
         h = _splitmix64(h ^ np.uint64(k))
         z = _splitmix64(h ^ np.asarray(ids, dtype=np.uint64))
     return (z >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+# --------------------------------------------------------------------------
+# contact between particles that are not (or no longer) bonded
+# --------------------------------------------------------------------------
+@njit(cache=True)
+def contact_candidates(x, gid, n_owned, reach):
+    """Verlet lists: for each owned particle, every other particle closer than ``reach``.
+
+    Built on a cell grid over owned and ghost particles. Each list is sorted by
+    global id, so the contact forces summed over it do not depend on which
+    rank holds which particle (or on when the lists were built: pairs beyond
+    the contact distance contribute nothing).
+
+    Returns
+    -------
+    start : (n_owned + 1,) int64
+        CSR offsets.
+    cand : (m,) int32
+        Local rows of the candidates.
+    """
+    n, d = x.shape
+    lo = np.empty(d)
+    hi = np.empty(d)
+    for c in range(d):
+        lo[c] = x[0, c] if n else 0.0
+        hi[c] = lo[c]
+    for i in range(n):
+        for c in range(d):
+            lo[c] = min(lo[c], x[i, c])
+            hi[c] = max(hi[c], x[i, c])
+    nc = np.empty(d, dtype=np.int64)
+    for c in range(d):
+        nc[c] = max(1, min(int((hi[c] - lo[c]) / reach) + 1, 1 << 20))
+    ncell = 1
+    for c in range(d):
+        ncell *= nc[c]
+    cell = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        k = 0
+        for c in range(d):
+            ic = min(int((x[i, c] - lo[c]) / reach), nc[c] - 1)
+            k = k * nc[c] + ic
+        cell[i] = k
+    order = np.argsort(cell)
+    head = np.full(ncell + 1, 0, dtype=np.int64)
+    for i in range(n):
+        head[cell[i] + 1] += 1
+    for k in range(ncell):
+        head[k + 1] += head[k]
+    reach2 = reach * reach
+    start = np.zeros(n_owned + 1, dtype=np.int64)
+    cap = 16 * n_owned + 16
+    cand = np.empty(cap, dtype=np.int32)
+    m = 0
+    idx = np.empty(d, dtype=np.int64)
+    for i in range(n_owned):
+        for c in range(d):
+            idx[c] = min(int((x[i, c] - lo[c]) / reach), nc[c] - 1)
+        first = m
+        n_nb = 3**d
+        for t in range(n_nb):
+            # neighbour cell: offsets (t // 3^c) % 3 - 1 per axis, indexed as in `cell`
+            k = 0
+            ok = True
+            p3 = 1
+            for c in range(d):
+                q = idx[c] + (t // p3) % 3 - 1
+                p3 *= 3
+                if q < 0 or q >= nc[c]:
+                    ok = False
+                    break
+                k = k * nc[c] + q
+            if not ok:
+                continue
+            for p in range(head[k], head[k + 1]):
+                j = order[p]
+                if j == i:
+                    continue
+                r2 = 0.0
+                for c in range(d):
+                    dd = x[i, c] - x[j, c]
+                    r2 += dd * dd
+                if r2 < reach2:
+                    if m == cap:
+                        cap *= 2
+                        grown = np.empty(cap, dtype=np.int32)
+                        grown[:m] = cand[:m]
+                        cand = grown
+                    cand[m] = j
+                    m += 1
+        # sort this particle's candidates by global id (insertion sort: short lists)
+        for a in range(first + 1, m):
+            v = cand[a]
+            g = gid[v]
+            b = a - 1
+            while b >= first and gid[cand[b]] > g:
+                cand[b + 1] = cand[b]
+                b -= 1
+            cand[b + 1] = v
+        start[i + 1] = m
+    return start, cand[:m].copy()
+
+
+@njit(cache=True)
+def contact_forces(
+    x,
+    gid,
+    mat,
+    n_owned,
+    start,
+    cand,
+    nbr_gid,
+    state,
+    pair_law,
+    laws,
+    distance,
+    factor,
+    f,
+    want_energy,
+):
+    """Repulsion between unbonded particles closer than ``distance``, added to ``f``.
+
+    ``F = k (distance - r)`` along the pair, ``k = factor * S0`` of the pair's law.
+    A bonded pair (intact bond) is skipped: the bond acts instead. Returns the
+    contact energy ``k (distance - r)^2 / 2`` counted at the smaller-id particle.
+    """
+    d = x.shape[1]
+    z = nbr_gid.shape[1]
+    pe = 0.0
+    for i in range(n_owned):
+        gi = gid[i]
+        for p in range(start[i], start[i + 1]):
+            j = cand[p]
+            r2 = 0.0
+            for c in range(d):
+                dd = x[i, c] - x[j, c]
+                r2 += dd * dd
+            if r2 >= distance * distance:
+                continue
+            gj = gid[j]
+            bonded = False
+            for s in range(z):
+                if nbr_gid[i, s] == gj and state[i, s] == INTACT:
+                    bonded = True
+                    break
+            if bonded:
+                continue
+            r = math.sqrt(r2)
+            k = factor * laws[pair_law[mat[i], mat[j]], _S0]
+            over = distance - r
+            if r > 0.0:
+                c0 = k * over / r
+                for c in range(d):
+                    f[i, c] += c0 * (x[i, c] - x[j, c])
+            if want_energy and gi < gj:
+                pe += 0.5 * k * over * over
+    return pe

@@ -84,7 +84,10 @@ class Simulation:
         self.laws, self.law_table, self.pair_law = materials.build(deck.materials, r0)
         self.mass_of_mat = np.array([m.density * lat.site_volume for m in deck.materials])
         self.skin = deck.decomposition.skin * r0
-        self.halo_width = max(law.r_t for law in self.laws) + self.skin
+        self.contact = deck.contact
+        self.contact_distance = deck.contact.distance * r0
+        reach = max(max(law.r_t for law in self.laws), self.contact_distance)
+        self.halo_width = reach + self.skin
         self.axis = body.choose_axis(deck)
 
         self.decomp, self.store, self.n_total = body.build(
@@ -154,6 +157,10 @@ class Simulation:
                 f"the halo width {self.halo_width:.3g} m (increase decomposition.skin)"
             )
         n = st.n_owned
+        if self.contact.enabled:
+            self.c_start, self.c_cand = kernels.contact_candidates(
+                st.x, st.gid, n, self.contact_distance + self.skin
+            )
         self.x_ref = st.x[:n].copy()
         self.f = np.zeros((n, self.lattice.dim))
         self.n_rebuilds += 1
@@ -202,6 +209,12 @@ class Simulation:
             if self.on_break is not None:
                 self.on_break(self, np.nonzero(now))
             st.state[now] = kernels.BROKEN
+        if self.contact.enabled:
+            pe += kernels.contact_forces(
+                st.x, st.gid, st.mat, st.n_owned, self.c_start, self.c_cand, st.nbr_gid,
+                st.state, self.pair_law, self.law_table, self.contact_distance,
+                self.contact.stiffness, self.f, want_energy,
+            )  # fmt: skip
         for ld in self.loads:
             ld.apply(self)
         tm["force"] += time.perf_counter() - t2
@@ -225,6 +238,7 @@ class Simulation:
                 self.bc_vel,
                 self.x_ref,
                 st.state,
+                self.contact.enabled,
             )
             self.w_ext_local += w
             for ld in self.loads:

@@ -29,7 +29,7 @@ def dumps(tmp_path_factory):
                 "--set",
                 "initial.random_velocity=2.0",
                 "--set",
-                "initial.region.0.velocity=[0.0, -150.0]",  # fast: fragments migrate
+                "initial.region.0.velocity=[0.0, -400.0]",  # fast: fragments migrate
             ],
         )
         assert r.returncode == 0, r.stderr[-3000:]

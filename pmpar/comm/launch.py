@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
-
 from ..errors import RunError
 
 #: environment variables in which launchers give the number of tasks they started
@@ -54,41 +52,33 @@ def warm_kernels(comm) -> None:
         _touch()
 
 
-def _touch() -> None:
-    from .. import kernels
+_TINY = """
+[lattice]
+kind = "{kind}"
+spacing = 1.0
+size = {size}
+[[material]]
+name = "m"
+density = 1.0
+law = "linear"
+E = 1.0
+r_t = 1.1
+[initial]
+random_velocity = 0.1
+[run]
+steps = 2
+"""
 
-    for d in (2, 3):
-        x = np.zeros((2, d))
-        x[1, 0] = 1.0
-        nbr = np.array([[1], [0]], dtype=np.int32)
-        st = np.ones((2, 1), dtype=np.int8)
-        law = np.array([[0.0, 1.0, 1.0, 0, 0, 0, 0, 2.0, 0.0, 0.0]])
-        f = np.zeros((2, d))
-        mat = np.zeros(2, dtype=np.int32)
-        kernels.bond_forces(
-            x,
-            np.arange(2, dtype=np.int64),
-            mat,
-            2,
-            nbr,
-            st,
-            np.zeros((1, 1), dtype=np.int32),
-            law,
-            f,
-            True,
-        )
-        kernels.leapfrog(
-            x,
-            np.zeros((2, d)),
-            f,
-            mat,
-            np.ones(1),
-            2,
-            1e-3,
-            True,
-            np.full(2, -1, dtype=np.int16),
-            np.zeros((0, d)),
-            x.copy(),
-            st,
-        )
-        kernels.gather_rows(x, np.zeros(1, dtype=np.int64), np.zeros((1, d)))
+
+def _touch() -> None:
+    """Run two steps of a tiny 2D and 3D body on this rank alone: every kernel, with
+    the signatures the step loop really uses, is compiled or loaded from the cache."""
+    from mpi4py import MPI
+
+    from ..deck import loads
+    from ..sim import Simulation
+
+    for kind, size in (("triangular", "[3.0, 3.0]"), ("fcc", "[2.0, 2.0, 2.0]")):
+        sim = Simulation(loads(_TINY.format(kind=kind, size=size)), MPI.COMM_SELF, log=None)
+        sim.step(want_energy=True)
+        sim.step()

@@ -1,0 +1,135 @@
+"""Contact between unbonded particles: rebound, momentum, energy, rank-count independence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import run_mpi
+from helpers import make_sim
+
+TWO_BLOCKS = """
+[lattice]
+kind = "{kind}"
+spacing = 0.01
+size = {size}
+[[material]]
+name = "m"
+density = 1000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.5
+[[region]]
+material = "m"
+shape = "box"
+min = {a_min}
+max = {a_max}
+[[region]]
+material = "m"
+shape = "box"
+min = {b_min}
+max = {b_max}
+[[initial.region]]
+shape = "box"
+min = {a_min}
+max = {a_max}
+velocity = {va}
+[[initial.region]]
+shape = "box"
+min = {b_min}
+max = {b_max}
+velocity = {vb}
+[run]
+steps = 1
+thermo_every = 1
+"""
+
+
+def _deck(kind="triangular", v=20.0):
+    if kind == "triangular":
+        return TWO_BLOCKS.format(
+            kind=kind, size="[0.205, 0.1]", a_min="[0.0, 0.0]", a_max="[0.08, 0.1]",
+            b_min="[0.125, 0.0]", b_max="[0.205, 0.1]", va=f"[{v}, 0.0]", vb=f"[{-v}, 0.0]",
+        )  # fmt: skip
+    return TWO_BLOCKS.format(
+        kind=kind, size="[0.105, 0.04, 0.04]", a_min="[0.0, 0.0, 0.0]",
+        a_max="[0.04, 0.04, 0.04]", b_min="[0.065, 0.0, 0.0]", b_max="[0.105, 0.04, 0.04]",
+        va=f"[{v}, 0.0, 0.0]", vb=f"[{-v}, 0.0, 0.0]",
+    )  # fmt: skip
+
+
+def _closest_unbonded(sim):
+    st = sim.store
+    n = st.n_owned
+    x = st.x[:n]
+    left = st.x0[:, 0] < 0.1 if sim.lattice.dim == 2 else st.x0[:, 0] < 0.05
+    a, b = x[left], x[~left]
+    d = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
+    return d.min()
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_blocks_rebound_and_conserve_momentum_and_energy(kind):
+    sim = make_sim(_deck(kind))
+    st = sim.store
+    m = sim.mass_of_mat[0]
+    p0 = m * st.v.sum(axis=0)
+    rows = []
+    closest = np.inf
+    n = int(round(5e-3 / sim.dt))
+    for k in range(n + 1):
+        ke, pe = sim.step(want_energy=True, advance=k < n)
+        rows.append(sim.totals(ke, pe))
+        if k % 20 == 0:
+            closest = min(closest, _closest_unbonded(sim))
+    left = st.x0[:, 0] < (0.1 if kind == "triangular" else 0.05)
+    # they met and bounced: the left block now moves left
+    assert st.v[left, 0].mean() < 0 < st.v[~left, 0].mean()
+    assert closest > 0.5 * sim.contact_distance
+    np.testing.assert_allclose(m * st.v.sum(axis=0), p0, atol=1e-12 * m * len(st.v) * 20)
+    e = np.array([r["total"] for r in rows])
+    assert rows[-1]["broken_bonds"] == 0
+    assert np.abs(e - e[0]).max() < 0.02 * e[0]
+
+
+def test_without_contact_the_blocks_pass_through_each_other():
+    sim = make_sim(_deck() + "\n[contact]\nenabled = false\n")
+    n = int(round(5e-3 / sim.dt))
+    for _ in range(n):
+        sim.step()
+    st = sim.store
+    left = st.x0[:, 0] < 0.1
+    assert st.v[left, 0].mean() > 0  # nothing stopped them
+
+
+@pytest.mark.mpi
+def test_contact_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
+    import h5py
+
+    deck = tmp_path / "blocks.toml"
+    deck.write_text(_deck(v=40.0).replace("steps = 1", "steps = 1500"))
+    x = {}
+    for n in (1, 2, 3):
+        out = tmp_path / f"o{n}"
+        r = run_mpi(
+            n,
+            [
+                "-m",
+                "pmpar",
+                "run",
+                str(deck),
+                "-o",
+                str(out),
+                "--quiet",
+                "--set",
+                'decomposition.axis="x"',
+                "--set",
+                "output.every=500",
+            ],
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        with h5py.File(out / "particles.h5", "r") as f:
+            x[n] = f["particles/all/position/value"][()], f["particles/all/velocity/value"][()]
+    for n in (2, 3):
+        assert np.array_equal(x[1][0], x[n][0]) and np.array_equal(x[1][1], x[n][1])
+    v_last = x[1][1][-1]
+    assert v_last[: len(v_last) // 2, 0].mean() < 0  # the collision happened
