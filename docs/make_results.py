@@ -45,6 +45,8 @@ PAGE = DOCS / "results.md"
 DPI = 100
 #: where pmpar and the decks are taken from (set in main: a snapshot of HEAD, or ROOT)
 SRC = ROOT
+#: the commit the runs use (set in main)
+COMMIT = ""
 
 #: the paper's Fig. 7 time [s]
 T_FIG7 = 0.296e-3
@@ -190,6 +192,9 @@ def run_all(args, work: Path) -> dict:
             "ranks": args.ranks,
             "quick": args.quick,
             "src": str(SRC),
+            "commit": COMMIT,
+            "tree": args.source == "tree",
+            "date": _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
             "loadavg": [load0, load1],
         }
         info_path.write_text(json.dumps(info, indent=1))
@@ -294,6 +299,10 @@ def analyse_wall(run) -> dict:
         "attached": attached,
         "attached_296": float(np.interp(T_FIG7, tb, attached)),
         "attached_end": float(attached[-1]),
+        "t_attached_10": float(tb[np.argmax(attached < 0.1)])
+        if np.any(attached < 0.1)
+        else float("nan"),
+        "damaged_296": float(np.mean(run.fracture_density(k296)[run.species == concrete] > 0.25)),
         "impulse": impulse,
         "impulse_full": impulse_full,
         "probe_gid": gid,
@@ -392,6 +401,37 @@ def analyse_indenter(run, name: str) -> dict:
     }
 
 
+def fragments(run, frame: int = -1) -> np.ndarray:
+    """Sizes (particle counts, largest first) of the pieces held together by intact bonds.
+
+    The bonds are the nearest-neighbour pairs of the t = 0 lattice (Delaunay edges of the
+    initial positions no longer than 1.01 r0) minus those broken up to ``frame``.
+    """
+    from matplotlib.tri import Triangulation
+
+    x0 = run.position(0)[:, :2]
+    tri = Triangulation(x0[:, 0], x0[:, 1])
+    e = tri.edges
+    ln = np.linalg.norm(x0[e[:, 0]] - x0[e[:, 1]], axis=1)
+    e = np.sort(e[ln < 1.01 * run.spacing], axis=1)
+    bb = run.broken_bonds()
+    bb = bb[bb["step"] <= run.steps[run.frame_index(frame)]]
+    n = run.n_particles
+    gone = np.isin(e[:, 0] * n + e[:, 1], bb["id_i"] * n + bb["id_j"])
+    e = e[~gone]
+    label = np.arange(n)
+    while True:  # min-label propagation until every piece carries its smallest id
+        m = np.minimum(label[e[:, 0]], label[e[:, 1]])
+        new = label.copy()
+        np.minimum.at(new, e[:, 0], m)
+        np.minimum.at(new, e[:, 1], m)
+        new = new[new]
+        if np.array_equal(new, label):
+            break
+        label = new
+    return np.sort(np.bincount(label, minlength=n)[np.unique(label)])[::-1]
+
+
 def analyse_epoxy(run) -> dict:
     bonds = run.broken_bonds()
     n_end = len(bonds)
@@ -406,6 +446,8 @@ def analyse_epoxy(run) -> dict:
         "frame_mid": k_mid,
         "t_mid": float(run.times[k_mid]),
         "broken_mid": int(np.count_nonzero(bonds["step"] <= run.steps[k_mid])),
+        "pieces": fragments(run, -1),
+        "grip_bonds": int(np.count_nonzero((bonds["y"] < 0.014) | (bonds["y"] > 0.3162))),
     }
 
 
@@ -422,7 +464,7 @@ def _plt():
 
 
 def save(fig, name: str) -> Path:
-    """Write a figure as a 256-colour PNG (the particle pictures stay well under 250 kB)."""
+    """Write a figure as a 128-colour PNG (the particle pictures stay well under 250 kB)."""
     import io
 
     from PIL import Image
@@ -433,7 +475,7 @@ def save(fig, name: str) -> Path:
     _plt().close(fig)
     buf.seek(0)
     with Image.open(buf) as im:
-        im.convert("RGB").quantize(colors=256).save(path, optimize=True)
+        im.convert("RGB").quantize(colors=128).save(path, optimize=True)
     return path
 
 
@@ -759,8 +801,10 @@ def f3(x, unit="", nd=3) -> str:
 
 
 def write_page(args, info, res, figs) -> None:
-    commit = sh(["git", "rev-parse", "--short", "HEAD"]) or "unknown"
-    dirty = sh(["git", "status", "--porcelain", "--untracked-files=no"])
+    head = sh(["git", "rev-parse", "--short", "HEAD"]) or "unknown"
+    used = sorted({info[n].get("commit", "")[:7] or "unknown" for n in SCENARIOS})
+    tree = any(info[n].get("tree") for n in SCENARIOS)
+    dates = sorted(info[n].get("date", "?") for n in SCENARIOS)
     now = _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     L = []
     w = L.append
@@ -772,21 +816,23 @@ def write_page(args, info, res, figs) -> None:
             "mean nothing.**"
         )
     w("")
-    w(f"* date: {now}")
+    w(f"* date: runs {dates[0]} to {dates[-1]}; page written {now}")
     w(
-        f"* commit: `{commit}`"
-        + (" (working tree has uncommitted changes to tracked files)" if dirty else "")
+        "* commit: "
+        + ", ".join(f"`{c}`" for c in used)
+        + (" plus the uncommitted working tree (`--source tree`)" if tree else "")
+        + (f" (HEAD is now `{head}`)" if used != [head] else "")
     )
     w(f"* machine: {machine()}")
     w(f"* MPI ranks: {args.ranks} (`mpirun -n {args.ranks} python -m pmpar run DECK --quiet`)")
     w(f"* scratch directory of the runs: `{args.workdir}` (not kept in the repository)")
-    srcs = sorted({info[n].get("src", "?") for n in SCENARIOS})
-    if srcs == [str(ROOT)]:
+    if tree:
         w("* code and decks: the working tree as it was (`--source tree`)")
     else:
         w(
-            f"* code and decks: a clean `git archive` copy of the commit ({', '.join(srcs)}), "
-            "so that uncommitted edits in the working tree do not enter the runs"
+            "* code and decks: a clean `git archive` copy of that commit in the scratch "
+            "directory (`--source head`, the default), so that other people's uncommitted "
+            "edits of the working tree do not enter the runs"
         )
     w(
         "* paper: Wang, Al-Ostaz, Cheng & Mantena, *Particle Modeling for Blasting Simulations* "
@@ -816,7 +862,8 @@ def write_page(args, info, res, figs) -> None:
         f"t = 0.296 ms; they run to {WALL_T_END * 1e3:g} ms instead of the decks' 0.6 ms (at "
         "0.6 ms nothing has reached the debris plane yet and the displacements are still "
         "growing). The indenters record their observables every 10 "
-        "steps (`run.thermo_every=10`) because the contact load chatters on a ~10 µs scale. "
+        "steps (`run.thermo_every=10`, 1.2 µs) because the contact load chatters on a scale of "
+        "tens of µs. "
         "No physics key of any deck was changed. 'load avg.' is the machine's 1-minute load "
         f"average before and after each run: above {args.ranks}, other jobs shared the "
         f"{os.cpu_count()} cores and the wall times are longer than on an idle machine.\n"
@@ -900,9 +947,12 @@ def write_page(args, info, res, figs) -> None:
     w(
         f"* **The concrete is shattered at once.** By 0.296 ms the homogeneous wall has "
         f"{h['broken_296']} broken bonds ({rf['broken_296']} and {r9['broken_296']} with the "
-        "retrofits) and damage through its whole thickness, while the retrofit layers stay "
-        "intact. Like the paper's Fig. 7, the concrete is fragmented; there is no localised "
-        "breach: the 4 kpsi (27.6 MPa) pressure is ~9 times the tensile strength used (3 MPa, "
+        f"retrofits), and {h['damaged_296'] * 100:.0f} % of its particles "
+        f"({rf['damaged_296'] * 100:.0f} % and {r9['damaged_296'] * 100:.0f} % of the "
+        "concrete with the retrofits) have lost more than a quarter of their bonds, through "
+        "the whole thickness, while the retrofit layers stay intact. Like the paper's Fig. 7, "
+        "the concrete is fragmented; there is no localised breach: the 4 kpsi (27.6 MPa) "
+        "pressure is ~9 times the tensile strength used (3 MPa, "
         "bond strain 1e-4), so the compressive pulse and its reflection from the back face "
         "break bonds everywhere."
     )
@@ -939,8 +989,9 @@ def write_page(args, info, res, figs) -> None:
         f"{r9['ux_end'] * 1e3:.1f} mm (Fig. 9 order). The homogeneous number is not a wall "
         f"deflection, though: {probe}, and it {moving}. With the retrofit the probe sits on the "
         f"intact outer layer (fracture density {rf['probe_fd_end']:.2f}, "
-        f"{r9['probe_fd_end']:.2f}), which holds the broken concrete back; it still moves at "
-        f"{speed(rf)[1]:.1f} and {speed(r9)[1]:.1f} m/s at the end."
+        f"{r9['probe_fd_end']:.2f}), which holds the broken concrete back; in the last "
+        f"quarter of the run it moves at {abs(speed(rf)[1]):.1f} and {abs(speed(r9)[1]):.1f} "
+        "m/s on average."
     )
     big = "wall_retrofit_fig9" if r9["ux_max"] > rf["ux_max"] else "wall_retrofit"
     small = "wall_retrofit" if big == "wall_retrofit_fig9" else "wall_retrofit_fig9"
@@ -1119,7 +1170,7 @@ def write_page(args, info, res, figs) -> None:
         f"{n['raw_peak'][0]:.0f} N; the paper also reports a fluctuating load with a similar "
         "character."
     )
-    lifted = n["support_end"] == 0.0 and v["support_end"] == 0.0
+    lifted = [LABEL[nm] for nm in INDENTERS if res[nm]["support_end"] == 0.0]
     w(
         (
             f"* **No fracture.** {n['broken']} (nylon) and {v['broken']} (vinyl ester) bonds "
@@ -1136,8 +1187,8 @@ def write_page(args, info, res, figs) -> None:
         f"decks. The energy left in the plate at the end ({n['e_end']:.2f} J, "
         f"{v['e_end']:.2f} J) is vibration and rigid motion"
         + (
-            " (no gravity: after the rebound the plates have lifted off the supports, whose "
-            "force is zero at the end)"
+            f" (no gravity: after the rebound the {' and '.join(lifted)} plate has lifted off "
+            "the supports, whose force is zero at the end)"
             if lifted
             else ""
         )
@@ -1147,6 +1198,10 @@ def write_page(args, info, res, figs) -> None:
 
     # ---------------------------------------------------------------- epoxy
     e = res["epoxy_holes"]
+    pieces = e["pieces"]
+    sizes = [int(k) for k in pieces if k >= 100]
+    big_pieces = len(sizes)
+    loose = int(np.count_nonzero(pieces < 100))
     w("## 3. Epoxy plate with holes in tension (paper: Fig. 3)\n")
     w(
         "8.25 cm x 33.02 cm plate, 12 holes (r = 4 mm, placed at random with seed 7), both ends "
@@ -1158,10 +1213,15 @@ def write_page(args, info, res, figs) -> None:
     w(
         f"First bond broken at {f3(e['first_break'] and e['first_break'] * 1e3, ' ms')}, "
         f"{e['broken_mid']} broken bonds at {e['t_mid'] * 1e3:.2f} ms, {e['broken']} at the end "
-        f"({e['sizes']['t_end'] * 1e3:.2f} ms). The cracks run from hole to hole across the "
-        "plate, roughly normal to the pull, and split it into pieces: the same kind of random "
-        "hole-to-hole pattern as the paper's Fig. 3. The paper's hole layout is not given, so "
-        "the two patterns can only be compared in character, not crack by crack.\n"
+        f"({e['sizes']['t_end'] * 1e3:.2f} ms). At the end the plate is in {big_pieces} "
+        f"pieces of 100 particles or more (sizes {', '.join(str(k) for k in sizes)}) and "
+        f"{loose} smaller bits (single particles and small flakes torn from the crack "
+        "faces). The cracks run from hole to hole, roughly normal to the pull: the same kind "
+        "of random hole-to-hole pattern as the paper's Fig. 3. The paper's hole layout is not "
+        "given, so the two patterns can only be compared in character, not crack by crack. "
+        f"{e['grip_bonds']} of the broken bonds lie within 1 cm of the ends, next to the rows "
+        "held at the grip velocity: cracks started by the rigid grips, an artefact of the "
+        "loading (the experiment's grips are not modelled).\n"
     )
 
     # ---------------------------------------------------------------- discussion
@@ -1229,14 +1289,22 @@ def write_page(args, info, res, figs) -> None:
         "with no dissipation."
     )
     w(
-        "* **No gravity**, no damping, no rate effects: after the rebound the plates fly off the "
-        "supports; the elastic energy never dissipates."
+        "* **No gravity**, no damping, no rate effects: the elastic energy never dissipates, "
+        "and after the rebound nothing holds the plates on the supports"
+        + (
+            " (the "
+            + " and ".join(LABEL[nm] for nm in INDENTERS if res[nm]["support_end"] == 0.0)
+            + " plate has lifted off them at the end)."
+            if any(res[nm]["support_end"] == 0.0 for nm in INDENTERS)
+            else "."
+        )
     )
     w(
         "* **Blast model.** Eq. 21 acts on the initially exposed face particles as long as they "
-        "keep one bond; it does not follow the crack into the body. The face is stripped within "
-        f"~0.3 ms (only {h['attached_296'] * 100:.0f} % of the face still loaded at 0.296 ms, "
-        f"{h['attached_end'] * 100:.1f} % at the end, homogeneous), so the wall receives only "
+        "keep one bond; it does not follow the crack into the body. The face is stripped: "
+        f"{h['attached_296'] * 100:.0f} % of the face is still loaded at 0.296 ms, less than "
+        f"10 % from {h['t_attached_10'] * 1e3:.2f} ms on and {h['attached_end'] * 100:.1f} % at "
+        "the end (homogeneous), so the wall receives only "
         f"{h['impulse'] / h['impulse_full'] * 100:.0f} % of the impulse of Eq. 21 over the run. "
         "The paper's treatment of the load after fracture is not described."
     )
@@ -1276,8 +1344,8 @@ def write_page(args, info, res, figs) -> None:
             "particles that have left the face (e.g. once they are no longer connected to the "
             "wall's main body, or have moved more than a few r0). Such particles also move "
             "farther than the half-skin (0.15 r0) in one step, so the neighbour lists are "
-            "rebuilt almost every step: that is why the walls' wall times are minutes, while "
-            "the decks' own 0.6 ms takes seconds."
+            "rebuilt almost every step; this is probably why the 3 ms wall runs take about a "
+            "minute while the decks' own 0.6 ms took ~2 s in a test run before these."
         )
     else:
         w("1. No particle of the wall runs moves faster than 1 km/s at the end.")
@@ -1338,8 +1406,9 @@ def main(argv=None) -> int:
         ap.error("--workdir must be outside the repository")
     work.mkdir(parents=True, exist_ok=True)
     FIGDIR.mkdir(parents=True, exist_ok=True)
-    global SRC
+    global SRC, COMMIT
     commit = sh(["git", "rev-parse", "HEAD"])
+    COMMIT = commit
     if args.source == "head":
         if not commit:
             ap.error("--source head needs a git checkout (use --source tree)")

@@ -33,7 +33,7 @@ _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")
 #: largest body pmpar agrees to build (a guard against unit typos in lattice.spacing)
 MAX_SITES = 10**11
 #: per-particle fields an output frame can hold
-FIELDS = ("position", "velocity", "fracture_density")
+FIELDS = ("position", "velocity", "fracture_density", "fragment")
 
 
 # --------------------------------------------------------------------------

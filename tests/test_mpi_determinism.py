@@ -47,6 +47,7 @@ def test_bitwise_identical_to_one_rank(dumps, n):
     assert np.array_equal(a["v"], b["v"]), "velocities differ (by global id)"
     assert np.array_equal(a["state"], b["state"]), "bond states differ"
     assert np.array_equal(a["x0"], b["x0"]), "global ids name different lattice sites"
+    assert np.array_equal(a["fragment"], b["fragment"]), "fragment labels differ"
 
 
 @pytest.mark.mpi
@@ -54,6 +55,10 @@ def test_bitwise_identical_to_one_rank(dumps, n):
 def test_endpoints_agree_and_the_run_exercises_the_parallel_paths(dumps, n):
     d = dumps[n]
     assert int(d["disagree"]) == 0
+    from test_fragments import components
+
+    assert np.array_equal(d["fragment"], components(d["nbr_gid"], d["state"]))
+    assert len(np.unique(d["fragment"])) > 10
     assert int(d["n_broken"]) > 100
     if n > 1:
         assert int(d["migrated"]) > 0, "no particle migrated: the test does not cover migration"
@@ -93,7 +98,7 @@ def test_h5md_output_identical_on_1_2_3_ranks(tmp_path, mpirun):
         with h5py.File(out / "particles.h5", "r") as f:
             frames[n] = {
                 k: f[f"particles/all/{k}/value"][()]
-                for k in ("position", "velocity", "fracture_density")
+                for k in ("position", "velocity", "fracture_density", "fragment")
             }
             frames[n]["id"] = f["particles/all/id"][()]
             frames[n]["step"] = f["particles/all/position/step"][()]

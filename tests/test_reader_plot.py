@@ -100,7 +100,7 @@ def run(run_dir):
 def test_shapes_match_the_deck(run):
     n = len(lattice_sites())
     assert (run.n_particles, run.dim) == (n, 2)
-    assert run.fields == ("position", "velocity", "fracture_density")
+    assert run.fields == ("position", "velocity", "fracture_density", "fragment")
     assert run.frames == 3 and run.steps[0] == 0 and run.steps[1] == 100
     assert np.all(np.diff(run.steps) > 0)
     np.testing.assert_allclose(run.times, run.steps * run.dt, rtol=1e-12)

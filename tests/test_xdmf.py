@@ -224,7 +224,7 @@ def test_every_item_matches_the_h5_file_and_selects_its_frame(run):
             np.testing.assert_array_equal(items.value(slab), a["position"][k])
 
             attrs = {att.get("Name"): att for att in grid.findall("Attribute")}
-            want = [f for f in ("velocity", "fracture_density") if f in a["fields"]]
+            want = [f for f in ("velocity", "fracture_density", "fragment") if f in a["fields"]]
             assert list(attrs) == want + ["id", "mass", "species"]
             for name, att in attrs.items():
                 assert att.get("Center") == "Node"
@@ -340,7 +340,7 @@ def test_meshio_reads_every_frame(run):
                 t, point_data, cell_data = reader.read_data(j)
                 assert t == a["time"][frame]
                 assert cell_data == {}
-                want = [f for f in ("velocity", "fracture_density") if f in a["fields"]]
+                want = [f for f in ("velocity", "fracture_density", "fragment") if f in a["fields"]]
                 assert sorted(point_data) == sorted(want + ["id", "mass", "species"])
                 for name, value in point_data.items():
                     np.testing.assert_array_equal(value, frame_value(a, name, frame))
@@ -371,7 +371,7 @@ def test_vtk_xdmf_reader_reads_the_file_as_written(run):
         assert not pts[:, d:].any()
         pd = grid.GetPointData()
         names = [pd.GetArrayName(i) for i in range(pd.GetNumberOfArrays())]
-        want = [f for f in ("velocity", "fracture_density") if f in a["fields"]]
+        want = [f for f in ("velocity", "fracture_density", "fragment") if f in a["fields"]]
         assert sorted(names) == sorted(want + ["id", "mass", "species"])
         for name in names:
             value, ref = vtk_to_numpy(pd.GetArray(name)), frame_value(a, name, k)

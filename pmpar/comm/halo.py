@@ -83,6 +83,18 @@ class Halo:
         self.buf_l = np.empty((len(self.send_l), d))
         self.buf_r = np.empty((len(self.send_r), d))
 
+    def exchange(self, a: np.ndarray) -> None:
+        """Copy the owners' values of a per-row array (owned + ghost rows) into the ghosts.
+
+        Not for the step loop (allocates); used for fragment labels at output times.
+        """
+        self._sendrecv(
+            np.ascontiguousarray(a[self.send_l]), self.left, a[self.slice_r], self.right, _TAG_LEFT
+        )
+        self._sendrecv(
+            np.ascontiguousarray(a[self.send_r]), self.right, a[self.slice_l], self.left, _TAG_RIGHT
+        )
+
     def update(self, x: np.ndarray) -> None:
         """Copy the owners' current positions into the ghost rows of ``x``."""
         gather_rows(x, self.send_l, self.buf_l)

@@ -22,6 +22,8 @@ Writes, by default into ``OUTDIR/plots/``:
     if energy is conserved).
 ``broken_bonds.png``
     Cumulative number of broken bonds against time [ms].
+``fragments.png``
+    Number of fragments and mass of the largest one against time [ms].
 ``probes.png``
     Every other time series of ``/observables`` (only if there are any).
 """
@@ -178,7 +180,11 @@ def plot_run(run: Run, pngdir=None, frames=(), times=(), dpi: int = 150) -> list
         written.append(plot_energy(run, out / "energy.png", dpi))
     if "broken_bonds" in run.series_names or len(bonds):
         written.append(plot_broken(run, out / "broken_bonds.png", dpi, bonds))
-    others = [n for n in run.series_names if n not in STANDARD_SERIES]
+    frag = [n for n in ("fragments", "largest_fragment_mass") if n in run.series_names]
+    if frag:
+        written.append(plot_probes(run, frag, out / "fragments.png", dpi))
+    skip = set(STANDARD_SERIES) | {"fragments", "largest_fragment_mass", "fragment_sizes"}
+    others = [n for n in run.series_names if n not in skip]
     if others:
         written.append(plot_probes(run, others, out / "probes.png", dpi))
     return written

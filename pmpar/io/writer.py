@@ -29,6 +29,7 @@ import h5py
 import numpy as np
 
 from .. import __version__
+from ..comm import fragments
 from ..errors import OutputError, RunError
 from .parallel import append_table, write_rows
 from .xdmf import write_text_atomic, xdmf_text
@@ -48,6 +49,12 @@ def _io(method):
     return wrapper
 
 
+#: fragment statistics, written with every frame (their own step/time)
+FRAGMENT_SERIES = (
+    ("fragments", (), "1"),
+    ("largest_fragment_mass", (), "kg"),
+    ("fragment_sizes", (32,), "1"),
+)
 OBSERVABLES = (
     "kinetic",
     "potential",
@@ -170,18 +177,27 @@ class H5MDWriter:
         box.create_dataset("edges", data=np.asarray(sim.lattice.size, dtype=np.float64))
         box.attrs["pmpar_origin"] = np.asarray(sim.lattice.origin, dtype=np.float64)
         chunk = max(1, min(n, 65536))
-        tails = {"position": (d,), "velocity": (d,), "fracture_density": ()}
-        units = {"position": "m", "velocity": "m s-1", "fracture_density": "1"}
+        tails = {"position": (d,), "velocity": (d,), "fracture_density": (), "fragment": ()}
+        units = {"position": "m", "velocity": "m s-1", "fracture_density": "1", "fragment": "1"}
         for name in self.fields:
-            g = self._series(part, name, (n,) + tails[name], (chunk,) + tails[name])
+            dt = np.int64 if name == "fragment" else np.float64
+            g = self._series(part, name, (n,) + tails[name], (chunk,) + tails[name], dt)
             g["value"].attrs["unit"] = units[name]
+        if "fragment" in self.fields:
+            part["fragment/value"].attrs["meaning"] = (
+                "label of the particle's fragment (connected over intact bonds): "
+                "the smallest particle id in it"
+            )
+            obs0 = f.require_group("observables")
+            for name, shape, unit in FRAGMENT_SERIES:
+                self._series(obs0, name, shape)["value"].attrs["unit"] = unit
         for name, dt in (("id", np.int64), ("mass", np.float64), ("species", np.int32)):
             part.create_dataset(name, (n,), dtype=dt)
         part["mass"].attrs["unit"] = "kg"
         part["species"].attrs["names"] = np.array(
             [m.name for m in sim.deck.materials], dtype=h5py.string_dtype()
         )
-        obs = f.create_group("observables")
+        obs = f.require_group("observables")
         for name in OBSERVABLES:
             self._series(obs, name)["value"].attrs["unit"] = UNITS[name]
         for name, shape, unit in sim.extra_observables:
@@ -234,6 +250,10 @@ class H5MDWriter:
         for name in self.series:
             for k in ("step", "time", "value"):
                 self.f["observables"][name][k].resize(resume["observations"], axis=0)
+        if "fragment" in self.fields:
+            for name, _, _ in FRAGMENT_SERIES:
+                for k in ("step", "time", "value"):
+                    self.f["observables"][name][k].resize(resume["frames"], axis=0)
         self.f["connectivity/broken_bonds"].resize(resume["broken_rows"], axis=0)
         self.f["parameters"].attrs["ranks_restarted"] = np.int32(self.comm.Get_size())
         self.f.flush()
@@ -258,10 +278,12 @@ class H5MDWriter:
         st = sim.store
         k = st.n_owned
         gid = st.gid[:k]
+        labels = fragments.labels(sim) if "fragment" in self.fields else None
         data = {
             "position": lambda: st.x[:k],
             "velocity": sim.whole_step_velocity,
             "fracture_density": st.fracture_density,
+            "fragment": lambda: labels,
         }
         part = self.f["particles/all"]
         t = self.n_frames
@@ -273,6 +295,17 @@ class H5MDWriter:
             if self.comm.Get_rank() == 0:
                 g["step"][t] = sim.step_index
                 g["time"][t] = sim.step_index * sim.dt
+        if labels is not None:
+            stats = fragments.statistics(sim, labels)
+            obs = self.f["observables"]
+            for name, _, _ in FRAGMENT_SERIES:
+                g = obs[name]
+                for key in ("step", "time", "value"):
+                    g[key].resize(t + 1, axis=0)
+                if self.comm.Get_rank() == 0:
+                    g["step"][t] = sim.step_index
+                    g["time"][t] = sim.step_index * sim.dt
+                    g["value"][t] = stats[name]
         self.f.flush()
         self._steps.append(sim.step_index)
         self._times.append(sim.step_index * sim.dt)

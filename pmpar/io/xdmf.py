@@ -99,6 +99,7 @@ FIELDS = {
     "position": ("Vector", True, "Float", "8"),
     "velocity": ("Vector", True, "Float", "8"),
     "fracture_density": ("Scalar", False, "Float", "8"),
+    "fragment": ("Scalar", False, "Int", "8"),
 }
 #: Static per-particle datasets: (DataType, Precision), all Scalar, shape [N].
 STATIC = {
@@ -233,7 +234,7 @@ def xdmf_text(
         _hdf_item(topo, h5_name, f"{_BASE}/id", (n,), STATIC["id"])
         geo = ET.SubElement(grid, "Geometry", GeometryType="XY" if dim == 2 else "XYZ")
         _slab(geo, h5_name, "position", t, stored["position"], n, dim)
-        for name in ("velocity", "fracture_density"):
+        for name in ("velocity", "fracture_density", "fragment"):
             if name in fields:
                 att = ET.SubElement(
                     grid, "Attribute", Name=name, AttributeType=FIELDS[name][0], Center="Node"

@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
+from ..comm import fragments
+
 
 class Probe:
     def __init__(self, sim, deck):
@@ -68,7 +70,11 @@ class Debris:
         self.above = deck.side == "above"
 
     def observables(self):
-        return [(f"{self.name}_mass", (), "kg"), (f"{self.name}_count", (), "1")]
+        return [
+            (f"{self.name}_mass", (), "kg"),
+            (f"{self.name}_count", (), "1"),
+            (f"{self.name}_fragments", (), "1"),
+        ]
 
     def apply(self, sim) -> None:
         pass
@@ -85,7 +91,13 @@ class Debris:
         counts = np.empty_like(local)
         sim.comm.Allreduce(local, counts, op=MPI.SUM)
         mass = float(np.sum(counts * sim.mass_of_mat))
-        return {f"{self.name}_mass": mass, f"{self.name}_count": float(counts.sum())}
+        lab = fragments.labels(sim)
+        n_frag = fragments.count_distinct(sim.comm, lab[beyond])
+        return {
+            f"{self.name}_mass": mass,
+            f"{self.name}_count": float(counts.sum()),
+            f"{self.name}_fragments": float(n_frag),
+        }
 
     def state(self):
         return np.zeros(0)

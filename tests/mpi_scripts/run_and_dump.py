@@ -14,6 +14,7 @@ from mpi4py import MPI
 
 from pmpar import deck as deckmod
 from pmpar.body import make_lattice
+from pmpar.comm import fragments
 from pmpar.sim import Simulation, excepthook_abort
 
 comm = MPI.COMM_WORLD
@@ -25,6 +26,8 @@ sim = Simulation(d, comm, log=None)
 x0_owner_cuts = sim.decomp.cuts.copy()
 sim.run()
 migrated = comm.allreduce(sim.n_migrated, op=MPI.SUM)
+labels = fragments.labels(sim)
+parts = comm.gather((sim.store.gid[: sim.store.n_owned].copy(), labels), root=0)
 g = sim.gather()
 if comm.Get_rank() == 0:
     lat = make_lattice(d)
@@ -37,8 +40,11 @@ if comm.Get_rank() == 0:
     assert np.array_equal(nbr[j, opp[s]], gid[i]), "bond tables are not symmetric"
     disagree = int(np.count_nonzero(state[i, s] != state[j, opp[s]]))
     broken = (state[i, s] == 2) & (gid[i] < j)
+    lg = np.concatenate([p_[0] for p_ in parts])
+    lab = np.concatenate([p_[1] for p_ in parts])[np.argsort(lg)]
     np.savez(
         out,
+        fragment=lab,
         x=g["x"],
         v=g["v"],
         x0=g["x0"],

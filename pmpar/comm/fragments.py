@@ -1,0 +1,98 @@
+"""Fragments: connected components over intact bonds, across all ranks.
+
+Each rank joins its owned and ghost particles by the owned particles' intact
+bonds (union-find), then the components' labels (the smallest global id in
+the fragment) are made global by label propagation over the halo: ghosts take
+their owner's label, each local component takes the smallest label among its
+rows, until no rank changes anything. Because components are first contracted
+locally, this takes about as many rounds as the slabs a fragment spans.
+
+The label is the smallest global id in the fragment, so it is the same on any
+number of ranks. Fragment masses are summed as integer particle counts per
+material (routed to rank ``label % P``), so they are exact too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from mpi4py import MPI
+
+from ..kernels import local_components, min_label_per_root
+
+#: fragment-size bins: fragments of 2^b .. 2^(b+1)-1 particles
+N_BINS = 32
+
+
+def labels(sim) -> np.ndarray:
+    """Fragment label of every owned particle (collective); call after a rebuild/halo update."""
+    st = sim.store
+    n_rows = len(st.gid)
+    root = local_components(n_rows, st.n_owned, st.nbr, st.state)
+    lab = st.gid.copy()
+    min_label_per_root(root, lab)
+    halo = sim.halo
+    while True:
+        halo.exchange(lab)
+        changed = min_label_per_root(root, lab)
+        if not sim.comm.allreduce(bool(changed), op=MPI.LOR):
+            break
+    return lab[: st.n_owned].copy()
+
+
+def statistics(sim, lab: np.ndarray) -> dict:
+    """Number of fragments, largest fragment mass [kg] and the size histogram (collective)."""
+    comm = sim.comm
+    p = comm.Get_size()
+    st = sim.store
+    n = st.n_owned
+    nmat = len(sim.mass_of_mat)
+    dest = (lab % p).astype(np.int64)
+    order = np.argsort(dest, kind="stable")
+    send = np.stack([lab[order], st.mat[:n][order].astype(np.int64)], axis=1)
+    sc = np.bincount(dest, minlength=p).astype(np.int64)
+    rc = np.empty(p, dtype=np.int64)
+    comm.Alltoall(sc, rc)
+    recv = np.empty((int(rc.sum()), 2), dtype=np.int64)
+    sd = np.concatenate([[0], np.cumsum(sc)[:-1]]) * 2
+    rd = np.concatenate([[0], np.cumsum(rc)[:-1]]) * 2
+    comm.Alltoallv(
+        [send.reshape(-1), (sc * 2, sd), MPI.INT64_T], [recv.reshape(-1), (rc * 2, rd), MPI.INT64_T]
+    )
+    if len(recv):
+        key = recv[:, 0] * nmat + recv[:, 1]
+        uk, cnt = np.unique(key, return_counts=True)
+        frag = uk // nmat
+        uf, inv = np.unique(frag, return_inverse=True)
+        counts = np.zeros((len(uf), nmat), dtype=np.int64)
+        np.add.at(counts, (inv, uk % nmat), cnt)
+        mass = counts @ sim.mass_of_mat  # fixed order over materials
+        size = counts.sum(axis=1)
+        n_frag, largest = len(uf), float(mass.max())
+        hist = np.bincount(
+            np.minimum(np.log2(size).astype(np.int64), N_BINS - 1), minlength=N_BINS
+        ).astype(np.int64)
+    else:
+        n_frag, largest, hist = 0, 0.0, np.zeros(N_BINS, dtype=np.int64)
+    total = np.empty_like(hist)
+    comm.Allreduce(hist, total, op=MPI.SUM)
+    return {
+        "fragments": float(comm.allreduce(n_frag, op=MPI.SUM)),
+        "largest_fragment_mass": comm.allreduce(largest, op=MPI.MAX),
+        "fragment_sizes": total.astype(np.float64),
+    }
+
+
+def count_distinct(comm, values: np.ndarray) -> int:
+    """Number of distinct int64 values over all ranks (routed to rank ``value % P``)."""
+    p = comm.Get_size()
+    v = np.unique(values).astype(np.int64)
+    dest = v % p
+    order = np.argsort(dest, kind="stable")
+    sc = np.bincount(dest, minlength=p).astype(np.int64)
+    rc = np.empty(p, dtype=np.int64)
+    comm.Alltoall(sc, rc)
+    recv = np.empty(int(rc.sum()), dtype=np.int64)
+    sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
+    rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
+    comm.Alltoallv([v[order], (sc, sd), MPI.INT64_T], [recv, (rc, rd), MPI.INT64_T])
+    return int(comm.allreduce(len(np.unique(recv)), op=MPI.SUM))
