@@ -55,6 +55,9 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("info", help="versions, MPI library, parallel HDF5, numba threads")
     sub.add_parser("calibrate", help="PM force-law calibration (Eqs. 2-14)", add_help=False)
     sub.add_parser("plot", help="PNG pictures of a run (pmpar plot OUTDIR --help)", add_help=False)
+    sub.add_parser(
+        "sweep", help="run a parameter sweep (pmpar sweep SWEEP.toml --help)", add_help=False
+    )
     return ap
 
 
@@ -62,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "calibrate":
         return _guard(lambda: _calibrate(argv[1:]))
+    if argv and argv[0] == "sweep":
+        from . import sweep
+
+        return _guard(lambda: sweep.main(argv[1:]))
     if argv and argv[0] == "plot":
         from .io import plot
 
@@ -133,31 +140,46 @@ def _run(args) -> int:
     from mpi4py import MPI
 
     from . import deck as deckmod
-    from .comm.launch import check_world, warm_kernels
-    from .sim import Simulation, excepthook_abort
+    from .comm.launch import check_world
+    from .sim import excepthook_abort
 
     comm = MPI.COMM_WORLD
     excepthook_abort(comm)
     check_world(comm)
     d = deckmod.load(args.deck, args.sets)
     if args.restart:
-        ck = Path(args.restart)
-        outdir = Path(args.outdir) if args.outdir else ck.parent
+        outdir = Path(args.outdir) if args.outdir else Path(args.restart).parent
     else:
         outdir = Path(args.outdir) if args.outdir else Path(Path(args.deck).stem)
+    sim, path, last = run_deck(
+        d, outdir, comm, overwrite=args.overwrite, restart=args.restart,
+        unsafe_dt=args.unsafe_dt, log=None if args.quiet else print,
+    )  # fmt: skip
+    if comm.Get_rank() == 0:
+        print(f"results: {path}  ({last['broken_bonds']} bonds broken)", flush=True)
+    return 0
+
+
+def run_deck(d, outdir, comm, overwrite=False, restart=None, unsafe_dt=False, log=print):
+    """Run a validated deck into ``outdir`` on ``comm``; returns (sim, particles.h5, last row).
+
+    The one place where a run is put together: used by ``pmpar run`` and
+    ``pmpar sweep``.
+    """
+    from .comm.launch import warm_kernels
     from .io import checkpoint
     from .io.writer import H5MDWriter, check_outdir
+    from .sim import Simulation
 
+    outdir = Path(outdir)
     # before the expensive set-up: refuse to clobber, or find the run to continue
-    check_outdir(comm, outdir, args.overwrite, append=bool(args.restart))
+    check_outdir(comm, outdir, overwrite, append=bool(restart))
     warm_kernels(comm)
-    sim = Simulation(d, comm, unsafe_dt=args.unsafe_dt, log=None if args.quiet else print)
-    resume = checkpoint.read(sim, ck) if args.restart else None
-    writer = H5MDWriter(sim, outdir, overwrite=args.overwrite, resume=resume)
+    sim = Simulation(d, comm, unsafe_dt=unsafe_dt, log=log)
+    resume = checkpoint.read(sim, Path(restart)) if restart else None
+    writer = H5MDWriter(sim, outdir, overwrite=overwrite, resume=resume)
     # a full disk fails on some rank as an OutputError, printed by that rank; it
     # exits with status 2 and mpirun ends the others
     last = sim.run(writer, checkpoint_path=outdir / "checkpoint.h5")
     writer.close()
-    if comm.Get_rank() == 0:
-        print(f"results: {writer.path}  ({last['broken_bonds']} bonds broken)", flush=True)
-    return 0
+    return sim, writer.path, last

@@ -383,6 +383,7 @@ def _load(t: dict, where: str, dim: int, i: int):
 
 
 _SHAPE_KEYS = {"shape", "min", "max", "center", "radius"}
+_EXCLUSIVE = {"steps": "t_end", "t_end": "steps"}
 
 
 def _shape(t: dict, where: str, dim: int, extra: set[str]) -> Shape:
@@ -682,6 +683,9 @@ def apply_set(raw: dict, assignment: str) -> None:
     if not isinstance(node, dict):
         raise DeckError(path, "is not a table entry")
     node[parts[-1]] = _parse_value(text.strip())
+    # run.steps and run.t_end exclude each other: setting one replaces the other
+    if parts[0] == "run" and len(parts) == 2 and parts[1] in _EXCLUSIVE:
+        node.pop(_EXCLUSIVE[parts[1]], None)
 
 
 def load(path: str | Path, sets: list[str] | tuple = ()) -> Deck:
