@@ -301,6 +301,7 @@ class MonitorDeck:
     axis: str  # normal of the plane
     position: float  # plane coordinate [m]
     side: str  # "above" (coordinate > position) | "below"
+    materials: tuple = ()  # count only these materials (empty: all)
 
 
 @dataclass(frozen=True)
@@ -600,14 +601,21 @@ def parse(raw: dict, source: str = "") -> Deck:
     monitors = []
     for i, t in enumerate(_tables(raw, "", "monitor")):
         w = f"monitor[{i}]"
-        _check_keys(t, w, {"kind", "name", "axis", "position", "side"})
+        _check_keys(t, w, {"kind", "name", "axis", "position", "side", "materials"})
         _str(t, w, "kind", required=True, choices=("debris",))
+        mats = t.get("materials", [])
+        if not isinstance(mats, list) or not all(isinstance(m, str) for m in mats):
+            raise DeckError(f"{w}.materials", f"must be a list of material names, got {mats!r}")
+        for m in mats:
+            if m not in names:
+                raise DeckError(f"{w}.materials", f"unknown material {m!r}")
         monitors.append(
             MonitorDeck(
                 "debris", _name(t, w, f"debris{i}"),
                 _str(t, w, "axis", required=True, choices=("x", "y", "z")[:dim]),
                 _float(t, w, "position", required=True),
                 _str(t, w, "side", "above", choices=("above", "below")),
+                tuple(mats),
             )
         )  # fmt: skip
     ct = _table(raw, "", "contact")

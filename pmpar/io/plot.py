@@ -286,7 +286,7 @@ def plot_body(run: Run, frame: int, path: Path, dpi: int = 150, bonds=None) -> P
     cax = fig.add_axes(((left + axw + 0.2) / fw, bottom / fh, 0.18 / fw, axh / fh))
     ax.set_xlim(lo[0] * 1e3, hi[0] * 1e3)
     ax.set_ylim(lo[1] * 1e3, hi[1] * 1e3)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")  # never crop the limits
     ax.apply_aspect()
     bbox = ax.get_window_extent()
     px_per_mm = bbox.width / (ax.get_xlim()[1] - ax.get_xlim()[0])

@@ -68,6 +68,8 @@ class Debris:
         self.axis = "xyz".index(deck.axis)
         self.position = deck.position
         self.above = deck.side == "above"
+        names = [m.name for m in sim.deck.materials]
+        self.mats = np.array([names.index(m) for m in deck.materials], dtype=np.int32)
 
     def observables(self):
         return [
@@ -87,6 +89,8 @@ class Debris:
         n = st.n_owned
         c = st.x[:n, self.axis]
         beyond = c > self.position if self.above else c < self.position
+        if len(self.mats):
+            beyond &= np.isin(st.mat[:n], self.mats)
         local = np.bincount(st.mat[:n][beyond], minlength=len(sim.mass_of_mat)).astype(np.int64)
         counts = np.empty_like(local)
         sim.comm.Allreduce(local, counts, op=MPI.SUM)
