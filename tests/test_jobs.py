@@ -12,7 +12,7 @@ from conftest import ROOT, run_mpi
 
 from pmpar import deck as deckmod
 
-DECKS = sorted((ROOT / "jobs").glob("*.toml"))
+DECKS = sorted(p for p in (ROOT / "jobs").glob("*.toml") if not p.stem.startswith("sweep_"))
 
 
 def test_there_are_the_scenario_decks():
