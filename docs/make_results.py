@@ -51,7 +51,9 @@ COMMIT = ""
 #: the paper's Fig. 7 time [s]
 T_FIG7 = 0.296e-3
 #: simulated time of the wall runs [s] (the decks' default is 0.6 ms)
-WALL_T_END = 3.0e-3
+WALL_T_END = 8.0e-3
+#: an intermediate time of the wall runs shown and tabulated too [s]
+WALL_T_MID = 3.0e-3
 #: width of the plate the indenter slices represent [m] (deck comments)
 PLATE_WIDTH = 0.1
 #: moving-average window for the indenter load [s]
@@ -246,6 +248,7 @@ def analyse_wall(run) -> dict:
     area = fb[0] / pb[0]  # loaded face area at t = 0 [m^2]
     attached = fb / np.where(pb != 0, pb * area, np.nan)
     impulse = float(np.trapezoid(fb, tb))
+    t10 = float(tb[np.argmax(attached < 0.1)]) if np.any(attached < 0.1) else float("nan")
     blast = deck["load"][0]
     P0, td = float(blast["P0"]), float(blast["td"])
     impulse_full = P0 * tb[-1] * math.exp(-tb[-1] / td) * area
@@ -269,6 +272,19 @@ def analyse_wall(run) -> dict:
     v_end = np.linalg.norm(run.velocity(-1), axis=1)
     ke = 0.5 * run.mass * v_end**2
     fast = v_end > 1000.0
+    v_x = run.velocity(-1)[:, 0]
+    conc = run.species == concrete
+    k_mid = run.frame_at(WALL_T_MID)
+    lb = bonds[~conc[bonds["id_i"]] & ~conc[bonds["id_j"]]]  # bonds inside the layers
+    n_interface = int(np.count_nonzero(conc[bonds["id_i"]] ^ conc[bonds["id_j"]]))
+    fd296 = run.fracture_density(k296)
+    e_all = lattice_bonds(run)
+    cc = e_all[conc[e_all[:, 0]] & conc[e_all[:, 1]]]
+    n_p = run.n_particles
+    concrete_bonds = len(cc)
+    concrete_broken = int(
+        np.count_nonzero(np.isin(cc[:, 0] * n_p + cc[:, 1], bonds["id_i"] * n_p + bonds["id_j"]))
+    )
     fd_end = run.fracture_density(-1)
     _, tot = run.series("total")
     _, brk = run.series("broken_energy")
@@ -303,6 +319,32 @@ def analyse_wall(run) -> dict:
         if np.any(attached < 0.1)
         else float("nan"),
         "damaged_296": float(np.mean(run.fracture_density(k296)[run.species == concrete] > 0.25)),
+        "damaged_296_front": float(np.mean(fd296[conc & (x0[:, 0] < 0.15)] > 0.25)),
+        "damaged_296_back": float(np.mean(fd296[conc & (x0[:, 0] >= 0.15)] > 0.25)),
+        "concrete_broken_share": concrete_broken / max(concrete_bonds, 1),
+        "t_broken_95": float(tn[np.argmax(np.asarray(nbroken) >= 0.95 * nbroken[-1])]),
+        "wext_after_10": float(
+            wext[-1] - np.interp(t10, tn, wext) if np.isfinite(t10) else float("nan")
+        ),
+        "v_concrete": float(np.sum(run.mass[conc] * v_x[conc]) / np.sum(run.mass[conc])),
+        "v_probe_end": float(
+            np.polyfit(t[-max(3, len(t) // 10) :], ux[-max(3, len(t) // 10) :], 1)[0]
+        ),
+        "layer_fd_max": float(fd_end[~conc].max()) if np.any(~conc) else float("nan"),
+        "debris_concrete_count": int(np.count_nonzero(beyond & conc)),
+        "debris_concrete_mass": float(np.sum(run.mass[beyond & conc])),
+        "wall_particles": int(np.count_nonzero(conc)),
+        "contact": contact_of(run),
+        "t_mid": float(run.times[k_mid]),
+        "ux_mid": float(np.interp(run.times[k_mid], t, ux)),
+        "debris_concrete_mid": int(np.count_nonzero((run.position(k_mid)[:, 0] > xmon) & conc)),
+        "layer_broken": int(len(lb)),
+        "interface_broken": n_interface,
+        "layer_broken_first": float(lb["time"].min()) if len(lb) else None,
+        "layer_broken_ends": (
+            int(np.count_nonzero(lb["y"] < 0.1)),
+            int(np.count_nonzero(lb["y"] > 1.1)),
+        ),
         "impulse": impulse,
         "impulse_full": impulse_full,
         "probe_gid": gid,
@@ -401,19 +443,38 @@ def analyse_indenter(run, name: str) -> dict:
     }
 
 
+def lattice_bonds(run) -> np.ndarray:
+    """The bonds at t = 0 as pairs of ids (i < j): Delaunay edges no longer than 1.01 r0."""
+    from matplotlib.tri import Triangulation
+
+    x0 = run.position(0)[:, :2]
+    e = Triangulation(x0[:, 0], x0[:, 1]).edges
+    ln = np.linalg.norm(x0[e[:, 0]] - x0[e[:, 1]], axis=1)
+    return np.sort(e[ln < 1.01 * run.spacing], axis=1)
+
+
+def contact_of(run) -> str:
+    """How the run treated contact between unbonded particles, in words."""
+    try:
+        from pmpar.deck import parse
+
+        c = getattr(parse(json.loads(run.parameters["deck_effective"])), "contact", None)
+    except Exception:  # noqa: BLE001 - an older or newer deck format: say so
+        return "unknown"
+    if c is None:
+        return "none (this pmpar has no contact between unbonded particles)"
+    if not c.enabled:
+        return "off ([contact] enabled = false)"
+    return f"on, distance {c.distance:g} r0, stiffness {c.stiffness:g} S0"
+
+
 def fragments(run, frame: int = -1) -> np.ndarray:
     """Sizes (particle counts, largest first) of the pieces held together by intact bonds.
 
     The bonds are the nearest-neighbour pairs of the t = 0 lattice (Delaunay edges of the
     initial positions no longer than 1.01 r0) minus those broken up to ``frame``.
     """
-    from matplotlib.tri import Triangulation
-
-    x0 = run.position(0)[:, :2]
-    tri = Triangulation(x0[:, 0], x0[:, 1])
-    e = tri.edges
-    ln = np.linalg.norm(x0[e[:, 0]] - x0[e[:, 1]], axis=1)
-    e = np.sort(e[ln < 1.01 * run.spacing], axis=1)
+    e = lattice_bonds(run)
     bb = run.broken_bonds()
     bb = bb[bb["step"] <= run.steps[run.frame_index(frame)]]
     n = run.n_particles
@@ -879,6 +940,7 @@ def write_page(args, info, res, figs) -> None:
         "the debris monitor plane (x = 0.32 m, or 0.38 m with a retrofit).\n"
     )
     w(f"![walls at 0.296 ms](results/{figs['wall_296'].name})\n")
+    w(f"![walls at {WALL_T_MID * 1e3:g} ms](results/{figs['wall_mid'].name})\n")
     w(f"![walls at the end](results/{figs['wall_end'].name})\n")
     w(f"![wall histories](results/{figs['wall_hist'].name})\n")
     w(
@@ -890,50 +952,77 @@ def write_page(args, info, res, figs) -> None:
     def row(label, fmt):
         w(f"| {label} | " + " | ".join(fmt(res[n]) for n in WALLS) + " |")
 
+    T = h["sizes"]["t_end"] * 1e3
     row(
         "max x displacement of the right mid-point [mm] (at t [ms])",
         lambda r: f"{r['ux_max'] * 1e3:.2f} ({r['t_ux_max'] * 1e3:.2f})",
     )
-    row(
-        f"x displacement at the end, t = {h['sizes']['t_end'] * 1e3:.2f} ms [mm]",
-        lambda r: f"{r['ux_end'] * 1e3:.2f}",
-    )
+    row(f"x displacement at the end, t = {T:.2f} ms [mm]", lambda r: f"{r['ux_end'] * 1e3:.2f}")
     row("x displacement at t = 0.296 ms [mm]", lambda r: f"{r['ux_296'] * 1e3:.3f}")
+    row(
+        f"x displacement at t = {WALL_T_MID * 1e3:g} ms [mm]",
+        lambda r: f"{r['ux_mid'] * 1e3:.2f}",
+    )
+    row("x speed of the right mid-point at the end [m/s]", lambda r: f"{r['v_probe_end']:.1f}")
     row(
         "probe particle free (lost its last bond) at t [ms]",
         lambda r: "never" if r["probe_detach"] is None else f"{r['probe_detach'] * 1e3:.3f}",
     )
     row(
-        "debris behind the wall at the end: mass [g per slice]",
-        lambda r: f"{r['debris_mass'] * 1e3:.1f}",
-    )
-    row("debris behind the wall at the end: particles", lambda r: f"{r['debris_count']}")
-    row(
-        "... of which started in the back half of the concrete (x0 >= 0.15 m)",
-        lambda r: f"{r['debris_back_count']} ({r['debris_back_mass'] * 1e3:.1f} g)",
+        "debris monitor at the end: mass [g per slice] / particles",
+        lambda r: f"{r['debris_mass'] * 1e3:.1f} / {r['debris_count']}",
     )
     row(
-        "... of which started in the front half (loaded face; passed through, see below)",
-        lambda r: f"{r['debris_front_count']}",
+        "... of which concrete [g per slice] / particles",
+        lambda r: f"{r['debris_concrete_mass'] * 1e3:.1f} / {r['debris_concrete_count']}",
     )
     row(
-        "... of which started within 1 cm of the loaded face",
-        lambda r: f"{r['debris_face_count']}",
+        f"concrete particles beyond the monitor plane at {WALL_T_MID * 1e3:g} ms",
+        lambda r: f"{r['debris_concrete_mid']}",
     )
-    row("... of which retrofit-layer particles", lambda r: f"{r['debris_layer_count']}")
+    row(
+        "... of which concrete from the back half (x0 >= 0.15 m) / from the front half",
+        lambda r: f"{r['debris_back_count']} / {r['debris_front_count']}",
+    )
+    mon_layers = any(res[nm]["debris_count"] > res[nm]["debris_concrete_count"] for nm in WALLS[1:])
+    row(
+        "... of which retrofit-layer particles (the layers bulging past the plane)"
+        if mon_layers
+        else "retrofit-layer particles beyond the plane (bulging layers; not counted as debris)",
+        lambda r: f"{r['debris_layer_count']}",
+    )
     row("broken bonds at 0.296 ms / at the end", lambda r: f"{r['broken_296']} / {r['broken_end']}")
     row(
-        "face area still loaded at 0.296 ms / at the end [%]",
-        lambda r: f"{r['attached_296'] * 100:.1f} / {r['attached_end'] * 100:.1f}",
+        "concrete-concrete bonds broken at the end [%] (95 % of the final count reached at [ms])",
+        lambda r: f"{r['concrete_broken_share'] * 100:.1f} ({r['t_broken_95'] * 1e3:.2f})",
     )
     row(
-        "blast impulse delivered / impulse on the intact face [%]",
+        "concrete with fracture density > 0.25 at 0.296 ms: front half / back half [%]",
+        lambda r: f"{r['damaged_296_front'] * 100:.0f} / {r['damaged_296_back'] * 100:.0f}",
+    )
+    row(
+        "largest fracture density in the retrofit layers at the end",
+        lambda r: "-" if not np.isfinite(r["layer_fd_max"]) else f"{r['layer_fd_max']:.2f}",
+    )
+    row(
+        "face area still loaded at 0.296 ms / at the end [%] (below 10 % from [ms])",
+        lambda r: (
+            f"{r['attached_296'] * 100:.1f} / {r['attached_end'] * 100:.1f} "
+            f"({r['t_attached_10'] * 1e3:.2f})"
+        ),
+    )
+    row(
+        "blast impulse delivered / impulse of Eq. 21 on the intact face [%]",
         lambda r: f"{r['impulse'] / r['impulse_full'] * 100:.1f}",
     )
-    row("kinetic energy at the end [J per slice]", lambda r: f"{r['ke_end']:.3g}")
+    row("mean x speed of the concrete at the end [m/s]", lambda r: f"{r['v_concrete']:.1f}")
     row(
-        "... share carried by particles faster than 1 km/s (how many)",
-        lambda r: f"{r['ke_fast_share'] * 100:.0f} % ({r['n_fast']})",
+        "kinetic energy at the end [J per slice] (external work done after the 10 % time)",
+        lambda r: f"{r['ke_end']:.3g} ({r['wext_after_10']:.3g})",
+    )
+    row(
+        "particles faster than 1 km/s at the end (their share of the kinetic energy)",
+        lambda r: f"{r['n_fast']} ({r['ke_fast_share'] * 100:.0f} %)",
     )
     row("fastest particle at the end [m/s]", lambda r: f"{r['v_max']:.0f}")
     slice_ = h["sizes"]["thickness"]
@@ -941,98 +1030,133 @@ def write_page(args, info, res, figs) -> None:
         f"\nMasses are per slice of thickness lattice.thickness = r0 = {slice_ * 1e3:g} mm "
         f"(multiply by 1 m / {slice_:g} m = {1 / slice_:g} for a metre of wall). The maximum "
         "displacement is the largest x displacement within the simulated time; where it is "
-        "reached at the end of the run the wall is still moving.\n"
+        "reached at the end of the run the wall is still moving. Contact between unbonded "
+        f"particles: {h['contact']}.\n"
     )
     w("What the runs show:\n")
+    back_first = h["damaged_296_back"] > h["damaged_296_front"]
     w(
-        f"* **The concrete is shattered at once.** By 0.296 ms the homogeneous wall has "
-        f"{h['broken_296']} broken bonds ({rf['broken_296']} and {r9['broken_296']} with the "
-        f"retrofits), and {h['damaged_296'] * 100:.0f} % of its particles "
-        f"({rf['damaged_296'] * 100:.0f} % and {r9['damaged_296'] * 100:.0f} % of the "
-        "concrete with the retrofits) have lost more than a quarter of their bonds, through "
-        "the whole thickness, while the retrofit layers stay intact. Like the paper's Fig. 7, "
-        "the concrete is fragmented; there is no localised breach: the 4 kpsi (27.6 MPa) "
-        "pressure is ~9 times the tensile strength used (3 MPa, "
-        "bond strain 1e-4), so the compressive pulse and its reflection from the back face "
-        "break bonds everywhere."
+        f"* **Damage at 0.296 ms (Fig. 7 time).** The homogeneous wall has {h['broken_296']} "
+        f"broken bonds ({rf['broken_296']} and {r9['broken_296']} with the retrofits); "
+        f"{h['damaged_296_front'] * 100:.0f} % of the front half and "
+        f"{h['damaged_296_back'] * 100:.0f} % of the back half of the concrete have lost more "
+        "than a quarter of their bonds"
+        + (
+            ": the back is hit hardest, where the compressive pulse reflects from the free "
+            "back face as tension (spall). The 4 kpsi (27.6 MPa) pulse is ~9 times the 3 MPa "
+            "tensile strength of the deck (bond strain 1e-4)."
+            if back_first
+            else ", the loaded side most."
+        )
+        + " The retrofit layers are intact at that time."
+    )
+    w(
+        f"* **The concrete ends as rubble.** By {h['t_broken_95'] * 1e3:.2f} ms (homogeneous) "
+        "95 % of the final broken-bond count is reached, and at the end "
+        f"{h['concrete_broken_share'] * 100:.0f} % / {rf['concrete_broken_share'] * 100:.0f} % "
+        f"/ {r9['concrete_broken_share'] * 100:.0f} % of all concrete-concrete bonds are "
+        "broken: the concrete is ground down to single particles (fracture density 1 "
+        "nearly everywhere in the end picture), far finer than the fragments of the paper's "
+        "Fig. 7. The brittle linear law (no softening, no friction, no cohesion after "
+        "failure) and the 5 mm resolution make the lattice shatter completely."
+    )
+    w(
+        "* **The blast load switches itself off.** A face particle is loaded only while it "
+        "keeps a bond, so once the face is ground up the pressure stops acting: less than "
+        f"10 % of the face is loaded from {h['t_attached_10'] * 1e3:.2f} ms on (homogeneous; "
+        f"{rf['t_attached_10'] * 1e3:.2f} and {r9['t_attached_10'] * 1e3:.2f} ms with the "
+        f"retrofits), the walls receive only {h['impulse'] / h['impulse_full'] * 100:.0f} / "
+        f"{rf['impulse'] / rf['impulse_full'] * 100:.0f} / "
+        f"{r9['impulse'] / r9['impulse_full'] * 100:.0f} % of the impulse of Eq. 21 over the "
+        f"run, and afterwards the rubble coasts (external work after that time: "
+        f"{h['wext_after_10']:.3g} J of {h['wext_end']:.3g} J, homogeneous). In the real "
+        "event the gas would keep pushing the rubble for the whole 25 ms."
+    )
+    probe = (
+        f"the probe particle is loose from {h['probe_detach'] * 1e3:.2f} ms on"
+        if h["probe_detach"] is not None
+        else "the probe particle keeps a bond"
+    )
+    w(
+        "* **Homogeneous wall: blown out.** The rubble moves away as a whole (mean x speed "
+        f"{h['v_concrete']:.0f} m/s at the end); {probe} and moves at {h['v_probe_end']:.0f} "
+        f"m/s, so its {h['ux_end'] * 1e3:.0f} mm at {T:.2g} ms is the flight of rubble, not a "
+        f"deflection. {h['debris_concrete_count']} concrete particles "
+        f"({h['debris_concrete_mass'] * 1e3:.0f} g per slice, "
+        f"{h['debris_concrete_count'] / h['wall_particles'] * 100:.0f} % of the wall) are "
+        f"beyond the plane x = {h['xmon']:g} m at the end, {h['debris_back_count']} of them "
+        "from the back half: debris flow into the protected area, as in the paper's "
+        "Fig. 7(a)."
+    )
+    tm = WALL_T_MID * 1e3
+
+    def layers(r, label):
+        if r["layer_broken"] == 0:
+            return f"in the {label} wall no bond inside the layers breaks"
+        nb, nt = r["layer_broken_ends"]
+        return (
+            f"in the {label} wall {r['layer_broken']} bonds inside the layers break (the first "
+            f"at {r['layer_broken_first'] * 1e3:.2f} ms), {nb} of them within 0.1 m of the "
+            f"bottom and {nt} within 0.1 m of the top anchorage"
+        )
+
+    torn = [nm for nm in WALLS[1:] if res[nm]["layer_broken"] > 0]
+    held = [nm for nm in WALLS[1:] if res[nm]["layer_broken"] == 0]
+    counts_layers = any(
+        res[nm]["debris_count"] > res[nm]["debris_concrete_count"] for nm in WALLS[1:]
+    )
+    w(
+        "* **Retrofit walls: the layers catch the rubble** (the paper's Fig. 7(b) shows no "
+        "fragments behind the retrofit wall). The concrete-layer interface breaks like "
+        f"concrete ({rf['interface_broken']} and {r9['interface_broken']} interface bonds "
+        "broken), and the layers, pushed by the rubble, bulge like a membrane between the "
+        f"fixed ends. At {tm:g} ms only {rf['debris_concrete_mid']} and "
+        f"{r9['debris_concrete_mid']} concrete particles are beyond the plane x = "
+        f"{rf['xmon']:g} m (homogeneous wall: {h['debris_concrete_mid']} beyond "
+        f"x = {h['xmon']:g} m); at the end ({T:.2g} ms) {rf['debris_concrete_count']} and "
+        f"{r9['debris_concrete_count']}. {layers(rf, 'paper-order').capitalize()}; "
+        f"{layers(r9, 'Fig. 9-order')}."
+        + (
+            " Where a layer tears off its anchorage it swings open like a door and the "
+            "rubble streams out past it (end picture): "
+            + " and ".join(LABEL[nm] for nm in torn)
+            + "."
+            if torn
+            else ""
+        )
+        + (
+            f" The monitor's totals ({rf['debris_count']} and {r9['debris_count']} particles) "
+            f"include the layers themselves ({rf['debris_layer_count']} and "
+            f"{r9['debris_layer_count']}), whose bulge has crossed the plane: the monitor "
+            "counts every particle beyond it, debris or not."
+            if counts_layers
+            else ""
+        )
     )
 
-    def speed(r):
-        """Mean x speed of the probe over the last quarter and the quarter before [m/s]."""
-        t, ux = r["t"], r["ux"]
-        T = t[-1]
-        v = []
-        for a, b in ((0.5, 0.75), (0.75, 1.0)):
-            i, j = np.searchsorted(t, a * T), len(t) - 1 if b == 1.0 else np.searchsorted(t, b * T)
-            v.append((ux[j] - ux[i]) / (t[j] - t[i]))
-        return v
-
-    vh = speed(h)
-    steady = abs(vh[1] - vh[0]) < 0.1 * abs(vh[1])
-    if h["probe_detach"] is not None:
-        probe = (
-            f"the probe particle lost its last bond at {h['probe_detach'] * 1e3:.2f} ms "
-            f"(fracture density {h['probe_fd_end']:.2f} at the end)"
-        )
-    else:
-        probe = f"the probe particle keeps a bond (fracture density {h['probe_fd_end']:.2f})"
-    moving = (
-        f"moves at a steady {vh[1]:.1f} m/s in the last quarter of the run (spall flying off), "
-        "so this 'displacement' grows linearly without bound"
-        if steady
-        else f"still moves at {vh[1]:.1f} m/s at the end"
-    )
-    w(
-        f"* **Retrofit reduces the right mid-point displacement**, as in the paper's Fig. 8: at "
-        f"the end ({h['sizes']['t_end'] * 1e3:.2g} ms) {h['ux_end'] * 1e3:.1f} mm without "
-        f"retrofit against {rf['ux_end'] * 1e3:.1f} mm (paper's order) and "
-        f"{r9['ux_end'] * 1e3:.1f} mm (Fig. 9 order). The homogeneous number is not a wall "
-        f"deflection, though: {probe}, and it {moving}. With the retrofit the probe sits on the "
-        f"intact outer layer (fracture density {rf['probe_fd_end']:.2f}, "
-        f"{r9['probe_fd_end']:.2f}), which holds the broken concrete back; in the last "
-        f"quarter of the run it moves at {abs(speed(rf)[1]):.1f} and {abs(speed(r9)[1]):.1f} "
-        "m/s on average."
-    )
-    big = "wall_retrofit_fig9" if r9["ux_max"] > rf["ux_max"] else "wall_retrofit"
-    small = "wall_retrofit" if big == "wall_retrofit_fig9" else "wall_retrofit_fig9"
-    more, less = res[big], res[small]
-    w(
-        f"* **The two layer orders differ**, as the paper says of its Figs. 8(b) and 9: the "
-        f"{LABEL[big]} moves more ({more['ux_max'] * 1e3:.1f} mm max at "
-        f"{more['t_ux_max'] * 1e3:.2f} ms) than the {LABEL[small]} "
-        f"({less['ux_max'] * 1e3:.1f} mm max at {less['t_ux_max'] * 1e3:.2f} ms). With one run "
-        "of each, at one resolution, no claim about an optimum can be made."
-    )
-    counts = [res[nm]["debris_count"] for nm in WALLS]
-    if sum(counts) == 0:
-        w(
-            "* **Debris behind the wall.** Nothing crossed the monitor planes within the "
-            "simulated time."
-        )
-    else:
-        fronts = [res[nm]["debris_front_count"] for nm in WALLS]
-        backs = [res[nm]["debris_back_count"] for nm in WALLS]
-        faces = [res[nm]["debris_face_count"] for nm in WALLS]
-        share = sum(fronts) / max(sum(counts), 1)
-        w(
-            f"* **Debris behind the wall.** The monitor counts {counts[0]} / {counts[1]} / "
-            f"{counts[2]} particles beyond its plane at the end. Of these, {fronts[0]} / "
-            f"{fronts[1]} / {fronts[2]} ({share * 100:.0f} % overall) started in the front half "
-            f"and {faces[0]} / {faces[1]} / {faces[2]} within 1 cm of the *loaded* (left) face: "
-            "face particles torn off by the blast that "
-            "travelled through the whole wall (and through the retrofit) because pmpar has no "
-            "contact between particles that are not bonded (README: issue 6) — an artefact. "
-            "Counting only particles that started in the back half of the concrete, the "
-            f"homogeneous wall throws {backs[0]} particles ({h['debris_back_mass'] * 1e3:.0f} g "
-            f"per slice) of spall into the protected area and the retrofit walls {backs[1]} and "
-            f"{backs[2]}"
-            + (
-                ": this is the paper's Fig. 7 conclusion (debris behind the bare wall, none "
-                "behind the retrofit)."
-                if backs[0] > 0 and backs[1] == 0 and backs[2] == 0
-                else "."
+    def course(r, label):
+        if r["t_ux_max"] < 0.95 * r["sizes"]["t_end"]:
+            return (
+                f"the {label} mid-point reaches its largest displacement, "
+                f"{r['ux_max'] * 1e3:.0f} mm, at {r['t_ux_max'] * 1e3:.2f} ms and then springs "
+                f"back ({r['ux_end'] * 1e3:.0f} mm at the end)"
             )
+        return (
+            f"the {label} mid-point is still moving outwards at {r['v_probe_end']:.0f} m/s at "
+            f"the end ({r['ux_end'] * 1e3:.0f} mm; no maximum within the run)"
         )
+
+    w(
+        f"* **Right mid-point displacement (Figs. 8–9).** At {tm:g} ms: "
+        f"{h['ux_mid'] * 1e3:.0f} mm without retrofit, {rf['ux_mid'] * 1e3:.0f} mm with the "
+        f"paper's layer order, {r9['ux_mid'] * 1e3:.0f} mm with the Fig. 9 order. After that "
+        f"the homogeneous rubble keeps flying ({h['ux_end'] * 1e3:.0f} mm at {T:.2g} ms), "
+        f"{course(rf, 'paper-order')}, and {course(r9, 'Fig. 9-order')}. So the retrofit "
+        "keeps the displacement smaller, as in the paper's Fig. 8, "
+        + ("by a large margin only where the layers hold; " if torn else "and the layers hold; ")
+        + "the two layer orders differ clearly, as the paper says of its Figs. 8(b) and 9 "
+        "(with one run of each, at one resolution, no claim about an optimum can be made)."
+    )
     first = [
         float(r["debris_t"][np.argmax(r["debris_mass_series"] > 0)])
         for r in (h, rf, r9)
@@ -1040,8 +1164,8 @@ def write_page(args, info, res, figs) -> None:
     ]
     if first:
         w(
-            f"  The first particle crosses a monitor plane at {min(first) * 1e3:.2f} ms, so at "
-            "the paper's 0.296 ms nothing is behind any of the walls yet."
+            f"* Nothing crosses a monitor plane before {min(first) * 1e3:.2f} ms, so at the "
+            "paper's 0.296 ms no wall has thrown anything into the protected area yet."
         )
     w("")
 
@@ -1220,32 +1344,37 @@ def write_page(args, info, res, figs) -> None:
         "of random hole-to-hole pattern as the paper's Fig. 3. The paper's hole layout is not "
         "given, so the two patterns can only be compared in character, not crack by crack. "
         f"{e['grip_bonds']} of the broken bonds lie within 1 cm of the ends, next to the rows "
-        "held at the grip velocity: cracks started by the rigid grips, an artefact of the "
+        "held at the grip velocity: cracks along the rigid grips, an artefact of the "
         "loading (the experiment's grips are not modelled).\n"
     )
 
     # ---------------------------------------------------------------- discussion
+    contact_on = h["contact"].startswith("on")
     w("## Where pmpar agrees with the paper, where it does not, and why\n")
-    w("Agrees:\n")
-    less_ux = all(res[nm]["ux_max"] < h["ux_max"] for nm in WALLS[1:])
-    spall_held = h["debris_back_count"] > 0 and all(
-        res[nm]["debris_back_count"] == 0 for nm in WALLS[1:]
+    w("Agrees (qualitatively):\n")
+    held_mid = all(
+        res[nm]["debris_concrete_mid"] < 0.1 * max(h["debris_concrete_mid"], 1) for nm in WALLS[1:]
     )
     w(
-        "* Blast: "
+        "* Blast: the concrete is fragmented (Fig. 7); "
         + (
-            "retrofit layers reduce the displacement of the right mid-point"
-            if less_ux
-            else "the retrofit does NOT reduce the right mid-point displacement"
+            f"without retrofit the broken wall is thrown into the protected area, while at "
+            f"{WALL_T_MID * 1e3:g} ms the retrofit layers still hold the rubble back (Fig. 7)"
+            + (
+                "; the "
+                + " and the ".join(LABEL[nm] for nm in held)
+                + " holds to the end, and its mid-point stops at "
+                + " and ".join(f"{res[nm]['ux_max'] * 1e3:.0f} mm" for nm in held)
+                + f" while the bare wall's rubble flies on ({h['ux_end'] * 1e3:.0f} mm at "
+                f"{h['sizes']['t_end'] * 1e3:.2g} ms): a much smaller maximum displacement, "
+                "as in Fig. 8"
+                if held
+                else ""
+            )
+            if held_mid and h["debris_concrete_mid"] > 0
+            else "the debris behind bare and retrofit walls is compared in section 1"
         )
-        + (
-            " and keep the spall of the back face out of the protected area (once the "
-            "pass-through artefact below is discounted)"
-            if spall_held
-            else ""
-        )
-        + "; the two layer orders give different displacements (Figs. 7–9). The concrete is "
-        "fragmented by the blast (Fig. 7)."
+        + "; the two layer orders give different right mid-point displacements (Figs. 8–9)."
     )
     w(
         "* Indenters: the time of the smoothed load peak and of the largest deflection, "
@@ -1256,12 +1385,38 @@ def write_page(args, info, res, figs) -> None:
         "construction of the decks."
     )
     w("* Epoxy: cracks link the holes and cut across the plate in tension (Fig. 3).\n")
-    w("Does not agree, and why:\n")
+    w("Does not agree:\n")
+    w(
+        "* Indenters: the deflection at the (smoothed) peak load is "
+        f"{n['smooth_peak'][2] * 1e3 / pn['d_peak'][0] * 100:.0f} % (nylon) and "
+        f"{v['smooth_peak'][2] * 1e3 / pv['d_peak'][0] * 100:.0f} % (vinyl ester) of the "
+        "paper's measured value"
+        + (", and the plates do not break." if n["broken"] == 0 and v["broken"] == 0 else ".")
+    )
+    w(
+        "* Blast: the concrete is ground to single particles instead of fragments"
+        + (
+            "; the "
+            + " and the ".join(LABEL[nm] for nm in torn)
+            + " tears off its anchorage and lets rubble into the protected area"
+            + (
+                " (this is the layer order of the paper's Figs. 7(b) and 8(b))"
+                if "wall_retrofit" in torn
+                else ""
+            )
+            if torn
+            else ""
+        )
+        + "; within the first 3 ms the retrofit barely changes the right mid-point "
+        f"displacement ({h['ux_mid'] * 1e3:.0f} / {rf['ux_mid'] * 1e3:.0f} / "
+        f"{r9['ux_mid'] * 1e3:.0f} mm).\n"
+    )
+    w("Why:\n")
     w(
         "* **2D slice vs 3D plate.** The indenter runs are one lattice-thickness slice of a "
         "plate, i.e. a beam in plane strain with no transverse curvature, no local 3D contact "
         "and no cracks running across the width; the wall is a 2D cross-section of infinite "
-        "width. The paper's PM is 3D (f.c.c.)."
+        "width (a one-way slab). The paper's PM is 3D (f.c.c.)."
     )
     w(
         "* **Lattice modulus.** A 2D triangular lattice with bond stiffness S0 = E r0 at "
@@ -1282,11 +1437,24 @@ def write_page(args, info, res, figs) -> None:
         "none of that was tuned."
     )
     w(
-        "* **Contact law.** The tup and supports push particles with k delta^2 (LAMMPS-type), "
-        "stiffness 5 S0 / r0, and nothing else touches: no contact between unbonded particles "
-        "(issue 6), so fragments pass through each other and through the retrofit. The "
-        "chattering contact is partly a property of this stiff, undamped contact on a lattice "
-        "with no dissipation."
+        "* **Concrete law.** The linear brittle law breaks a bond at 1e-4 strain in tension "
+        "(3 MPa) and the broken pieces have no friction or cohesion"
+        + (", only contact repulsion" if contact_on else "")
+        + ", so under a pressure ~9 times the tensile strength the lattice shatters completely."
+    )
+    w(
+        "* **Contact.** The tup and supports push particles with K delta^2 (LAMMPS-type), "
+        "K = 5 S0 / r0 by default. "
+        + (
+            f"Unbonded particles repel each other (contact {h['contact']}; it became the "
+            "default in pmpar while this page was being made), so rubble pushes on the "
+            "retrofit and does not pass through it. "
+            if contact_on
+            else "Unbonded particles do not touch: fragments pass through each other and "
+            "through the retrofit. "
+        )
+        + "The chattering indenter contact is partly a property of a stiff, undamped contact "
+        "on a lattice with no dissipation."
     )
     w(
         "* **No gravity**, no damping, no rate effects: the elastic energy never dissipates, "
@@ -1301,17 +1469,23 @@ def write_page(args, info, res, figs) -> None:
     )
     w(
         "* **Blast model.** Eq. 21 acts on the initially exposed face particles as long as they "
-        "keep one bond; it does not follow the crack into the body. The face is stripped: "
-        f"{h['attached_296'] * 100:.0f} % of the face is still loaded at 0.296 ms, less than "
-        f"10 % from {h['t_attached_10'] * 1e3:.2f} ms on and {h['attached_end'] * 100:.1f} % at "
-        "the end (homogeneous), so the wall receives only "
-        f"{h['impulse'] / h['impulse_full'] * 100:.0f} % of the impulse of Eq. 21 over the run. "
-        "The paper's treatment of the load after fracture is not described."
+        "keep one bond; it does not follow the crack into the body and stops when the face is "
+        f"ground up (below 10 % of the face loaded from {h['t_attached_10'] * 1e3:.2f} ms on, "
+        "homogeneous), so the walls receive only "
+        f"{h['impulse'] / h['impulse_full'] * 100:.0f}–"
+        f"{max(rf['impulse'] / rf['impulse_full'], r9['impulse'] / r9['impulse_full']) * 100:.0f}"
+        " % of the impulse of Eq. 21 over the run. The paper does not describe how it loads a "
+        "fractured face."
+    )
+    w(
+        "* **Anchorage.** The walls are 'fully fixed' by holding the bottom and top rows of "
+        "particles (5 mm); the layers can tear off there. The paper does not describe its "
+        "supports beyond 'fully fixed'."
     )
     w(
         f"* **Resolution and size.** r0 = {h['sizes']['r0'] * 1e3:g} mm for the walls "
-        f"({round(0.30 / h['sizes']['r0']) + 1} particles through the 0.30 m), "
-        f"{n['sizes']['r0'] * 1e3:g} mm for the plates "
+        f"({round(0.30 / h['sizes']['r0']) + 1} particles through the 0.30 m, 5 across each "
+        f"2 cm layer), {n['sizes']['r0'] * 1e3:g} mm for the plates "
         f"({math.floor(n['h'] / (n['sizes']['r0'] * math.sqrt(3) / 2) + 1e-9) + 1} rows through "
         f"{n['h'] * 1e3:g} mm), {e['sizes']['r0'] * 1e3:g} mm for the epoxy plate; the decks "
         "list the full sizes for a cluster. The paper's wall dimensions and resolution are not "
@@ -1322,63 +1496,87 @@ def write_page(args, info, res, figs) -> None:
 
     # ---------------------------------------------------------------- problems
     w("## Physics problems seen\n")
+    probs = []
     if h["n_fast"] + rf["n_fast"] + r9["n_fast"] > 0:
-        w(
-            "1. **The blast accelerates small fragments without limit.** A fragment of a few "
+        probs.append(
+            "**The blast accelerates small fragments without limit.** A fragment of a few "
             "face particles that keep a bond between them counts as 'attached' and keeps "
-            "receiving P(t) times its face area while it flies through the wall (nothing stops "
-            f"it: no contact). At the end {h['n_fast']} / {rf['n_fast']} / {r9['n_fast']} "
-            "particles (homogeneous / retrofit / Fig. 9 order) move faster than 1 km/s "
-            f"(fastest {max(h['v_max'], rf['v_max'], r9['v_max']):.0f} m/s); "
-            f"{h['n_fast_face']} / {rf['n_fast_face']} / {r9['n_fast_face']} of them started on "
-            f"the loaded face, and they still hold bonds (fracture density "
-            f"{min(r['fd_fast'][0] for r in (h, rf, r9) if r['n_fast']):.2f}–"
-            f"{max(r['fd_fast'][1] for r in (h, rf, r9) if r['n_fast']):.2f}). These few "
-            f"particles carry {h['ke_fast_share'] * 100:.0f} % / {rf['ke_fast_share'] * 100:.0f} "
-            f"% / {r9['ke_fast_share'] * 100:.0f} % of the kinetic energy ({h['ke_end']:.3g} / "
-            f"{rf['ke_end']:.3g} / {r9['ke_end']:.3g} J per slice). The energy balance total + "
-            "broken - external work closes to "
-            f"{max(h['balance'], rf['balance'], r9['balance']) * 100:.2g} % of the external "
-            "work, so this is the load model, not the integrator. The wall runs' energies are "
-            "therefore no measure of the wall's response; the load should stop acting on "
-            "particles that have left the face (e.g. once they are no longer connected to the "
-            "wall's main body, or have moved more than a few r0). Such particles also move "
-            "farther than the half-skin (0.15 r0) in one step, so the neighbour lists are "
-            "rebuilt almost every step; this is probably why the 3 ms wall runs take about a "
-            "minute while the decks' own 0.6 ms took ~2 s in a test run before these."
+            "receiving P(t) times its face area while it flies. At the end "
+            f"{h['n_fast']} / {rf['n_fast']} / {r9['n_fast']} particles (homogeneous / "
+            "retrofit / Fig. 9 order) move faster than 1 km/s (fastest "
+            f"{max(h['v_max'], rf['v_max'], r9['v_max']):.0f} m/s) and carry "
+            f"{h['ke_fast_share'] * 100:.0f} / {rf['ke_fast_share'] * 100:.0f} / "
+            f"{r9['ke_fast_share'] * 100:.0f} % of the kinetic energy. The load should stop "
+            "acting on particles that have left the face."
         )
-    else:
-        w("1. No particle of the wall runs moves faster than 1 km/s at the end.")
-    w(
-        "2. **No contact between unbonded particles** (known, issue 6): most of the 'debris "
-        "behind the wall' is face material that passed through the wall and the retrofit "
-        "layers; the monitor counts cannot be taken at face value (table above)."
+    probs.append(
+        "**The blast load stops when the face is ground up.** Less than 10 % of the face is "
+        f"loaded after {h['t_attached_10'] * 1e3:.2f} ms (homogeneous), and only "
+        f"{h['impulse'] / h['impulse_full'] * 100:.0f} % of the impulse of Eq. 21 reaches the "
+        "wall; the rest of the 25 ms pulse is lost, and the rubble then coasts (kinetic "
+        f"energy constant; external work after that time {h['wext_after_10']:.3g} J of "
+        f"{h['wext_end']:.3g} J). A pressure that acts on whatever material is exposed "
+        "(the first particle along each row from the left, whatever its bonds) would be closer "
+        "to a blast."
     )
+    probs.append(
+        f"**The concrete is pulverised**: {h['concrete_broken_share'] * 100:.0f} % of the "
+        "concrete bonds are broken at the end (homogeneous), 95 % of them by "
+        f"{h['t_broken_95'] * 1e3:.2f} ms. With the brittle law at 1e-4 strain and no "
+        "post-failure friction this is what the model does, but it is not what a concrete "
+        "wall does; a softening law or a tensile strength at the lattice scale would matter "
+        "more than any other parameter here."
+    )
+    if torn:
+        probs.append(
+            "**Retrofit layers tear off their anchorage**: "
+            + "; ".join(
+                f"{LABEL[nm]}: {res[nm]['layer_broken']} bonds inside the layers break, "
+                f"{res[nm]['layer_broken_ends'][0]} near the bottom and "
+                f"{res[nm]['layer_broken_ends'][1]} near the top held rows"
+                for nm in torn
+            )
+            + ". The layer then swings open and the rubble gets out; whether that is "
+            "physical depends on how a real retrofit is anchored (here: two held rows of "
+            "particles)."
+        )
     if h["probe_detach"] is not None:
-        w(
-            "3. **The homogeneous right mid-point probe follows a particle that comes loose** "
+        probs.append(
+            "**The homogeneous right mid-point probe follows a particle that comes loose** "
             f"(at {h['probe_detach'] * 1e3:.2f} ms), so Fig. 8(a)'s 'displacement' becomes the "
-            "flight of spall. A probe that followed the wall (e.g. the mean of the bonded "
+            "flight of rubble. A probe that followed the wall (e.g. the mean of the bonded "
             "particles near the point) would be more meaningful."
         )
-    else:
-        w("3. The right mid-point probe particles keep at least one bond to the end.")
+    if counts_layers:
+        probs.append(
+            "**The debris monitor counts the retrofit layers** once they bulge past its plane "
+            "(table above); debris should be counted by material or by fragment."
+        )
+    if not contact_on:
+        probs.append(
+            "**No contact between unbonded particles**: face material passes through the wall "
+            "and the retrofit layers; the monitor counts cannot be taken at face value."
+        )
     if n["broken"] == 0 and v["broken"] == 0:
-        w(
-            "4. **The indenter plates do not break** at the paper's energies with the handbook "
+        probs.append(
+            "**The indenter plates do not break** at the paper's energies with the handbook "
             "strengths, and they are stiffer than the tested plates (section 2)."
         )
-    else:
-        w(
-            f"4. The indenter plates break {n['broken']} (nylon) and {v['broken']} (vinyl "
-            "ester) bonds; they are stiffer than the tested plates (section 2)."
-        )
-    w(
-        "5. **Tool: `pmpar plot` crops tall bodies.** For the 0.3 m x 1.2 m walls and the epoxy "
-        "plate it draws only part of the height (matplotlib prints 'Ignoring fixed y limits "
-        "to fulfill fixed data aspect with adjustable data limits'); the body pictures here are "
-        "drawn by this script instead."
+    probs.append(
+        f"**Epoxy grips**: {e['grip_bonds']} broken bonds lie within 1 cm of the rows held "
+        "at the grip velocity (section 3)."
     )
+    plot_src = SRC / "pmpar" / "io" / "plot.py"
+    crops = plot_src.exists() and 'adjustable="datalim"' in plot_src.read_text()
+    if crops:
+        probs.append(
+            "**Tool: `pmpar plot` crops tall bodies** (at the commit of these runs): for the "
+            "0.3 m x 1.2 m walls and the epoxy plate it draws only part of the height "
+            "(matplotlib: 'Ignoring fixed y limits to fulfill fixed data aspect with "
+            "adjustable data limits'); the body pictures here are drawn by this script instead."
+        )
+    for i, text in enumerate(probs, 1):
+        w(f"{i}. {text}")
     w("")
     PAGE.write_text("\n".join(L))
 
@@ -1409,7 +1607,11 @@ def main(argv=None) -> int:
     global SRC, COMMIT
     commit = sh(["git", "rev-parse", "HEAD"])
     COMMIT = commit
-    if args.source == "head":
+    old = work / "runs.json"
+    srcs = {v.get("src") for v in json.loads(old.read_text()).values()} if old.exists() else set()
+    if args.skip_runs and len(srcs) == 1 and Path(next(iter(srcs))).is_dir():
+        SRC = Path(next(iter(srcs)))  # analyse with the code the runs were made with
+    elif args.source == "head":
         if not commit:
             ap.error("--source head needs a git checkout (use --source tree)")
         SRC = work / f"src-{commit[:12]}"
@@ -1446,14 +1648,23 @@ def main(argv=None) -> int:
                 (-30.0, 420.0),
                 6.0,
             ),
+            "wall_mid": fig_walls_bodies(
+                runs,
+                res,
+                lambda r: r.frame_at(WALL_T_MID),
+                "wall_mid.png",
+                f"Walls at t = {WALL_T_MID * 1e3:g} ms (nearest frame)",
+                (-30.0, 680.0),
+                5.0,
+            ),
             "wall_end": fig_walls_bodies(
                 runs,
                 res,
                 lambda r: r.frames - 1,
                 "wall_end.png",
                 f"Walls at the end of the run (t = {end * 1e3:.2f} ms): fragments and debris",
-                (-30.0, 680.0),
-                5.5,
+                (-30.0, 930.0),
+                4.8,
             ),
             "wall_hist": fig_walls_histories(res),
             "ind_curves": fig_indenter_curves(res),

@@ -68,7 +68,7 @@ def test_two_separate_pieces_are_two_fragments():
     m = sim.mass_of_mat[0]
     assert stats["fragments"] == 2
     assert stats["largest_fragment_mass"] == pytest.approx(m * max(left.sum(), (~left).sum()))
-    assert stats["fragment_sizes"].sum() == 2
+    assert stats["fragment_masses"].sum() == 2
 
 
 def test_labels_match_a_breadth_first_search_after_fragmentation():

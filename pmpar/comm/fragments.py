@@ -19,7 +19,8 @@ from mpi4py import MPI
 
 from ..kernels import local_components, min_label_per_root
 
-#: fragment-size bins: fragments of 2^b .. 2^(b+1)-1 particles
+#: fragment-mass bins: bin b holds fragments of mass m_min 2^b .. m_min 2^(b+1)
+#: (m_min: the lightest particle), i.e. 2^b .. 2^(b+1)-1 particles for one material
 N_BINS = 32
 
 
@@ -40,7 +41,7 @@ def labels(sim) -> np.ndarray:
 
 
 def statistics(sim, lab: np.ndarray) -> dict:
-    """Number of fragments, largest fragment mass [kg] and the size histogram (collective)."""
+    """Number of fragments, largest fragment mass [kg] and the mass histogram (collective)."""
     comm = sim.comm
     p = comm.Get_size()
     st = sim.store
@@ -66,11 +67,10 @@ def statistics(sim, lab: np.ndarray) -> dict:
         counts = np.zeros((len(uf), nmat), dtype=np.int64)
         np.add.at(counts, (inv, uk % nmat), cnt)
         mass = counts @ sim.mass_of_mat  # fixed order over materials
-        size = counts.sum(axis=1)
         n_frag, largest = len(uf), float(mass.max())
-        hist = np.bincount(
-            np.minimum(np.log2(size).astype(np.int64), N_BINS - 1), minlength=N_BINS
-        ).astype(np.int64)
+        # fragment masses in octaves of the lightest particle's mass
+        octave = np.floor(np.log2(mass / sim.mass_of_mat.min()) + 1e-9).astype(np.int64)
+        hist = np.bincount(np.clip(octave, 0, N_BINS - 1), minlength=N_BINS).astype(np.int64)
     else:
         n_frag, largest, hist = 0, 0.0, np.zeros(N_BINS, dtype=np.int64)
     total = np.empty_like(hist)
@@ -78,7 +78,7 @@ def statistics(sim, lab: np.ndarray) -> dict:
     return {
         "fragments": float(comm.allreduce(n_frag, op=MPI.SUM)),
         "largest_fragment_mass": comm.allreduce(largest, op=MPI.MAX),
-        "fragment_sizes": total.astype(np.float64),
+        "fragment_masses": total.astype(np.float64),
     }
 
 

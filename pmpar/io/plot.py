@@ -183,7 +183,7 @@ def plot_run(run: Run, pngdir=None, frames=(), times=(), dpi: int = 150) -> list
     frag = [n for n in ("fragments", "largest_fragment_mass") if n in run.series_names]
     if frag:
         written.append(plot_probes(run, frag, out / "fragments.png", dpi))
-    skip = set(STANDARD_SERIES) | {"fragments", "largest_fragment_mass", "fragment_sizes"}
+    skip = set(STANDARD_SERIES) | {"fragments", "largest_fragment_mass", "fragment_masses"}
     others = [n for n in run.series_names if n not in skip]
     if others:
         written.append(plot_probes(run, others, out / "probes.png", dpi))

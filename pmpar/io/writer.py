@@ -53,7 +53,7 @@ def _io(method):
 FRAGMENT_SERIES = (
     ("fragments", (), "1"),
     ("largest_fragment_mass", (), "kg"),
-    ("fragment_sizes", (32,), "1"),
+    ("fragment_masses", (32,), "1"),
 )
 OBSERVABLES = (
     "kinetic",
