@@ -30,6 +30,7 @@ import math
 import os
 import platform
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -127,6 +128,51 @@ def pmpar_run(args, name: str, outdir: Path, sets: list[str], log: Path) -> floa
         msg = f"make_results: {name} failed (exit {p.returncode}); log {log}:\n"
         sys.exit(msg + "\n".join(tail))
     return wall
+
+
+SWEEP_T_END = 3.0e-3  # the retrofit-order sweep runs each case to this time [s]
+
+
+def run_sweep(args, work: Path) -> dict:
+    """The retrofit layers in all six orders (jobs/sweep_retrofit_order.toml) under mpirun."""
+    src = (SRC / "jobs" / "sweep_retrofit_order.toml").read_text()
+    sw = work / "sweep_retrofit_order.toml"
+    t_end = 1e-4 if args.quick else SWEEP_T_END
+    extra = ', "lattice.spacing=0.02"' if args.quick else ""
+    text = src.replace(
+        'base = "wall_retrofit.toml"', f'base = "{SRC / "jobs" / "wall_retrofit.toml"}"'
+    )
+    text = text.replace('outdir = "sweep_retrofit_order"', f'outdir = "{work / "sweep"}"')
+    text = text.replace(
+        'set = ["output.every=1000"]', f'set = ["output.every=1000", "run.t_end={t_end:g}"{extra}]'
+    )
+    sw.write_text(text)
+    cmd = [
+        *shlex.split(args.mpirun),
+        "-n",
+        str(args.ranks),
+        python_exe(),
+        "-m",
+        "pmpar",
+        "sweep",
+        str(sw),
+    ]
+    t0 = time.perf_counter()
+    log = work / "sweep.log"
+    with open(log, "w") as f:
+        p = subprocess.run(cmd, cwd=SRC, env=mpi_env(), stdout=f, stderr=subprocess.STDOUT)
+    if p.returncode != 0:
+        sys.exit(f"make_results: the sweep failed (exit {p.returncode}); log {log}")
+    out = work / "sweep"
+    FIGDIR.mkdir(parents=True, exist_ok=True)
+    fig = FIGDIR / "sweep_ranking.png"
+    shutil.copyfile(out / "ranking.png", fig)
+    return {
+        "table": (out / "summary.md").read_text(),
+        "fig": fig,
+        "t_end": t_end,
+        "wall": time.perf_counter() - t0,
+    }
 
 
 def read_deck(name: str) -> dict:
@@ -235,6 +281,23 @@ def detach_time(run, gid: int, bonds) -> float | None:
     return float(np.sort(mine["time"])[nb0 - 1])
 
 
+def outside_layers(x, conc, xmon) -> np.ndarray:
+    """Concrete particles beyond the outer surface of the retrofit layers (or the plane).
+
+    The outer surface at height y is the largest x of any layer particle in the same 20 mm
+    band of y; where a band holds no layer particle (no retrofit, or a torn-off part) the
+    monitor plane ``xmon`` is used. A fixed plane would count the rubble that fills the
+    bulge of the layers as debris.
+    """
+    bins = np.arange(x[:, 1].min() - 0.02, x[:, 1].max() + 0.04, 0.02)
+    lay = ~conc
+    outer = np.full(len(bins) + 1, -np.inf)
+    np.maximum.at(outer, np.digitize(x[lay, 1], bins), x[lay, 0])
+    band = np.digitize(x[:, 1], bins)
+    limit = np.where(np.isfinite(outer[band]), outer[band], xmon)
+    return conc & (x[:, 0] > np.maximum(limit, xmon))
+
+
 def analyse_wall(run) -> dict:
     deck = run.deck
     mon = deck["monitor"][0]
@@ -261,12 +324,14 @@ def analyse_wall(run) -> dict:
     x0 = run.position(0)
     concrete = run.species_names.index("concrete") if "concrete" in run.species_names else 0
     back = (x0[:, 0] >= 0.15) & (run.species == concrete)  # back half of the concrete
+    conc0 = run.species == concrete
     ft, f_all, f_back = [], [], []
     for k in range(run.frames):
-        beyond = run.position(k)[:, 0] > xmon
+        xk = run.position(k)
+        beyond = xk[:, 0] > xmon
         ft.append(run.times[k])
         f_all.append(float(np.sum(run.mass[beyond])))
-        f_back.append(float(np.sum(run.mass[beyond & back])))
+        f_back.append(float(np.sum(run.mass[outside_layers(xk, conc0, xmon)])))
     x_end = run.position(-1)
     beyond = x_end[:, 0] > xmon
     v_end = np.linalg.norm(run.velocity(-1), axis=1)
@@ -332,6 +397,9 @@ def analyse_wall(run) -> dict:
         ),
         "layer_fd_max": float(fd_end[~conc].max()) if np.any(~conc) else float("nan"),
         "debris_concrete_count": int(np.count_nonzero(beyond & conc)),
+        "escaped_end": int(np.count_nonzero(outside_layers(x_end, conc, xmon))),
+        "escaped_mid": int(np.count_nonzero(outside_layers(run.position(k_mid), conc, xmon))),
+        "escaped_max": int(round(max(f_back) / float(run.mass[conc].mean()))) if f_back else 0,
         "debris_concrete_mass": float(np.sum(run.mass[beyond & conc])),
         "wall_particles": int(np.count_nonzero(conc)),
         "contact": contact_of(run),
@@ -663,7 +731,7 @@ def fig_walls_histories(res) -> Path:
     b.set_ylabel("mass beyond the monitor plane [g per slice]")
     b.set_title(
         "debris behind the wall (monitor behind_mass)\n"
-        "dashed o: only particles that started in the back half of the concrete",
+        "dashed o: concrete outside the retrofit layers (from the frames)",
         fontsize=9,
     )
     c.set_ylabel("blast-loaded face still attached [%]")
@@ -981,6 +1049,11 @@ def write_page(args, info, res, figs) -> None:
         lambda r: f"{r['debris_concrete_mid']}",
     )
     row(
+        f"concrete outside the retrofit layers at {WALL_T_MID * 1e3:g} ms / at the end "
+        "(homogeneous: beyond the plane)",
+        lambda r: f"{r['escaped_mid']} / {r['escaped_end']}",
+    )
+    row(
         "... of which concrete from the back half (x0 >= 0.15 m) / from the front half",
         lambda r: f"{r['debris_back_count']} / {r['debris_front_count']}",
     )
@@ -1109,18 +1182,22 @@ def write_page(args, info, res, figs) -> None:
         "* **Retrofit walls: the layers catch the rubble** (the paper's Fig. 7(b) shows no "
         "fragments behind the retrofit wall). The concrete-layer interface breaks like "
         f"concrete ({rf['interface_broken']} and {r9['interface_broken']} interface bonds "
-        "broken), and the layers, pushed by the rubble, bulge like a membrane between the "
-        f"fixed ends. At {tm:g} ms only {rf['debris_concrete_mid']} and "
-        f"{r9['debris_concrete_mid']} concrete particles are beyond the plane x = "
-        f"{rf['xmon']:g} m (homogeneous wall: {h['debris_concrete_mid']} beyond "
-        f"x = {h['xmon']:g} m); at the end ({T:.2g} ms) {rf['debris_concrete_count']} and "
-        f"{r9['debris_concrete_count']}. {layers(rf, 'paper-order').capitalize()}; "
-        f"{layers(r9, 'Fig. 9-order')}."
+        "broken); pushed by the rubble, the layers bulge like a membrane between the "
+        f"fixed ends, and the rubble fills the bulge. Concrete that has got out past the "
+        f"layers: {rf['escaped_mid']} and {r9['escaped_mid']} particles at {tm:g} ms, "
+        f"{rf['escaped_end']} and {r9['escaped_end']} at the end ({T:.2g} ms), against "
+        f"{h['debris_concrete_mid']} and {h['debris_concrete_count']} beyond x = "
+        f"{h['xmon']:g} m for the bare wall. The monitor plane x = {rf['xmon']:g} m, being "
+        "fixed, also counts the rubble inside the bulge ("
+        f"{rf['debris_concrete_count']} and {r9['debris_concrete_count']} concrete particles "
+        "at the end): those are behind the layers, not in the protected area. "
+        f"{layers(rf, 'paper-order').capitalize()}; {layers(r9, 'Fig. 9-order')}."
         + (
-            " Where a layer tears off its anchorage it swings open like a door and the "
-            "rubble streams out past it (end picture): "
+            " A layer torn off an anchorage hangs from its other end (end picture: "
             + " and ".join(LABEL[nm] for nm in torn)
-            + "."
+            + ") and no longer closes the wall there; by the end of the run "
+            + " and ".join(str(res[nm]["escaped_end"]) for nm in torn)
+            + " concrete particles have got out past it."
             if torn
             else ""
         )
@@ -1350,16 +1427,31 @@ def write_page(args, info, res, figs) -> None:
 
     # ---------------------------------------------------------------- discussion
     contact_on = h["contact"].startswith("on")
+    sw = res.get("sweep")
+    if sw:
+        w("## 4. Retrofit design: the three layer materials in all six orders\n")
+        w(
+            "`pmpar sweep jobs/sweep_retrofit_order.toml` on "
+            f"{args.ranks} ranks: the wall of section 1 with the layers (3,5), (5,10), (7,14) "
+            f"(the materials of `jobs/wall_retrofit.toml`) in every order, each case run to "
+            f"{sw['t_end'] * 1e3:g} ms ({sw['wall']:.0f} s for all six). Ranked by the largest "
+            "displacement of the right mid-point (smaller is better); the debris columns count "
+            "concrete beyond the monitor plane, including rubble held inside a bulging layer. "
+            "Cases are named by the materials from the concrete outwards.\n"
+        )
+        w(f"![sweep ranking](results/{sw['fig'].name})\n")
+        w(sw["table"])
     w("## Where pmpar agrees with the paper, where it does not, and why\n")
     w("Agrees (qualitatively):\n")
-    held_mid = all(
-        res[nm]["debris_concrete_mid"] < 0.1 * max(h["debris_concrete_mid"], 1) for nm in WALLS[1:]
-    )
+    held_mid = all(res[nm]["escaped_end"] < 0.1 * max(h["escaped_end"], 1) for nm in WALLS[1:])
     w(
         "* Blast: the concrete is fragmented (Fig. 7); "
         + (
-            f"without retrofit the broken wall is thrown into the protected area, while at "
-            f"{WALL_T_MID * 1e3:g} ms the retrofit layers still hold the rubble back (Fig. 7)"
+            "without retrofit the broken wall is thrown into the protected area "
+            f"({h['escaped_end']} concrete particles beyond the plane at the end), while the "
+            "retrofit layers keep the rubble behind them ("
+            + " and ".join(str(res[nm]["escaped_end"]) for nm in WALLS[1:])
+            + " particles outside at the end; Fig. 7)"
             + (
                 "; the "
                 + " and the ".join(LABEL[nm] for nm in held)
@@ -1371,7 +1463,7 @@ def write_page(args, info, res, figs) -> None:
                 if held
                 else ""
             )
-            if held_mid and h["debris_concrete_mid"] > 0
+            if held_mid and h["escaped_end"] > 0
             else "the debris behind bare and retrofit walls is compared in section 1"
         )
         + "; the two layer orders give different right mid-point displacements (Figs. 8–9)."
@@ -1398,7 +1490,7 @@ def write_page(args, info, res, figs) -> None:
         + (
             "; the "
             + " and the ".join(LABEL[nm] for nm in torn)
-            + " tears off its anchorage and lets rubble into the protected area"
+            + " tears off an anchorage and is still moving outwards at the end"
             + (
                 " (this is the layer order of the paper's Figs. 7(b) and 8(b))"
                 if "wall_retrofit" in torn
@@ -1536,9 +1628,9 @@ def write_page(args, info, res, figs) -> None:
                 f"{res[nm]['layer_broken_ends'][1]} near the top held rows"
                 for nm in torn
             )
-            + ". The layer then swings open and the rubble gets out; whether that is "
-            "physical depends on how a real retrofit is anchored (here: two held rows of "
-            "particles)."
+            + ". The layer then hangs from its other end and the wall is open there; whether "
+            "that is physical depends on how a real retrofit is anchored (here: two held rows "
+            "of particles)."
         )
     if h["probe_detach"] is not None:
         probs.append(
@@ -1551,6 +1643,19 @@ def write_page(args, info, res, figs) -> None:
         probs.append(
             "**The debris monitor counts the retrofit layers** once they bulge past its plane "
             "(table above); debris should be counted by material or by fragment."
+        )
+    if any(res[nm]["debris_concrete_count"] > res[nm]["escaped_end"] for nm in WALLS[1:]):
+        probs.append(
+            "**The debris plane is fixed**: behind a retrofit it counts the rubble inside the "
+            "bulging layers as debris ("
+            + "; ".join(
+                f"{LABEL[nm]}: {res[nm]['debris_concrete_count']} counted, "
+                f"{res[nm]['escaped_end']} really outside"
+                for nm in WALLS[1:]
+                if res[nm]["debris_concrete_count"] > res[nm]["escaped_end"]
+            )
+            + " at the end). Debris should be what lies beyond the outer surface of the "
+            "structure, or fragments no longer touching it."
         )
     if not contact_on:
         probs.append(
@@ -1637,6 +1742,7 @@ def main(argv=None) -> int:
         res = {name: analyse_wall(runs[name]) for name in WALLS}
         res.update({name: analyse_indenter(runs[name], name) for name in INDENTERS})
         res["epoxy_holes"] = analyse_epoxy(runs["epoxy_holes"])
+        res["sweep"] = run_sweep(args, work)
         end = min(res[nm]["sizes"]["t_end"] for nm in WALLS)
         figs = {
             "wall_296": fig_walls_bodies(
