@@ -220,7 +220,8 @@ def collect(sw: Sweep) -> list[dict]:
 
     fig, ax = plt.subplots(figsize=(7, 0.45 * len(ranked) + 1.5), layout="constrained")
     ax.barh([r["label"] for r in ranked][::-1], [r[metric] for r in ranked][::-1], color="C0")
-    ax.set_xlabel(metric.replace("_", " "))
+    unit = " [m]" if metric.endswith("_displacement") else ""
+    ax.set_xlabel(metric.replace("_", " ") + unit)
     ax.set_title(f"sweep of {sw.base.name}: smaller is better", fontsize=10)
     fig.savefig(sw.outdir / "ranking.png", dpi=110)
     plt.close(fig)
