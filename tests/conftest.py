@@ -47,6 +47,16 @@ def run_mpi(n: int, args: list[str], timeout: float = 240.0) -> subprocess.Compl
         pytest.fail(f"mpirun -n {n} hung for more than {timeout} s: {' '.join(cmd)}\n{e.stdout}")
 
 
+def run_pmpar(n: int, deck, out, *sets: str, timeout: float = 240.0):
+    """``pmpar run DECK -o OUT --quiet --set S ...`` on ``n`` ranks; fails the test on error."""
+    args = ["-m", "pmpar", "run", str(deck), "-o", str(out), "--quiet"]
+    for s in sets:
+        args += ["--set", s]
+    r = run_mpi(n, args, timeout=timeout)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
 @pytest.fixture
 def mpirun():
     return run_mpi

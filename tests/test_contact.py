@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import run_mpi
+from conftest import run_pmpar
 from helpers import make_sim
 
 TWO_BLOCKS = """
@@ -110,23 +110,7 @@ def test_contact_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
     x = {}
     for n in (1, 2, 3):
         out = tmp_path / f"o{n}"
-        r = run_mpi(
-            n,
-            [
-                "-m",
-                "pmpar",
-                "run",
-                str(deck),
-                "-o",
-                str(out),
-                "--quiet",
-                "--set",
-                'decomposition.axis="x"',
-                "--set",
-                "output.every=500",
-            ],
-        )
-        assert r.returncode == 0, r.stderr[-2000:]
+        run_pmpar(n, deck, out, 'decomposition.axis="x"', "output.every=500")
         with h5py.File(out / "particles.h5", "r") as f:
             x[n] = f["particles/all/position/value"][()], f["particles/all/velocity/value"][()]
     for n in (2, 3):

@@ -8,7 +8,7 @@ import sys
 import h5py
 import numpy as np
 import pytest
-from conftest import ROOT, run_mpi
+from conftest import ROOT, run_pmpar
 
 from pmpar import deck as deckmod
 
@@ -81,23 +81,7 @@ mass = 0.2
     res = {}
     for n in (1, 2, 3):
         out = tmp_path / f"o{n}"
-        r = run_mpi(
-            n,
-            [
-                "-m",
-                "pmpar",
-                "run",
-                str(deck),
-                "-o",
-                str(out),
-                "--quiet",
-                "--set",
-                "lattice.spacing=0.01",
-                "--set",
-                "run.thermo_every=20",
-            ],
-        )
-        assert r.returncode == 0, r.stderr[-2000:]
+        run_pmpar(n, deck, out, "lattice.spacing=0.01", "run.thermo_every=20")
         with h5py.File(out / "particles.h5", "r") as f:
             res[n] = {k: f[f"observables/{k}/value"][()] for k in f["observables"]}
             res[n]["x"] = f["particles/all/position/value"][-1]

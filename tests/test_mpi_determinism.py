@@ -6,7 +6,7 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-from conftest import ROOT, SCRIPTS, run_mpi
+from conftest import ROOT, SCRIPTS, run_mpi, run_pmpar
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +70,7 @@ def test_endpoints_agree_and_the_run_exercises_the_parallel_paths(dumps, n):
 
 
 @pytest.mark.mpi
-def test_h5md_output_identical_on_1_2_3_ranks(tmp_path, mpirun):
+def test_h5md_output_identical_on_1_2_3_ranks(tmp_path):
     deck = tmp_path / "punch.toml"
     deck.write_text(
         (ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", "steps = 200")
@@ -78,23 +78,7 @@ def test_h5md_output_identical_on_1_2_3_ranks(tmp_path, mpirun):
     frames = {}
     for n in (1, 2, 3):
         out = tmp_path / f"out{n}"
-        r = mpirun(
-            n,
-            [
-                "-m",
-                "pmpar",
-                "run",
-                str(deck),
-                "-o",
-                str(out),
-                "--quiet",
-                "--set",
-                "lattice.spacing=0.005",
-                "--set",
-                "output.every=100",
-            ],
-        )
-        assert r.returncode == 0, r.stderr[-3000:]
+        run_pmpar(n, deck, out, "lattice.spacing=0.005", "output.every=100")
         with h5py.File(out / "particles.h5", "r") as f:
             frames[n] = {
                 k: f[f"particles/all/{k}/value"][()]

@@ -224,7 +224,7 @@ def tiny_disk(tmp_path):
 
 @pytest.mark.mpi
 @pytest.mark.parametrize("n", [1, 2])
-def test_full_disk_is_one_line_and_exit_2_without_a_hang(reference, tiny_disk, n):
+def test_full_disk_is_one_line_per_rank_and_exit_2_without_a_hang(reference, tiny_disk, n):
     deck, _ = reference
     r = run_mpi(
         n,
@@ -243,7 +243,13 @@ def test_full_disk_is_one_line_and_exit_2_without_a_hang(reference, tiny_disk, n
         ],
         timeout=120,
     )
-    _one_error(r, "output:", "failed")
+    # an I/O error is met by whichever ranks write: each of them says one line (with
+    # its rank), then the job is aborted with status 2
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("pmpar:")]
+    assert 1 <= len(lines) <= n, r.stderr[-2000:]
+    assert all("output: writing" in ln and "failed" in ln for ln in lines), lines
 
 
 @pytest.mark.mpi
