@@ -254,6 +254,7 @@ class ContactDeck:
 class DecompositionDeck:
     axis: str  # "auto" | "x" | "y" | "z"
     skin: float  # units of r0
+    rebalance: float = 1.25  # re-place cuts when max/mean particles per rank exceeds it (0: never)
 
 
 FACES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
@@ -589,9 +590,15 @@ def parse(raw: dict, source: str = "") -> Deck:
     )
 
     dc = _table(raw, "", "decomposition")
-    _check_keys(dc, "decomposition", {"axis", "skin"})
+    _check_keys(dc, "decomposition", {"axis", "skin", "rebalance"})
     axis = _str(dc, "decomposition", "axis", "auto", choices=("auto", "x", "y", "z")[: dim + 1])
     skin = _float(dc, "decomposition", "skin", 0.3, gt=0.0)
+    rebalance = _float(dc, "decomposition", "rebalance", 1.25, ge=0.0)
+    if 0.0 < rebalance <= 1.0:
+        raise DeckError(
+            "decomposition.rebalance",
+            f"must be 0 (never) or > 1 (max/mean particles per rank), got {rebalance:g}",
+        )
     loads = tuple(_load(t, f"load[{i}]", dim, i) for i, t in enumerate(_tables(raw, "", "load")))
     probes = []
     for i, t in enumerate(_tables(raw, "", "probe")):
@@ -645,7 +652,7 @@ def parse(raw: dict, source: str = "") -> Deck:
         initial,
         run,
         output,
-        DecompositionDeck(axis, skin),
+        DecompositionDeck(axis, skin, rebalance),
         loads=loads,
         probes=tuple(probes),
         monitors=tuple(monitors),

@@ -136,6 +136,7 @@ class Simulation:
         self.w_ext_local = 0.0  # work done by supports (held boundary particles)
         self._w_before = 0.0
         self.n_rebuilds = 0
+        self.n_rebalances = 0
         self.n_migrated = 0
         self._need_rebuild = True
         self.thermo_rows: list[dict] = []
@@ -147,6 +148,7 @@ class Simulation:
     def rebuild(self) -> None:
         """Migrate, rebuild ghosts and partner rows (collective)."""
         st = self.store
+        self._maybe_rebalance()
         self.n_migrated += migrate(self.comm, self.decomp, st)
         self.halo.build(st)
         missing = map_partners(st)
@@ -165,6 +167,26 @@ class Simulation:
         self.f = np.zeros((n, self.lattice.dim))
         self.n_rebuilds += 1
         self._need_rebuild = False
+
+    def _maybe_rebalance(self) -> None:
+        """Re-place the slab cuts when max/mean owned particles exceeds the threshold."""
+        limit = self.deck.decomposition.rebalance
+        if not limit or self.size == 1:
+            return
+        st = self.store
+        counts = np.array(self.comm.allgather(st.n_owned))
+        if counts.max() <= limit * counts.mean():
+            return
+        from .comm.decomp import recut
+
+        coord = st.x[: st.n_owned, self.axis]
+        if recut(self.decomp, self.comm, coord, self.halo_width):
+            self.n_rebalances += 1
+            if self.log:
+                self.log(
+                    f"rebalance at step {self.step_index}: particles per rank were "
+                    f"{counts.min()}..{counts.max()}; slab cuts re-placed"
+                )
 
     def step(self, want_energy: bool = False, advance: bool = True) -> tuple[float, float]:
         """One time step; returns this rank's (kinetic, potential) energy at step k.

@@ -11,6 +11,7 @@ fragment that flies off is still owned by someone.
 from __future__ import annotations
 
 import numpy as np
+from mpi4py import MPI
 
 from ..errors import RunError
 
@@ -74,3 +75,33 @@ class SlabDecomposition:
 
     def bounds(self, rank: int) -> tuple[float, float]:
         return float(self.cuts[rank]), float(self.cuts[rank + 1])
+
+
+def recut(decomp, comm, coord: np.ndarray, min_width: float, bins_per_rank: int = 4096) -> bool:
+    """Re-place the inner cuts so that every slab holds about N/P of the *current* particles.
+
+    From a global histogram of the owned particles' coordinates (``Allreduce``,
+    identical on every rank), the cuts go to the bin edges nearest the
+    quantiles ``r/P``. Inner slabs must stay at least ``min_width`` thick (the
+    halo); if the balanced cuts would violate that, the cuts stay as they are.
+    Only where particles live changes, never what they do: results stay
+    bitwise the same. Returns True if the cuts moved.
+    """
+    p = comm.Get_size()
+    if p == 1:
+        return False
+    lo = comm.allreduce(float(coord.min()) if len(coord) else np.inf, op=MPI.MIN)
+    hi = comm.allreduce(float(coord.max()) if len(coord) else -np.inf, op=MPI.MAX)
+    nb = bins_per_rank * p
+    edges = np.linspace(lo, hi, nb + 1)
+    local = np.histogram(coord, bins=edges)[0].astype(np.int64)
+    counts = np.empty_like(local)
+    comm.Allreduce(local, counts, op=MPI.SUM)
+    cum = np.concatenate([[0], np.cumsum(counts)])
+    total = cum[-1]
+    idx = [int(np.searchsorted(cum, r * total / p)) for r in range(1, p)]
+    inner = edges[np.clip(idx, 1, nb - 1)]
+    if np.any(np.diff(inner) <= 0) or (p > 2 and np.diff(inner).min() < min_width):
+        return False
+    decomp.cuts = np.concatenate([[-np.inf], inner, [np.inf]])
+    return True

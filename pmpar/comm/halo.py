@@ -34,7 +34,6 @@ class Halo:
         r, p = comm.Get_rank(), comm.Get_size()
         self.left = r - 1 if r > 0 else MPI.PROC_NULL
         self.right = r + 1 if r < p - 1 else MPI.PROC_NULL
-        self.lo, self.hi = decomp.bounds(r)
 
     def _sendrecv(self, send, dest, recv, source, tag):
         self.comm.Sendrecv(send, dest, tag, recv, source, tag)
@@ -55,6 +54,7 @@ class Halo:
         """
         n = store.n_owned
         coord = store.x[:n, self.decomp.axis]
+        self.lo, self.hi = self.decomp.bounds(self.comm.Get_rank())  # cuts may have moved
         none = np.zeros(0, dtype=np.int64)
         self.send_l = np.nonzero(coord < self.lo + self.width)[0] if self.left >= 0 else none
         self.send_r = np.nonzero(coord >= self.hi - self.width)[0] if self.right >= 0 else none
