@@ -131,10 +131,11 @@ def test_sigkill_mid_run_keeps_the_last_checkpoint_and_the_output(reference, tmp
         _kill_all(str(out))
         p.wait(timeout=60)
     assert not _pids(str(out)), "a rank survived SIGKILL"
-    with h5py.File(out / "particles.h5", "r") as f:  # the output still opens
-        assert f["particles/all/position/value"].shape[0] >= 3
     with h5py.File(out / "checkpoint.h5", "r") as f:
         step = int(f.attrs["step"])
+    with h5py.File(out / "particles.h5", "r") as f:  # the output still opens
+        # every frame before the checkpoint's step is there (0, 100, ...; output.every=100)
+        assert f["particles/all/position/value"].shape[0] >= step // 100
     assert step >= 200 and step % 50 == 0
     end = f"run.steps={step + 100}"
     r = _run(2, deck, "--restart", str(out / "checkpoint.h5"), "--set", end)
