@@ -7,7 +7,6 @@ for the test marked ``mpi``).
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
@@ -15,7 +14,7 @@ import sys
 import h5py
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, mpi_env
 
 from pmpar.errors import RunError
 from pmpar.io import plot
@@ -32,19 +31,6 @@ SETS = (
 )
 
 
-def _env() -> dict:
-    env = dict(os.environ)
-    env.update(
-        OMPI_ALLOW_RUN_AS_ROOT="1",
-        OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-        OMPI_MCA_rmaps_base_oversubscribe="1",
-        OMP_NUM_THREADS="1",
-        OPENBLAS_NUM_THREADS="1",
-        PYTHONPATH=str(ROOT) + os.pathsep + env.get("PYTHONPATH", ""),
-    )
-    return env
-
-
 def pmpar_run(outdir, sets=(), ranks: int = 1):
     """``python -m pmpar run jobs/punch.toml`` into ``outdir`` (on ``ranks`` ranks)."""
     cmd = [sys.executable, "-m", "pmpar", "run", "jobs/punch.toml", "-o", str(outdir), "--quiet"]
@@ -56,7 +42,9 @@ def pmpar_run(outdir, sets=(), ranks: int = 1):
             pytest.fail("mpirun not found: run 'make env'")
         cmd = [mpirun, "-n", str(ranks)] + cmd
     try:
-        r = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            cmd, cwd=ROOT, env=mpi_env(), capture_output=True, text=True, timeout=120
+        )
     except subprocess.TimeoutExpired:
         pytest.fail(f"pmpar run hung for more than 120 s: {' '.join(cmd)}")
     assert r.returncode == 0, r.stderr
