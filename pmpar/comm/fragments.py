@@ -25,7 +25,14 @@ N_BINS = 32
 
 
 def labels(sim) -> np.ndarray:
-    """Fragment label of every owned particle (collective); call after a rebuild/halo update."""
+    """Fragment label of every owned particle (collective); call after a rebuild/halo update.
+
+    Computed once per step: a debris monitor and the frame writer of the same
+    step share the result (bonds only change in the force call of a step).
+    """
+    cached = getattr(sim, "_fragment_labels", None)
+    if cached is not None and cached[0] == (sim.step_index, sim.n_rebuilds):
+        return cached[1]
     st = sim.store
     n_rows = len(st.gid)
     root = local_components(n_rows, st.n_owned, st.nbr, st.state)
@@ -37,7 +44,9 @@ def labels(sim) -> np.ndarray:
         changed = min_label_per_root(root, lab)
         if not sim.comm.allreduce(bool(changed), op=MPI.LOR):
             break
-    return lab[: st.n_owned].copy()
+    out = lab[: st.n_owned].copy()
+    sim._fragment_labels = ((sim.step_index, sim.n_rebuilds), out)
+    return out
 
 
 def statistics(sim, lab: np.ndarray) -> dict:
