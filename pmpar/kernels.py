@@ -11,12 +11,14 @@ Bond states (``state[i, s]`` for slot ``s`` of particle ``i``):
   turns it into ``BROKEN``),
 * ``BROKEN`` (2): broken for good.
 
-Determinism: the force on a particle is the sum over its slots in slot order
-of terms computed from the two endpoint positions only, and ``x_i - x_j`` is
-exactly ``-(x_j - x_i)`` in IEEE arithmetic, so both endpoints of a bond
-compute the bitwise-same length and take the same breaking decision — on
-whichever rank each of them lives. Reductions (energies, counts) count a bond
-once, at its endpoint with the smaller global id.
+Determinism: the force on a particle is a sum over its bonds in a fixed
+order (backward bonds by increasing partner id, then forward bonds in slot
+order; see the comment above :func:`bond_forces_pull`), of terms computed from
+the two endpoint positions only, and ``x_i - x_j`` is exactly ``-(x_j - x_i)``
+in IEEE arithmetic, so both endpoints of a bond compute the bitwise-same
+length and take the same breaking decision — on whichever rank each of them
+lives. Reductions (energies, counts) count a bond once, at its endpoint with
+the smaller global id.
 """
 
 from __future__ import annotations
@@ -35,40 +37,90 @@ BROKEN_NOW = 3
 _KIND, _R0, _S0, _G, _H, _P, _Q, _RT, _RC, _PHI0 = range(10)
 
 
-@njit(cache=True, inline="always")
-def _force_and_phi(law, r, laws):
-    """Bond force [N] (positive = repulsive) and potential [J] at length r."""
+@njit(cache=True, inline="always", error_model="numpy")
+def _pow_neg(r, p):
+    """``r**(-p)``; exact repeated products for small integer ``p`` (no libm ``pow``)."""
+    if p == 1.0:
+        return 1.0 / r
+    ip = int(p)
+    if ip == p and 0 < ip <= 16:
+        ir = 1.0 / r
+        out = ir
+        for _ in range(ip - 1):
+            out *= ir
+        return out
+    return r ** (-p)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _force(law, r, laws):
+    """Bond force [N] at length ``r`` (positive = repulsive): Eq. 15 or Eq. 1."""
     if laws[law, _KIND] == 0.0:  # Eq. 15
+        return -laws[law, _S0] * (r - laws[law, _R0])
+    return -laws[law, _G] * _pow_neg(r, laws[law, _P]) + laws[law, _H] * _pow_neg(
+        r, laws[law, _Q]
+    )  # Eq. 1
+
+
+@njit(cache=True, error_model="numpy")
+def _phi(law, r, laws):
+    """Bond potential [J] at length ``r``, zero at ``r0``."""
+    if laws[law, _KIND] == 0.0:
         dr = r - laws[law, _R0]
-        return -laws[law, _S0] * dr, 0.5 * laws[law, _S0] * dr * dr
+        return 0.5 * laws[law, _S0] * dr * dr
     G = laws[law, _G]
     H = laws[law, _H]
     p = laws[law, _P]
     q = laws[law, _Q]
-    rp = r ** (-p)
-    rq = r ** (-q)
-    F = -G * rp + H * rq  # Eq. 1
     if p == 1.0:
-        phi = G * math.log(r) - H * rq * r / (1.0 - q)
+        phi = G * math.log(r) - H * r ** (-q) * r / (1.0 - q)
     else:
-        phi = G * rp * r / (1.0 - p) - H * rq * r / (1.0 - q)
-    return F, phi - laws[law, _PHI0]
+        phi = G * r ** (-p) * r / (1.0 - p) - H * r ** (-q) * r / (1.0 - q)
+    return phi - laws[law, _PHI0]
 
 
-@njit(cache=True)
-def bond_forces(x, gid, mat, n_owned, nbr, state, pair_law, laws, f, want_energy):
-    """Bond forces on the owned particles; break bonds that left ``[r_c, r_t]``.
+# --------------------------------------------------------------------------
+# bond forces: each bond once ("push"), or both endpoints ("pull")
+# --------------------------------------------------------------------------
+# Order of the sum. The force on particle i is summed over its bonds in a
+# fixed order: first the *backward* bonds (partner with a smaller global id)
+# in increasing partner id, then the *forward* bonds in slot order. Global
+# ids are ordered like the lattice coordinates (pmpar.lattice), so "backward"
+# and "increasing partner id" are properties of the slot alone; see
+# Lattice.slot_order. Two ways to evaluate the same sum:
+#
+# * push (bond_forces_push): rows in increasing id compute their forward
+#   bonds once and add -F to the partner's row (Newton's third law). Partners
+#   therefore receive their backward terms in increasing id, before their own
+#   forward terms: exactly the order above.
+# * pull (bond_forces_pull): a row computes every bond itself, in that order.
+#
+# The term a bond adds to its two endpoints is c*(x_i - x_j) and
+# c*(x_j - x_i) with the same c (r^2 is the same sum of the same squares), so
+# push and pull give bitwise the same force. (The separation is written out in
+# each loop: a tuple-returning helper made numba's loops 3x slower.) That is what lets a rank push
+# over the rows that need no ghost (while ghost positions are in flight) and
+# pull over the rest, and still get what one rank would get.
+
+
+@njit(cache=True, inline="always")
+def _fail_energy(law, r, laws):
+    """Energy a bond held at its failure length (it never carried force beyond it) [J]."""
+    return _phi(law, laws[law, _RT] if r > laws[law, _RT] else laws[law, _RC], laws)
+
+
+@njit(cache=True, error_model="numpy")
+def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward):
+    """Bond forces on owned rows ``lo..hi-1``, every bond computed at this end.
 
     Parameters
     ----------
     x : (n, d) float64
-        Positions of owned and ghost particles [m].
-    gid : (n,) int64
-        Global ids.
+        Positions of owned and ghost rows [m].
     mat : (n,) int32
         Material index.
-    n_owned : int
-        Number of owned particles (the first rows).
+    lo, hi : int
+        Rows to compute.
     nbr : (n_owned, z) int32
         Local row of the partner in each slot (-1: none).
     state : (n_owned, z) int8
@@ -76,39 +128,49 @@ def bond_forces(x, gid, mat, n_owned, nbr, state, pair_law, laws, f, want_energy
     pair_law : (n_mat, n_mat) int32
         Law index of a bond between two materials.
     laws : (n_laws, 10) float64
-        Law table.
+        Law table (pmpar.materials.base.COLUMNS).
     f : (n_owned, d) float64
-        Output forces [N].
+        Forces [N], rows ``lo..hi-1`` overwritten.
     want_energy : bool
-        Accumulate potential energy (costs a little; only on thermo steps).
+        Accumulate the potential energy (only on thermo steps).
+    order : (z,) int64
+        Slots in summation order (backward by partner id, then forward).
+    forward : (z,) bool
+        Slot's partner has the larger id: the bond is counted at this end.
 
     Returns
     -------
     pe : float
-        Potential energy of intact bonds counted at their smaller-id endpoint [J].
+        Potential energy of intact bonds counted at their smaller-id end [J].
     n_broken : int
-        Bonds that broke now, counted at their smaller-id endpoint.
+        Bonds that broke now, counted at their smaller-id end.
     e_broken : float
-        Potential energy those bonds held at their failure length (``r_t`` or
-        ``r_c``) [J]: the fracture energy taken out of the system.
-    n_slots_broken : int
-        Slots of owned particles that broke now (both endpoints counted).
+        Energy those bonds held at their failure length [J].
+    n_slots : int
+        Slots of these rows that broke now.
     """
     d = x.shape[1]
+    # one material: the law's constants in registers (the table could alias f)
+    single = pair_law.shape[0] == 1
+    rt1, rc1 = laws[0, _RT], laws[0, _RC]
+    linear1 = single and laws[0, _KIND] == 0.0
+    S01, r01 = laws[0, _S0], laws[0, _R0]
     z = nbr.shape[1]
     pe = 0.0
     e_broken = 0.0
     n_broken = 0
     n_slots = 0
-    for i in range(n_owned):
+    for i in range(lo, hi):
         fi0 = 0.0
         fi1 = 0.0
         fi2 = 0.0
         mi = mat[i]
-        for s in range(z):
+        for t in range(z):
+            s = order[t]
             if state[i, s] != INTACT:
                 continue
             j = nbr[i, s]
+            law = 0 if single else pair_law[mi, mat[j]]
             d0 = x[i, 0] - x[j, 0]
             d1 = x[i, 1] - x[j, 1]
             r2 = d0 * d0 + d1 * d1
@@ -117,29 +179,219 @@ def bond_forces(x, gid, mat, n_owned, nbr, state, pair_law, laws, f, want_energy
                 d2 = x[i, 2] - x[j, 2]
                 r2 += d2 * d2
             r = math.sqrt(r2)
-            law = pair_law[mi, mat[j]]
-            F, phi = _force_and_phi(law, r, laws)
-            if r > laws[law, _RT] or r < laws[law, _RC]:
+            rt = rt1 if single else laws[law, _RT]
+            rc = rc1 if single else laws[law, _RC]
+            if r > rt or r < rc:
                 state[i, s] = BROKEN_NOW
                 n_slots += 1
-                if gid[i] < gid[j]:
+                if forward[s]:
                     n_broken += 1
-                    # the energy the bond held at its failure length: a bond can
-                    # overshoot r_t within one step, but never carried force there
-                    r_fail = laws[law, _RT] if r > laws[law, _RT] else laws[law, _RC]
-                    e_broken += _force_and_phi(law, r_fail, laws)[1]
+                    e_broken += _fail_energy(law, r, laws)
                 continue
-            c = F / r  # Eq. 5: F along r_ji / r_ij
+            if linear1:
+                c = -S01 * (r - r01) / r  # Eq. 15, Eq. 5: F along r_ij / r_ij
+            else:
+                c = _force(law, r, laws) / r  # Eq. 5
             fi0 += c * d0
             fi1 += c * d1
             fi2 += c * d2
-            if want_energy and gid[i] < gid[j]:
-                pe += phi
+            if want_energy and forward[s]:
+                pe += _phi(law, r, laws)
         f[i, 0] = fi0
         f[i, 1] = fi1
         if d == 3:
             f[i, 2] = fi2
     return pe, n_broken, e_broken, n_slots
+
+
+@njit(cache=True, error_model="numpy")
+def bond_forces_push(
+    x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
+    opposite,
+):  # fmt: skip
+    """Bond forces on owned rows ``lo..hi-1``, each bond among them computed once.
+
+    Needs only the positions of owned rows: the caller guarantees that no row
+    in ``lo..hi-1`` has an intact bond to a ghost (:func:`bond_plan`). Bonds to
+    rows ``>= hi`` are computed here for this end only (those rows pull);
+    bonds from rows ``< lo`` are pulled first by the rows in ``pull_rows``.
+
+    Parameters
+    ----------
+    pull_rows : (m,) int64
+        Rows in ``lo..hi-1`` with an intact bond to a row ``< lo``, increasing.
+    backward : (z_b,) int64
+        Backward slots in increasing partner id.
+    fwd : (z_f,) int64
+        Forward slots in slot order.
+    opposite : (z,) int64
+        Slot in which the partner sees the same bond.
+
+    Other parameters and the returns are those of :func:`bond_forces_pull`.
+    """
+    d = x.shape[1]
+    # one material: the law's constants in registers (the table could alias f)
+    single = pair_law.shape[0] == 1
+    rt1, rc1 = laws[0, _RT], laws[0, _RC]
+    linear1 = single and laws[0, _KIND] == 0.0
+    S01, r01 = laws[0, _S0], laws[0, _R0]
+    pe = 0.0
+    e_broken = 0.0
+    n_broken = 0
+    n_slots = 0
+    for i in range(lo, hi):
+        f[i, 0] = 0.0
+        f[i, 1] = 0.0
+        if d == 3:
+            f[i, 2] = 0.0
+    # backward bonds to rows < lo come first in the sum (smaller ids)
+    for k in range(pull_rows.shape[0]):
+        i = pull_rows[k]
+        fi0 = 0.0
+        fi1 = 0.0
+        fi2 = 0.0
+        for t in range(backward.shape[0]):
+            s = backward[t]
+            if state[i, s] != INTACT:
+                continue
+            j = nbr[i, s]
+            if j >= lo:
+                continue  # pushed below, later in the order
+            law = 0 if single else pair_law[mat[i], mat[j]]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            r2 = d0 * d0 + d1 * d1
+            d2 = 0.0
+            if d == 3:
+                d2 = x[i, 2] - x[j, 2]
+                r2 += d2 * d2
+            r = math.sqrt(r2)
+            # (a bond that breaks here is counted by row j, its smaller-id end)
+            rt = rt1 if single else laws[law, _RT]
+            rc = rc1 if single else laws[law, _RC]
+            if r > rt or r < rc:
+                state[i, s] = BROKEN_NOW
+                n_slots += 1
+                continue
+            if linear1:
+                c = -S01 * (r - r01) / r  # Eq. 15, Eq. 5: F along r_ij / r_ij
+            else:
+                c = _force(law, r, laws) / r  # Eq. 5
+            fi0 += c * d0
+            fi1 += c * d1
+            fi2 += c * d2
+        f[i, 0] = fi0
+        f[i, 1] = fi1
+        if d == 3:
+            f[i, 2] = fi2
+    for i in range(lo, hi):
+        fi0 = f[i, 0]
+        fi1 = f[i, 1]
+        fi2 = f[i, 2] if d == 3 else 0.0
+        mi = mat[i]
+        for t in range(fwd.shape[0]):
+            s = fwd[t]
+            if state[i, s] != INTACT:
+                continue
+            j = nbr[i, s]
+            law = 0 if single else pair_law[mi, mat[j]]
+            d0 = x[i, 0] - x[j, 0]
+            d1 = x[i, 1] - x[j, 1]
+            r2 = d0 * d0 + d1 * d1
+            d2 = 0.0
+            if d == 3:
+                d2 = x[i, 2] - x[j, 2]
+                r2 += d2 * d2
+            r = math.sqrt(r2)
+            rt = rt1 if single else laws[law, _RT]
+            rc = rc1 if single else laws[law, _RC]
+            if r > rt or r < rc:
+                state[i, s] = BROKEN_NOW
+                n_slots += 1
+                n_broken += 1
+                e_broken += _fail_energy(law, r, laws)
+                if j < hi:
+                    state[j, opposite[s]] = BROKEN_NOW
+                    n_slots += 1
+                continue
+            if linear1:
+                c = -S01 * (r - r01) / r
+            else:
+                c = _force(law, r, laws) / r
+            t0 = c * d0
+            t1 = c * d1
+            t2 = c * d2
+            fi0 += t0
+            fi1 += t1
+            fi2 += t2
+            if j < hi:  # Newton's third law; rows >= hi pull their own
+                f[j, 0] -= t0
+                f[j, 1] -= t1
+                if d == 3:
+                    f[j, 2] -= t2
+            if want_energy:
+                pe += _phi(law, r, laws)
+        f[i, 0] = fi0
+        f[i, 1] = fi1
+        if d == 3:
+            f[i, 2] = fi2
+    return pe, n_broken, e_broken, n_slots
+
+
+@njit(cache=True)
+def bond_plan(nbr, state, n_owned, backward):
+    """Split the owned rows for the overlapped force computation.
+
+    Returns ``(lo, hi, pull_rows)``: ``lo..hi-1`` is the longest run of rows
+    without an intact bond to a ghost (computed by push while ghost positions
+    travel), ``pull_rows`` those of its rows with an intact bond to a row
+    ``< lo``. Bonds only ever break, so the plan stays valid until the next
+    rebuild.
+    """
+    z = nbr.shape[1]
+    best_lo = 0
+    best_hi = 0
+    run_lo = 0
+    for i in range(n_owned + 1):
+        ghost = False
+        if i < n_owned:
+            for s in range(z):
+                if state[i, s] == INTACT and nbr[i, s] >= n_owned:
+                    ghost = True
+                    break
+        if i == n_owned or ghost:
+            if i - run_lo > best_hi - best_lo:
+                best_lo = run_lo
+                best_hi = i
+            run_lo = i + 1
+    return best_lo, best_hi, rows_pulling_below(nbr, state, best_lo, best_hi, backward)
+
+
+@njit(cache=True)
+def rows_pulling_below(nbr, state, lo, hi, backward):
+    """Rows in ``lo..hi-1`` with an intact backward bond to a row ``< lo``, increasing."""
+    rows = np.empty(max(hi - lo, 0), dtype=np.int64)
+    m = 0
+    for i in range(lo, hi):
+        for t in range(backward.shape[0]):
+            s = backward[t]
+            if state[i, s] == INTACT and nbr[i, s] < lo:
+                rows[m] = i
+                m += 1
+                break
+    return rows[:m].copy()
+
+
+@njit(cache=True)
+def check_slot_order(gid, nbr_gid, forward):
+    """Rows whose bonds contradict ``forward`` (partner id larger <=> forward slot)."""
+    bad = 0
+    for i in range(nbr_gid.shape[0]):
+        for s in range(nbr_gid.shape[1]):
+            g = nbr_gid[i, s]
+            if g >= 0 and (g > gid[i]) != forward[s]:
+                bad += 1
+    return bad
 
 
 @njit(cache=True)

@@ -103,6 +103,33 @@ class Lattice:
     def opposite(self) -> np.ndarray:
         return _TRI_OPPOSITE if self.kind == "triangular" else _FCC_OPPOSITE
 
+    def slot_order(self, axis: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Backward slots, forward slots and the summation order, for ids built along ``axis``.
+
+        Global ids increase with (coordinate ``axis``, then :meth:`key`), and the
+        key orders coordinates last axis first, so whether a neighbour's id is
+        larger, and the id order of a particle's neighbours, depend on the
+        offsets only (the same for every particle).
+
+        Returns
+        -------
+        backward : ndarray of int64
+            Slots whose partner has the smaller id, in increasing partner id.
+        forward : ndarray of int64
+            The other slots, in slot order.
+        order : ndarray of int64
+            ``backward`` then ``forward``: the order in which a particle's bond
+            forces are summed (see :mod:`pmpar.kernels`).
+        """
+        off = self.offsets
+        rank = [(o[axis],) + tuple(o[::-1]) for o in off]
+        back = sorted(
+            (s for s in range(self.z) if rank[s] < (0,) * len(rank[s])), key=lambda s: rank[s]
+        )
+        fwd = [s for s in range(self.z) if s not in back]
+        order = np.array(back + fwd, dtype=np.int64)
+        return np.array(back, dtype=np.int64), np.array(fwd, dtype=np.int64), order
+
     @property
     def unit(self) -> np.ndarray:
         """Length of one integer-coordinate step along each axis [m]."""

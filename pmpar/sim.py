@@ -5,7 +5,9 @@ One step ``k`` (time ``t_k = k dt``):
 1. rebuild if any particle moved more than ``skin/2`` since the last build:
    migration to the owning slab, new ghost lists, partner rows;
    otherwise the halo exchange of ghost positions;
-2. bond forces at ``x_k`` with breaking (``pmpar.kernels.bond_forces``);
+2. bond forces at ``x_k`` with breaking: the rows that need no ghost while
+   the ghost positions travel (``pmpar.kernels.bond_forces_push``), then the
+   rows next to the slab faces (``bond_forces_pull``);
 3. leapfrog (Eqs. 16-18) to ``v_{k+1/2}``, ``x_{k+1}``; boundary velocities held;
 4. thermo (``Allreduce`` of energies and broken bonds) every ``thermo_every``.
 
@@ -89,6 +91,12 @@ class Simulation:
         reach = max(max(law.r_t for law in self.laws), self.contact_distance)
         self.halo_width = reach + self.skin
         self.axis = body.choose_axis(deck)
+        # ids are built along self.axis: which slots point to a larger id, and
+        # the order in which bond forces are summed (pmpar.kernels)
+        self.backward, self.forward_slots, self.sum_order = lat.slot_order(self.axis)
+        self.forward = np.zeros(lat.z, dtype=np.bool_)
+        self.forward[self.forward_slots] = True
+        self.opposite = np.asarray(lat.opposite, dtype=np.int64)
 
         self.decomp, self.store, self.n_total = body.build(
             deck, lat, self.comm, self.axis, self.halo_width
@@ -152,7 +160,16 @@ class Simulation:
         self.n_migrated += migrate(self.comm, self.decomp, st)
         self.halo.build(st)
         missing = map_partners(st)
-        missing = self.comm.allreduce(missing, op=MPI.SUM)
+        bad = kernels.check_slot_order(st.gid[: st.n_owned], st.nbr_gid, self.forward)
+        counts = np.array([missing, bad], dtype=np.int64)
+        self.comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
+        missing, bad = int(counts[0]), int(counts[1])
+        if bad:
+            raise RunError(
+                f"decomposition.axis: {bad} bonds do not follow the id order of axis "
+                f"{'xyz'[self.axis]}; the particle ids were built along another axis "
+                "(restart with the decomposition.axis of the original run)"
+            )
         if missing:
             raise RunError(
                 f"halo: {missing} intact bonds lost their partner; a bond stretched past "
@@ -165,6 +182,7 @@ class Simulation:
             )
         self.x_ref = st.x[:n].copy()
         self.f = np.zeros((n, self.lattice.dim))
+        self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
         self.n_rebuilds += 1
         self._need_rebuild = False
 
@@ -204,26 +222,38 @@ class Simulation:
         tm = self.timers
         self._w_before = self.w_ext_local  # work done up to this whole step
         t = time.perf_counter()
+        pending = None
         if self._need_rebuild:
             self.rebuild()
             t2 = time.perf_counter()
             tm["rebuild"] += t2 - t
         else:
-            self.halo.update(st.x)
+            pending = self.halo.start(st.x)
             t2 = time.perf_counter()
             tm["halo"] += t2 - t
-        pe, nb, eb, nslots = kernels.bond_forces(
-            st.x,
-            st.gid,
-            st.mat,
-            st.n_owned,
-            st.nbr,
-            st.state,
-            self.pair_law,
-            self.law_table,
-            self.f,
-            want_energy,
-        )
+        # rows that need no ghost: each bond once, while ghost positions travel
+        lo, hi, pull_rows = self.plan
+        common = (st.nbr, st.state, self.pair_law, self.law_table, self.f, want_energy)
+        pe, nb, eb, nslots = kernels.bond_forces_push(
+            st.x, st.mat, lo, hi, *common, pull_rows, self.backward, self.forward_slots,
+            self.opposite,
+        )  # fmt: skip
+        if pending is not None:
+            t3 = time.perf_counter()
+            self.halo.finish(pending)
+            t4 = time.perf_counter()
+            tm["halo"] += t4 - t3
+            t2 += t4 - t3
+        # the rows next to the slab faces, every bond at this end
+        for a, b in ((0, lo), (hi, st.n_owned)):
+            if b > a:
+                p2, nb2, eb2, ns2 = kernels.bond_forces_pull(
+                    st.x, st.mat, a, b, *common, self.sum_order, self.forward
+                )
+                pe += p2
+                nb += nb2
+                eb += eb2
+                nslots += ns2
         if nslots:
             self.broken_local += nb
             self.e_broken_local += eb

@@ -13,24 +13,24 @@ from pmpar import kernels, materials
 from pmpar.deck import MaterialDeck
 
 
-def _two_particle_force(law_table, pair, r, d=2):
+def _two_particle_force(law_table, pair, r, d=2, push=False):
+    """Two particles on the x axis: slot 0 = +x (forward), slot 1 = -x (backward)."""
     x = np.zeros((2, d))
     x[1, 0] = r
-    nbr = np.array([[1], [0]], dtype=np.int32)
-    state = np.ones((2, 1), dtype=np.int8)
+    nbr = np.array([[1, -1], [-1, 0]], dtype=np.int32)
+    state = np.array([[1, 0], [0, 1]], dtype=np.int8)
     f = np.zeros((2, d))
-    pe, nb, eb, ns = kernels.bond_forces(
-        x,
-        np.array([0, 1], dtype=np.int64),
-        np.zeros(2, np.int32),
-        2,
-        nbr,
-        state,
-        pair,
-        law_table,
-        f,
-        True,
-    )
+    common = (nbr, state, pair, law_table, f, True)
+    mat = np.zeros(2, np.int32)
+    if push:
+        b, fw = (np.array([s], dtype=np.int64) for s in (1, 0))
+        out = kernels.bond_forces_push(
+            x, mat, 0, 2, *common, np.zeros(0, np.int64), b, fw, np.array([1, 0])
+        )
+    else:
+        order, forward = np.array([1, 0]), np.array([True, False])
+        out = kernels.bond_forces_pull(x, mat, 0, 2, *common, order, forward)
+    pe, nb, eb, ns = out
     return f, pe, state, nb, eb
 
 
@@ -44,7 +44,8 @@ def _two_particle_force(law_table, pair, r, d=2):
     ],
     ids=lambda m: m.name,
 )
-def test_kernel_force_law_matches_equation(m):
+@pytest.mark.parametrize("push", [False, True], ids=["pull", "push"])
+def test_kernel_force_law_matches_equation(m, push):
     r0 = 0.01
     laws, table, pair = materials.build([m], r0)
     law = laws[0]
@@ -52,25 +53,25 @@ def test_kernel_force_law_matches_equation(m):
     assert law.S0 == pytest.approx(m.E * r0)
     assert law.force(r0) == pytest.approx(0.0, abs=1e-9 * law.S0 * r0)
     for r in np.linspace(max(law.r_c, 0.97 * r0) * 1.0001, law.r_t * 0.9999, 7):
-        f, pe, state, nb, _ = _two_particle_force(table, pair, r)
+        f, pe, state, nb, _ = _two_particle_force(table, pair, r, push=push)
         F = law.force(r)
         # Eq. 5: force on particle 0 is F * r_10 / r = -F e_x (particle 1 at +x)
         assert f[0, 0] == pytest.approx(-F, rel=1e-12, abs=1e-12 * law.S0 * r0)
         assert f[1, 0] == pytest.approx(F, rel=1e-12, abs=1e-12 * law.S0 * r0)
         assert pe == pytest.approx(float(law.phi(r)), rel=1e-9, abs=1e-15)
-        assert np.all(state == kernels.INTACT) and nb == 0
+        assert state[0, 0] == state[1, 1] == kernels.INTACT and nb == 0
         # F = -dphi/dr
         h = 1e-7 * r0
         assert F == pytest.approx(
             -(law.phi(r + h) - law.phi(r - h)) / (2 * h), rel=1e-4, abs=1e-6 * law.S0 * r0
         )
     # breaking past r_t (and below r_c if set), counted once, energy recorded
-    f, pe, state, nb, eb = _two_particle_force(table, pair, law.r_t * 1.0001)
-    assert np.all(state == kernels.BROKEN_NOW) and nb == 1 and np.all(f == 0.0)
+    f, pe, state, nb, eb = _two_particle_force(table, pair, law.r_t * 1.0001, push=push)
+    assert state[0, 0] == state[1, 1] == kernels.BROKEN_NOW and nb == 1 and np.all(f == 0.0)
     assert eb == pytest.approx(float(law.phi(law.r_t)), rel=1e-9)
     if law.r_c > 0:
-        _, _, state, nb, _ = _two_particle_force(table, pair, law.r_c * 0.9999)
-        assert np.all(state == kernels.BROKEN_NOW) and nb == 1
+        _, _, state, nb, _ = _two_particle_force(table, pair, law.r_c * 0.9999, push=push)
+        assert state[0, 0] == state[1, 1] == kernels.BROKEN_NOW and nb == 1
 
 
 def test_lj_breaks_at_point_of_maximum_attraction_by_default():

@@ -9,9 +9,11 @@ owned particle or as a ghost from one of the two neighbouring slabs, during
 the whole interval between two builds.
 
 The per-step exchange uses mpi4py's buffer interface (upper-case
-``Sendrecv``) on preallocated arrays: no pickling and no allocation in the
-step loop. Ghost rows are laid out ``[from the left neighbour][from the right
-neighbour]`` after the owned rows, and each block is received in place.
+``Isend``/``Irecv``) on preallocated arrays: no pickling and no allocation in
+the step loop, and the owned rows' forces are computed while the positions
+travel (:meth:`Halo.start` / :meth:`Halo.finish`). Ghost rows are laid out
+``[from the left neighbour][from the right neighbour]`` after the owned rows,
+and each block is received in place.
 """
 
 from __future__ import annotations
@@ -96,11 +98,29 @@ class Halo:
         )
 
     def update(self, x: np.ndarray) -> None:
-        """Copy the owners' current positions into the ghost rows of ``x``."""
+        """Copy the owners' current positions into the ghost rows of ``x`` (blocking)."""
+        self.finish(self.start(x))
+
+    def start(self, x: np.ndarray) -> list:
+        """Post the position exchange (non-blocking); return the requests for :meth:`finish`.
+
+        Until :meth:`finish` returns, the ghost rows of ``x`` are being written
+        by MPI and the owned rows that were packed may be read but not written.
+        """
         gather_rows(x, self.send_l, self.buf_l)
         gather_rows(x, self.send_r, self.buf_r)
-        self._sendrecv(self.buf_l, self.left, x[self.slice_r], self.right, _TAG_LEFT)
-        self._sendrecv(self.buf_r, self.right, x[self.slice_l], self.left, _TAG_RIGHT)
+        c = self.comm
+        return [
+            c.Irecv(x[self.slice_r], self.right, _TAG_LEFT),
+            c.Irecv(x[self.slice_l], self.left, _TAG_RIGHT),
+            c.Isend(self.buf_l, self.left, _TAG_LEFT),
+            c.Isend(self.buf_r, self.right, _TAG_RIGHT),
+        ]
+
+    @staticmethod
+    def finish(requests: list) -> None:
+        """Wait for the exchange posted by :meth:`start`."""
+        MPI.Request.Waitall(requests)
 
 
 def map_partners(store) -> int:

@@ -1,0 +1,121 @@
+"""The two evaluations of the bond forces (push: each bond once; pull: at both
+ends) give bitwise the same forces, states and counts, for any split of the
+rows; and the slot order the kernels sum in is the global-id order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import make_sim
+
+from pmpar import kernels
+
+DECK = """
+[lattice]
+kind = "{kind}"
+spacing = 0.01
+size = {size}
+[[material]]
+name = "a"
+density = 1000.0
+{law}
+E = 1.0e9
+r_t = 1.02
+r_c = 0.97
+[[material]]
+name = "b"
+density = 3000.0
+law = "linear"
+E = 3.0e9
+r_t = 1.03
+[[region]]
+shape = "box"
+min = {lo0}
+max = {size}
+material = "a"
+[[region]]
+shape = "box"
+min = {lo}
+max = {hi}
+material = "b"
+[run]
+steps = 10
+"""
+
+CASES = {
+    "triangular": dict(size=[0.2, 0.1], lo=[0.0, 0.0], hi=[0.1, 0.05]),
+    "fcc": dict(size=[0.1, 0.06, 0.05], lo=[0.0, 0.0, 0.0], hi=[0.05, 0.03, 0.02]),
+}
+
+
+def _sim(kind, law):
+    c = CASES[kind]
+    law = 'law = "lj"\np = 3\nq = 5' if law == "lj" else 'law = "linear"'
+    return make_sim(DECK.format(kind=kind, law=law, lo0=[0.0] * len(c["size"]), **c))
+
+
+def _forces(sim, x, split):
+    """Forces, states and counts with rows split as pull [0, lo), push [lo, hi), pull [hi, n)."""
+    st = sim.store
+    n = st.n_owned
+    state = st.state.copy()
+    f = np.full((n, x.shape[1]), np.nan)
+    common = (st.nbr, state, sim.pair_law, sim.law_table, f, True)
+    if split is None:
+        out = kernels.bond_forces_pull(x, st.mat, 0, n, *common, sim.sum_order, sim.forward)
+        return f, state, out
+    lo, hi = split
+    rows = kernels.rows_pulling_below(st.nbr, state, lo, hi, sim.backward)
+    tot = np.array(
+        kernels.bond_forces_push(
+            x, st.mat, lo, hi, *common, rows, sim.backward, sim.forward_slots, sim.opposite
+        ),
+        dtype=float,
+    )
+    for a, b in ((0, lo), (hi, n)):
+        tot += kernels.bond_forces_pull(x, st.mat, a, b, *common, sim.sum_order, sim.forward)
+    return f, state, tuple(tot)
+
+
+@pytest.mark.parametrize("law", ["linear", "lj"])
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_push_and_pull_agree_bitwise(kind, law):
+    sim = _sim(kind, law)
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    rng = np.random.default_rng(5)
+    # shake hard enough that bonds break in tension and compression
+    x = st.x + rng.normal(scale=0.012 * sim.lattice.r0, size=st.x.shape)
+    f_ref, s_ref, c_ref = _forces(sim, x, None)
+    assert np.all(np.isfinite(f_ref))
+    assert c_ref[1] > 10 and c_ref[3] > 20  # bonds broke
+    # every bond that broke is marked at both ends
+    i, s = np.nonzero(s_ref == kernels.BROKEN_NOW)
+    j = st.nbr[i, s]
+    assert np.all(s_ref[j, sim.opposite[s]] == kernels.BROKEN_NOW)
+    for split in [(0, n), (n // 3, 2 * n // 3), (0, n // 2), (n // 2, n), (5, n - 7)]:
+        f, s2, c = _forces(sim, x, split)
+        assert np.array_equal(f, f_ref), split
+        assert np.array_equal(s2, s_ref), split
+        assert (c[1], c[3]) == (c_ref[1], c_ref[3]), split  # broken bonds, broken slots
+        # energies are sums over the parts: equal up to rounding
+        assert c[0] == pytest.approx(c_ref[0], rel=1e-12), split
+        assert c[2] == pytest.approx(c_ref[2], rel=1e-12), split
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_slot_order_is_the_id_order(kind):
+    sim = _sim(kind, "linear")
+    st = sim.store
+    gid = st.gid[: st.n_owned]
+    g = st.nbr_gid
+    assert kernels.check_slot_order(gid, g, sim.forward) == 0
+    # backward slots: partner ids increase along sim.backward for every particle
+    b = g[:, sim.backward]
+    full = np.all(b >= 0, axis=1)
+    assert full.sum() > 10
+    assert np.all(np.diff(b[full], axis=1) > 0)
+    # a contradiction is found
+    flipped = ~sim.forward
+    assert kernels.check_slot_order(gid, g, flipped) == np.count_nonzero(g >= 0)
