@@ -109,7 +109,195 @@ def _fail_energy(law, r, laws):
     return _phi(law, laws[law, _RT] if r > laws[law, _RT] else laws[law, _RC], laws)
 
 
-@njit(cache=True, error_model="numpy")
+def _make_bond_kernels(D):
+    """Compile pull and push for dimension ``D`` (2 or 3)."""
+
+    @njit(cache=True, error_model="numpy")
+    def pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward):
+        d = D  # a compile-time constant: no dimension tests in the loops
+        # one material: the law's constants in registers (the table could alias f)
+        single = pair_law.shape[0] == 1
+        rt1, rc1 = laws[0, _RT], laws[0, _RC]
+        linear1 = single and laws[0, _KIND] == 0.0
+        S01, r01 = laws[0, _S0], laws[0, _R0]
+        z = nbr.shape[1]
+        pe = 0.0
+        e_broken = 0.0
+        n_broken = 0
+        n_slots = 0
+        for i in range(lo, hi):
+            fi0 = 0.0
+            fi1 = 0.0
+            fi2 = 0.0
+            mi = mat[i]
+            # own position in registers (the compiler cannot prove f does not alias x)
+            xi0 = x[i, 0]
+            xi1 = x[i, 1]
+            xi2 = x[i, 2] if d == 3 else 0.0
+            for t in range(z):
+                s = order[t]
+                if state[i, s] != INTACT:
+                    continue
+                j = nbr[i, s]
+                law = 0 if single else pair_law[mi, mat[j]]
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                r2 = d0 * d0 + d1 * d1
+                d2 = 0.0
+                if d == 3:
+                    d2 = xi2 - x[j, 2]
+                    r2 += d2 * d2
+                r = math.sqrt(r2)
+                rt = rt1 if single else laws[law, _RT]
+                rc = rc1 if single else laws[law, _RC]
+                if r > rt or r < rc:
+                    state[i, s] = BROKEN_NOW
+                    n_slots += 1
+                    if forward[s]:
+                        n_broken += 1
+                        e_broken += _fail_energy(law, r, laws)
+                    continue
+                if linear1:
+                    c = -S01 * (r - r01) / r  # Eq. 15, Eq. 5: F along r_ij / r_ij
+                else:
+                    c = _force(law, r, laws) / r  # Eq. 5
+                fi0 += c * d0
+                fi1 += c * d1
+                fi2 += c * d2
+                if want_energy and forward[s]:
+                    pe += _phi(law, r, laws)
+            f[i, 0] = fi0
+            f[i, 1] = fi1
+            if d == 3:
+                f[i, 2] = fi2
+        return pe, n_broken, e_broken, n_slots
+
+    @njit(cache=True, error_model="numpy")
+    def push(
+        x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
+        opposite,
+    ):  # fmt: skip
+        d = D
+        # one material: the law's constants in registers (the table could alias f)
+        single = pair_law.shape[0] == 1
+        rt1, rc1 = laws[0, _RT], laws[0, _RC]
+        linear1 = single and laws[0, _KIND] == 0.0
+        S01, r01 = laws[0, _S0], laws[0, _R0]
+        pe = 0.0
+        e_broken = 0.0
+        n_broken = 0
+        n_slots = 0
+        for i in range(lo, hi):
+            f[i, 0] = 0.0
+            f[i, 1] = 0.0
+            if d == 3:
+                f[i, 2] = 0.0
+        # backward bonds to rows < lo come first in the sum (smaller ids)
+        for k in range(pull_rows.shape[0]):
+            i = pull_rows[k]
+            fi0 = 0.0
+            fi1 = 0.0
+            fi2 = 0.0
+            xi0 = x[i, 0]
+            xi1 = x[i, 1]
+            xi2 = x[i, 2] if d == 3 else 0.0
+            for t in range(backward.shape[0]):
+                s = backward[t]
+                if state[i, s] != INTACT:
+                    continue
+                j = nbr[i, s]
+                if j >= lo:
+                    continue  # pushed below, later in the order
+                law = 0 if single else pair_law[mat[i], mat[j]]
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                r2 = d0 * d0 + d1 * d1
+                d2 = 0.0
+                if d == 3:
+                    d2 = xi2 - x[j, 2]
+                    r2 += d2 * d2
+                r = math.sqrt(r2)
+                # (a bond that breaks here is counted by row j, its smaller-id end)
+                rt = rt1 if single else laws[law, _RT]
+                rc = rc1 if single else laws[law, _RC]
+                if r > rt or r < rc:
+                    state[i, s] = BROKEN_NOW
+                    n_slots += 1
+                    continue
+                if linear1:
+                    c = -S01 * (r - r01) / r  # Eq. 15, Eq. 5: F along r_ij / r_ij
+                else:
+                    c = _force(law, r, laws) / r  # Eq. 5
+                fi0 += c * d0
+                fi1 += c * d1
+                fi2 += c * d2
+            f[i, 0] = fi0
+            f[i, 1] = fi1
+            if d == 3:
+                f[i, 2] = fi2
+        for i in range(lo, hi):
+            fi0 = f[i, 0]
+            fi1 = f[i, 1]
+            fi2 = f[i, 2] if d == 3 else 0.0
+            mi = mat[i]
+            # own position in registers (the compiler cannot prove f does not alias x)
+            xi0 = x[i, 0]
+            xi1 = x[i, 1]
+            xi2 = x[i, 2] if d == 3 else 0.0
+            for t in range(fwd.shape[0]):
+                s = fwd[t]
+                if state[i, s] != INTACT:
+                    continue
+                j = nbr[i, s]
+                law = 0 if single else pair_law[mi, mat[j]]
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                r2 = d0 * d0 + d1 * d1
+                d2 = 0.0
+                if d == 3:
+                    d2 = xi2 - x[j, 2]
+                    r2 += d2 * d2
+                r = math.sqrt(r2)
+                rt = rt1 if single else laws[law, _RT]
+                rc = rc1 if single else laws[law, _RC]
+                if r > rt or r < rc:
+                    state[i, s] = BROKEN_NOW
+                    n_slots += 1
+                    n_broken += 1
+                    e_broken += _fail_energy(law, r, laws)
+                    if j < hi:
+                        state[j, opposite[s]] = BROKEN_NOW
+                        n_slots += 1
+                    continue
+                if linear1:
+                    c = -S01 * (r - r01) / r
+                else:
+                    c = _force(law, r, laws) / r
+                t0 = c * d0
+                t1 = c * d1
+                t2 = c * d2
+                fi0 += t0
+                fi1 += t1
+                fi2 += t2
+                if j < hi:  # Newton's third law; rows >= hi pull their own
+                    f[j, 0] -= t0
+                    f[j, 1] -= t1
+                    if d == 3:
+                        f[j, 2] -= t2
+                if want_energy:
+                    pe += _phi(law, r, laws)
+            f[i, 0] = fi0
+            f[i, 1] = fi1
+            if d == 3:
+                f[i, 2] = fi2
+        return pe, n_broken, e_broken, n_slots
+
+    return pull, push
+
+
+_BOND_KERNELS = {D: _make_bond_kernels(D) for D in (2, 3)}
+
+
 def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward):
     """Bond forces on owned rows ``lo..hi-1``, every bond computed at this end.
 
@@ -149,66 +337,14 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
     n_slots : int
         Slots of these rows that broke now.
     """
-    d = x.shape[1]
-    # one material: the law's constants in registers (the table could alias f)
-    single = pair_law.shape[0] == 1
-    rt1, rc1 = laws[0, _RT], laws[0, _RC]
-    linear1 = single and laws[0, _KIND] == 0.0
-    S01, r01 = laws[0, _S0], laws[0, _R0]
-    z = nbr.shape[1]
-    pe = 0.0
-    e_broken = 0.0
-    n_broken = 0
-    n_slots = 0
-    for i in range(lo, hi):
-        fi0 = 0.0
-        fi1 = 0.0
-        fi2 = 0.0
-        mi = mat[i]
-        for t in range(z):
-            s = order[t]
-            if state[i, s] != INTACT:
-                continue
-            j = nbr[i, s]
-            law = 0 if single else pair_law[mi, mat[j]]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            r2 = d0 * d0 + d1 * d1
-            d2 = 0.0
-            if d == 3:
-                d2 = x[i, 2] - x[j, 2]
-                r2 += d2 * d2
-            r = math.sqrt(r2)
-            rt = rt1 if single else laws[law, _RT]
-            rc = rc1 if single else laws[law, _RC]
-            if r > rt or r < rc:
-                state[i, s] = BROKEN_NOW
-                n_slots += 1
-                if forward[s]:
-                    n_broken += 1
-                    e_broken += _fail_energy(law, r, laws)
-                continue
-            if linear1:
-                c = -S01 * (r - r01) / r  # Eq. 15, Eq. 5: F along r_ij / r_ij
-            else:
-                c = _force(law, r, laws) / r  # Eq. 5
-            fi0 += c * d0
-            fi1 += c * d1
-            fi2 += c * d2
-            if want_energy and forward[s]:
-                pe += _phi(law, r, laws)
-        f[i, 0] = fi0
-        f[i, 1] = fi1
-        if d == 3:
-            f[i, 2] = fi2
-    return pe, n_broken, e_broken, n_slots
+    return _BOND_KERNELS[x.shape[1]][0](
+        x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward
+    )
 
 
-@njit(cache=True, error_model="numpy")
 def bond_forces_push(
-    x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
-    opposite,
-):  # fmt: skip
+    x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd, opposite
+):
     """Bond forces on owned rows ``lo..hi-1``, each bond among them computed once.
 
     Needs only the positions of owned rows: the caller guarantees that no row
@@ -229,113 +365,10 @@ def bond_forces_push(
 
     Other parameters and the returns are those of :func:`bond_forces_pull`.
     """
-    d = x.shape[1]
-    # one material: the law's constants in registers (the table could alias f)
-    single = pair_law.shape[0] == 1
-    rt1, rc1 = laws[0, _RT], laws[0, _RC]
-    linear1 = single and laws[0, _KIND] == 0.0
-    S01, r01 = laws[0, _S0], laws[0, _R0]
-    pe = 0.0
-    e_broken = 0.0
-    n_broken = 0
-    n_slots = 0
-    for i in range(lo, hi):
-        f[i, 0] = 0.0
-        f[i, 1] = 0.0
-        if d == 3:
-            f[i, 2] = 0.0
-    # backward bonds to rows < lo come first in the sum (smaller ids)
-    for k in range(pull_rows.shape[0]):
-        i = pull_rows[k]
-        fi0 = 0.0
-        fi1 = 0.0
-        fi2 = 0.0
-        for t in range(backward.shape[0]):
-            s = backward[t]
-            if state[i, s] != INTACT:
-                continue
-            j = nbr[i, s]
-            if j >= lo:
-                continue  # pushed below, later in the order
-            law = 0 if single else pair_law[mat[i], mat[j]]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            r2 = d0 * d0 + d1 * d1
-            d2 = 0.0
-            if d == 3:
-                d2 = x[i, 2] - x[j, 2]
-                r2 += d2 * d2
-            r = math.sqrt(r2)
-            # (a bond that breaks here is counted by row j, its smaller-id end)
-            rt = rt1 if single else laws[law, _RT]
-            rc = rc1 if single else laws[law, _RC]
-            if r > rt or r < rc:
-                state[i, s] = BROKEN_NOW
-                n_slots += 1
-                continue
-            if linear1:
-                c = -S01 * (r - r01) / r  # Eq. 15, Eq. 5: F along r_ij / r_ij
-            else:
-                c = _force(law, r, laws) / r  # Eq. 5
-            fi0 += c * d0
-            fi1 += c * d1
-            fi2 += c * d2
-        f[i, 0] = fi0
-        f[i, 1] = fi1
-        if d == 3:
-            f[i, 2] = fi2
-    for i in range(lo, hi):
-        fi0 = f[i, 0]
-        fi1 = f[i, 1]
-        fi2 = f[i, 2] if d == 3 else 0.0
-        mi = mat[i]
-        for t in range(fwd.shape[0]):
-            s = fwd[t]
-            if state[i, s] != INTACT:
-                continue
-            j = nbr[i, s]
-            law = 0 if single else pair_law[mi, mat[j]]
-            d0 = x[i, 0] - x[j, 0]
-            d1 = x[i, 1] - x[j, 1]
-            r2 = d0 * d0 + d1 * d1
-            d2 = 0.0
-            if d == 3:
-                d2 = x[i, 2] - x[j, 2]
-                r2 += d2 * d2
-            r = math.sqrt(r2)
-            rt = rt1 if single else laws[law, _RT]
-            rc = rc1 if single else laws[law, _RC]
-            if r > rt or r < rc:
-                state[i, s] = BROKEN_NOW
-                n_slots += 1
-                n_broken += 1
-                e_broken += _fail_energy(law, r, laws)
-                if j < hi:
-                    state[j, opposite[s]] = BROKEN_NOW
-                    n_slots += 1
-                continue
-            if linear1:
-                c = -S01 * (r - r01) / r
-            else:
-                c = _force(law, r, laws) / r
-            t0 = c * d0
-            t1 = c * d1
-            t2 = c * d2
-            fi0 += t0
-            fi1 += t1
-            fi2 += t2
-            if j < hi:  # Newton's third law; rows >= hi pull their own
-                f[j, 0] -= t0
-                f[j, 1] -= t1
-                if d == 3:
-                    f[j, 2] -= t2
-            if want_energy:
-                pe += _phi(law, r, laws)
-        f[i, 0] = fi0
-        f[i, 1] = fi1
-        if d == 3:
-            f[i, 2] = fi2
-    return pe, n_broken, e_broken, n_slots
+    return _BOND_KERNELS[x.shape[1]][1](
+        x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
+        opposite,
+    )  # fmt: skip
 
 
 @njit(cache=True)
@@ -496,10 +529,13 @@ def uniform(seed: int, purpose: int, ids: np.ndarray, k: int) -> np.ndarray:
 # contact between particles that are not (or no longer) bonded
 # --------------------------------------------------------------------------
 @njit(cache=True)
-def contact_candidates(x, gid, n_owned, reach):
-    """Verlet lists: for each owned particle, every other particle closer than ``reach``.
+def contact_candidates(x, gid, n_owned, reach, nbr, state):
+    """Verlet lists: for each owned particle, every unbonded particle closer than ``reach``.
 
-    Built on a cell grid over owned and ghost particles. Each list is sorted by
+    Built on a cell grid over owned and ghost particles. Pairs joined by an
+    intact bond are left out (the bond acts instead; in an unbroken solid the
+    lists are empty); bonds that break before the next build are added by the
+    caller (:func:`contact_forces`' ``ex_row``/``ex_j``). Each list is sorted by
     global id, so the contact forces summed over it do not depend on which
     rank holds which particle (or on when the lists were built: pairs beyond
     the contact distance contribute nothing).
@@ -574,6 +610,14 @@ def contact_candidates(x, gid, n_owned, reach):
                     dd = x[i, c] - x[j, c]
                     r2 += dd * dd
                 if r2 < reach2:
+                    if i < nbr.shape[0]:
+                        bonded = False
+                        for s in range(nbr.shape[1]):
+                            if nbr[i, s] == j and state[i, s] == INTACT:
+                                bonded = True
+                                break
+                        if bonded:
+                            continue
                     if m == cap:
                         cap *= 2
                         grown = np.empty(cap, dtype=np.int32)
@@ -594,60 +638,83 @@ def contact_candidates(x, gid, n_owned, reach):
     return start, cand[:m].copy()
 
 
+@njit(cache=True, inline="always")
+def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f):
+    """Add the repulsion of pair (i, j) to ``f[i]``; return its energy (0 if apart) [J]."""
+    r2 = 0.0
+    for c in range(d):
+        dd = x[i, c] - x[j, c]
+        r2 += dd * dd
+    if r2 >= distance * distance:
+        return 0.0
+    r = math.sqrt(r2)
+    k = factor * laws[pair_law[mat[i], mat[j]], _S0]
+    over = distance - r
+    if r > 0.0:
+        c0 = k * over / r
+        for c in range(d):
+            f[i, c] += c0 * (x[i, c] - x[j, c])
+    return 0.5 * k * over * over
+
+
 @njit(cache=True)
 def contact_forces(
-    x,
-    gid,
-    mat,
-    n_owned,
-    start,
-    cand,
-    nbr_gid,
-    state,
-    pair_law,
-    laws,
-    distance,
-    factor,
-    f,
+    x, gid, mat, n_owned, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
     want_energy,
-):
+):  # fmt: skip
     """Repulsion between unbonded particles closer than ``distance``, added to ``f``.
 
     ``F = k (distance - r)`` along the pair, ``k = factor * S0`` of the pair's law.
-    A bonded pair (intact bond) is skipped: the bond acts instead. Returns the
-    contact energy ``k (distance - r)^2 / 2`` counted at the smaller-id particle.
+    Partners are the Verlet list (:func:`contact_candidates`) merged with the
+    pairs whose bond broke since it was built (``ex_row`` increasing, then
+    ``gid[ex_j]`` increasing), in increasing global id. Returns the contact
+    energy ``k (distance - r)^2 / 2`` counted at the smaller-id particle.
     """
     d = x.shape[1]
-    z = nbr_gid.shape[1]
     pe = 0.0
+    q = 0
+    n_ex = ex_row.shape[0]
     for i in range(n_owned):
         gi = gid[i]
-        for p in range(start[i], start[i + 1]):
-            j = cand[p]
-            r2 = 0.0
-            for c in range(d):
-                dd = x[i, c] - x[j, c]
-                r2 += dd * dd
-            if r2 >= distance * distance:
-                continue
-            gj = gid[j]
-            bonded = False
-            for s in range(z):
-                if nbr_gid[i, s] == gj and state[i, s] == INTACT:
-                    bonded = True
-                    break
-            if bonded:
-                continue
-            r = math.sqrt(r2)
-            k = factor * laws[pair_law[mat[i], mat[j]], _S0]
-            over = distance - r
-            if r > 0.0:
-                c0 = k * over / r
-                for c in range(d):
-                    f[i, c] += c0 * (x[i, c] - x[j, c])
-            if want_energy and gi < gj:
-                pe += 0.5 * k * over * over
+        p = start[i]
+        while q < n_ex and ex_row[q] < i:
+            q += 1
+        while p < start[i + 1] or (q < n_ex and ex_row[q] == i):
+            # next partner in global-id order from the two sorted lists
+            take_ex = q < n_ex and ex_row[q] == i
+            if take_ex and p < start[i + 1]:
+                take_ex = gid[ex_j[q]] < gid[cand[p]]
+            if take_ex:
+                j = ex_j[q]
+                q += 1
+            else:
+                j = cand[p]
+                p += 1
+            e = _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f)
+            if want_energy and gi < gid[j]:
+                pe += e
     return pe
+
+
+@njit(cache=True)
+def take_broken_now(state):
+    """Rows and slots of the bonds marked BROKEN_NOW, which become BROKEN (in place)."""
+    m = 0
+    for i in range(state.shape[0]):
+        for s in range(state.shape[1]):
+            if state[i, s] == BROKEN_NOW:
+                m += 1
+    rows = np.empty(m, dtype=np.int64)
+    slots = np.empty(m, dtype=np.int64)
+    m = 0
+    for i in range(state.shape[0]):
+        for s in range(state.shape[1]):
+            if state[i, s] == BROKEN_NOW:
+                state[i, s] = BROKEN
+                rows[m] = i
+                slots[m] = s
+                m += 1
+    return rows, slots
 
 
 # --------------------------------------------------------------------------
