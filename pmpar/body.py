@@ -130,32 +130,30 @@ def build(deck, lat: Lattice, comm, axis: int, halo_width: float):
     gid = decomp.plane_offset[plane] + (np.arange(len(plane)) - first)
 
     own = (plane >= pl) & (plane < ph)
-    by_key = np.argsort(key)
-    skey = key[by_key]
+    skey = np.sort(key)
     z = lat.z
     io = np.nonzero(own)[0]
-    nbr_gid = np.full((len(io), z), -1, dtype=np.int64)
-    for s, off in enumerate(lat.offsets):
-        kq = lat.key(ic[io] + off)
+    k_own = key[io]
+    state = np.full((len(io), z), NO_BOND, dtype=np.int8)
+    for s, dk in enumerate(lat.slot_key_offsets()):
+        kq = k_own + dk
         pos = np.minimum(np.searchsorted(skey, kq), len(skey) - 1)
-        hit = skey[pos] == kq
-        nbr_gid[hit, s] = gid[by_key[pos[hit]]]
-    state = np.where(nbr_gid >= 0, INTACT, NO_BOND).astype(np.int8)
+        state[skey[pos] == kq, s] = INTACT
     x_own = np.ascontiguousarray(x[io])
     g_own = gid[io].astype(np.int64)
     bc, _ = boundary_index(deck, x_own)
     store = Store(
         gid=g_own,
+        key=k_own,
         x=x_own,
         v=initial_velocity(deck, g_own, x_own),
         mat=mat[io].astype(np.int32),
-        nbr_gid=nbr_gid,
         state=state,
         n_bonds0=np.count_nonzero(state == INTACT, axis=1).astype(np.int8),
         bc=bc,
-        x0=x_own.copy(),
         area=np.zeros((len(io), sum(ld.kind == "blast" for ld in deck.loads))),
         n_owned=len(io),
+        lattice=lat,
     )
     srt = np.argsort(store.gid, kind="stable")
     from .comm.store import TRAVEL

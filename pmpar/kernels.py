@@ -416,13 +416,13 @@ def rows_pulling_below(nbr, state, lo, hi, backward):
 
 
 @njit(cache=True)
-def check_slot_order(gid, nbr_gid, forward):
-    """Rows whose bonds contradict ``forward`` (partner id larger <=> forward slot)."""
+def check_slot_order(gid, nbr, forward):
+    """Bonds of the owned rows that contradict ``forward`` (partner id larger <=> forward)."""
     bad = 0
-    for i in range(nbr_gid.shape[0]):
-        for s in range(nbr_gid.shape[1]):
-            g = nbr_gid[i, s]
-            if g >= 0 and (g > gid[i]) != forward[s]:
+    for i in range(nbr.shape[0]):
+        for s in range(nbr.shape[1]):
+            j = nbr[i, s]
+            if j >= 0 and (gid[j] > gid[i]) != forward[s]:
                 bad += 1
     return bad
 

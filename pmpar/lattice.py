@@ -215,6 +215,22 @@ class Lattice:
             k = k * n[ax] + c[..., ax]
         return k
 
+    def coords(self, key: np.ndarray) -> np.ndarray:
+        """Integer coordinates of lattice keys (the inverse of :meth:`key`)."""
+        n = self.n_planes + 4
+        k = np.asarray(key, dtype=np.int64)
+        out = np.empty(k.shape + (self.dim,), dtype=np.int64)
+        for ax in range(self.dim - 1):
+            out[..., ax] = k % n[ax] - 2
+            k = k // n[ax]
+        out[..., self.dim - 1] = k - 2
+        return out
+
+    def slot_key_offsets(self) -> np.ndarray:
+        """``key(ic + offset[s]) - key(ic)`` per slot (the key is linear in ``ic``)."""
+        zero = np.zeros((1, self.dim), dtype=np.int64)
+        return (self.key(self.offsets) - self.key(zero)).astype(np.int64)
+
     def positions(self, ic: np.ndarray) -> np.ndarray:
         """Positions [m] of sites ``ic``: ``origin + ic * unit``."""
         return np.asarray(self.origin, dtype=np.float64) + ic * self.unit

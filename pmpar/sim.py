@@ -160,7 +160,7 @@ class Simulation:
         self.n_migrated += migrate(self.comm, self.decomp, st)
         self.halo.build(st)
         missing = map_partners(st)
-        bad = kernels.check_slot_order(st.gid[: st.n_owned], st.nbr_gid, self.forward)
+        bad = kernels.check_slot_order(st.gid, st.nbr, self.forward)
         counts = np.array([missing, bad], dtype=np.int64)
         self.comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
         missing, bad = int(counts[0]), int(counts[1])
@@ -178,8 +178,11 @@ class Simulation:
         n = st.n_owned
         if self.contact.enabled:
             self.c_start, self.c_cand = kernels.contact_candidates(
-                st.x, st.gid, n, self.contact_distance + self.skin
+                st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state
             )
+            # pairs whose bond breaks before the next build join the contact search
+            self.c_ex_row = np.zeros(0, dtype=np.int64)
+            self.c_ex_j = np.zeros(0, dtype=np.int64)
         self.x_ref = st.x[:n].copy()
         self.f = np.zeros((n, self.lattice.dim))
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
@@ -257,20 +260,28 @@ class Simulation:
         if nslots:
             self.broken_local += nb
             self.e_broken_local += eb
-            now = st.state == kernels.BROKEN_NOW
+            rows, slots = kernels.take_broken_now(st.state)
             if self.on_break is not None:
-                self.on_break(self, np.nonzero(now))
-            st.state[now] = kernels.BROKEN
+                self.on_break(self, (rows, slots))
+            if self.contact.enabled:
+                self._add_contact_pairs(rows, st.nbr[rows, slots])
         if self.contact.enabled:
             pe += kernels.contact_forces(
-                st.x, st.gid, st.mat, st.n_owned, self.c_start, self.c_cand, st.nbr_gid,
-                st.state, self.pair_law, self.law_table, self.contact_distance,
+                st.x, st.gid, st.mat, st.n_owned, self.c_start, self.c_cand, self.c_ex_row,
+                self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
                 self.contact.stiffness, self.f, want_energy,
             )  # fmt: skip
         for ld in self.loads:
             ld.apply(self)
         tm["force"] += time.perf_counter() - t2
         return pe
+
+    def _add_contact_pairs(self, rows: np.ndarray, partners: np.ndarray) -> None:
+        """Add pairs (owned row, partner row) whose bond just broke to the contact search."""
+        r = np.concatenate([self.c_ex_row, rows])
+        j = np.concatenate([self.c_ex_j, partners.astype(np.int64)])
+        o = np.lexsort((self.store.gid[j], r))
+        self.c_ex_row, self.c_ex_j = r[o], j[o]
 
     def integrate(self, advance: bool = True) -> float:
         """Leapfrog from step k to k+1 (Eqs. 16-18); returns KE at step k [J]."""
@@ -471,31 +482,34 @@ class Simulation:
 
     # ------------------------------------------------------------------
     def gather(self) -> dict:
-        """Owned state of all ranks on rank 0, sorted by global id (tests, small runs only)."""
+        """Owned state of all ranks on rank 0, sorted by global id (tests, small runs only).
+
+        ``nbr_gid`` (partner id per slot, -1 where the lattice has no site) and
+        ``x0`` (reference positions) are derived from the lattice keys.
+        """
         st = self.store
         n = st.n_owned
         parts = self.comm.gather(
-            (
-                st.gid[:n].copy(),
-                st.x[:n].copy(),
-                st.v.copy(),
-                st.state.copy(),
-                st.nbr_gid.copy(),
-                st.x0.copy(),
-            ),
+            (st.gid[:n].copy(), st.x[:n].copy(), st.v.copy(), st.state.copy(), st.key[:n].copy()),
             root=0,
         )
         if self.rank != 0:
             return {}
         gid = np.concatenate([p[0] for p in parts])
         o = np.argsort(gid)
+        key = np.concatenate([p[4] for p in parts])[o]
+        q = key[:, None] + self.lattice.slot_key_offsets()[None, :]
+        by_key = np.argsort(key)
+        pos = np.minimum(np.searchsorted(key[by_key], q), len(key) - 1)
+        hit = key[by_key][pos] == q
         return {
             "gid": gid[o],
             "x": np.concatenate([p[1] for p in parts])[o],
             "v": np.concatenate([p[2] for p in parts])[o],
             "state": np.concatenate([p[3] for p in parts])[o],
-            "nbr_gid": np.concatenate([p[4] for p in parts])[o],
-            "x0": np.concatenate([p[5] for p in parts])[o],
+            "key": key,
+            "nbr_gid": np.where(hit, gid[o][by_key[pos]], -1),
+            "x0": self.lattice.positions(self.lattice.coords(key)),
         }
 
 

@@ -107,15 +107,14 @@ def test_push_and_pull_agree_bitwise(kind, law):
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
 def test_slot_order_is_the_id_order(kind):
     sim = _sim(kind, "linear")
+    sim.rebuild()
     st = sim.store
-    gid = st.gid[: st.n_owned]
-    g = st.nbr_gid
-    assert kernels.check_slot_order(gid, g, sim.forward) == 0
+    nbr = st.nbr
+    assert kernels.check_slot_order(st.gid, nbr, sim.forward) == 0
     # backward slots: partner ids increase along sim.backward for every particle
-    b = g[:, sim.backward]
-    full = np.all(b >= 0, axis=1)
+    full = np.all(nbr[:, sim.backward] >= 0, axis=1)
     assert full.sum() > 10
-    assert np.all(np.diff(b[full], axis=1) > 0)
+    assert np.all(np.diff(st.gid[nbr[full][:, sim.backward]], axis=1) > 0)
     # a contradiction is found
     flipped = ~sim.forward
-    assert kernels.check_slot_order(gid, g, flipped) == np.count_nonzero(g >= 0)
+    assert kernels.check_slot_order(st.gid, nbr, flipped) == np.count_nonzero(nbr >= 0)

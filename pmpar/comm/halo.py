@@ -21,6 +21,8 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
+from numba import njit
+
 from ..kernels import gather_rows
 
 _TAG_LEFT, _TAG_RIGHT = 11, 12
@@ -74,11 +76,15 @@ class Halo:
         ml, mr = self._exchange(
             store.mat[:n][self.send_l], store.mat[:n][self.send_r], n_l, n_r, np.int32, ()
         )
+        kl, kr = self._exchange(
+            store.key[:n][self.send_l], store.key[:n][self.send_r], n_l, n_r, np.int64, ()
+        )
         xl, xr = self._exchange(
             store.x[:n][self.send_l], store.x[:n][self.send_r], n_l, n_r, np.float64, (d,)
         )
         store.gid = np.concatenate([store.gid[:n], gl, gr])
         store.mat = np.concatenate([store.mat[:n], ml, mr])
+        store.key = np.concatenate([store.key[:n], kl, kr])
         store.x = np.ascontiguousarray(np.concatenate([store.x[:n], xl, xr]))
         self.slice_l = slice(n, n + n_l)
         self.slice_r = slice(n + n_l, n + n_l + n_r)
@@ -126,15 +132,37 @@ class Halo:
 def map_partners(store) -> int:
     """Set ``store.nbr`` (local row of every bond partner); return intact bonds missing one.
 
-    Partners are found by global id among owned and ghost rows (sorted
-    search: no array of global size on any rank).
+    The partner in slot ``s`` is the particle on lattice site ``key + dkey[s]``,
+    found among owned and ghost rows by a sorted search (no array of global
+    size on any rank).
     """
-    order = np.argsort(store.gid, kind="stable")
-    sorted_gid = store.gid[order]
-    q = store.nbr_gid
-    pos = np.searchsorted(sorted_gid, q)
-    pos = np.minimum(pos, len(sorted_gid) - 1) if len(sorted_gid) else pos
-    found = (q >= 0) & (sorted_gid[pos] == q) if len(sorted_gid) else np.zeros(q.shape, bool)
-    nbr = np.where(found, order[pos] if len(sorted_gid) else -1, -1).astype(np.int32)
-    store.nbr = np.ascontiguousarray(nbr)
-    return int(np.count_nonzero((store.state == 1) & ~found))
+    order = np.argsort(store.key).astype(np.int64)
+    dkey = store.lattice.slot_key_offsets()
+    n = store.n_owned
+    if store.nbr is None or store.nbr.shape != store.state.shape:
+        store.nbr = np.empty(store.state.shape, dtype=np.int32)
+    return int(_map_partners(store.key, order, n, dkey, store.state, store.nbr))
+
+
+@njit(cache=True)
+def _map_partners(key, order, n_owned, dkey, state, nbr):
+    missing = 0
+    m = order.shape[0]
+    for i in range(n_owned):
+        for s in range(dkey.shape[0]):
+            nbr[i, s] = -1
+            if state[i, s] == 0:  # NO_BOND: no site there
+                continue
+            q = key[i] + dkey[s]
+            lo, hi = 0, m
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if key[order[mid]] < q:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            if lo < m and key[order[lo]] == q:
+                nbr[i, s] = order[lo]
+            elif state[i, s] == 1:  # INTACT
+                missing += 1
+    return missing

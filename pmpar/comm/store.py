@@ -6,8 +6,10 @@ Invariants
   are the owned particles, rows ``n_owned..`` the ghosts; every other array
   holds owned particles only.
 * Owned particles are sorted by global id after every rebuild.
-* A bond's state lives on both endpoints, keyed by the partner's global id
-  (``nbr_gid[i, s]``), and migrates with the particle.
+* A bond's state lives on both endpoints, in the slot of its lattice
+  direction, and migrates with the particle. The partner in slot ``s`` is the
+  particle on lattice site ``key + dkey[s]`` (:meth:`pmpar.lattice.Lattice.slot_key_offsets`):
+  lattice keys name particles for good, so no partner ids are stored.
 """
 
 from __future__ import annotations
@@ -17,29 +19,38 @@ from dataclasses import dataclass
 import numpy as np
 
 #: per-particle arrays that travel with a migrating particle
-TRAVEL = ("gid", "x", "v", "mat", "nbr_gid", "state", "n_bonds0", "bc", "x0", "area")
+TRAVEL = ("gid", "key", "x", "v", "mat", "state", "n_bonds0", "bc", "area")
 #: per-particle arrays copied to ghosts
-GHOST = ("gid", "x", "mat")
+GHOST = ("gid", "key", "x", "mat")
 
 
 @dataclass
 class Store:
     gid: np.ndarray  # (n,) int64
+    key: np.ndarray  # (n,) int64 lattice key of the particle's site (pmpar.lattice)
     x: np.ndarray  # (n, d) float64 [m]
     v: np.ndarray  # (n_owned, d) float64 [m/s], half-step velocity after the first step
     mat: np.ndarray  # (n,) int32
-    nbr_gid: np.ndarray  # (n_owned, z) int64, -1 = no neighbour in that direction
     state: np.ndarray  # (n_owned, z) int8, see pmpar.kernels
     n_bonds0: np.ndarray  # (n_owned,) int8, bonds at the start (Eq. 20 denominator)
     bc: np.ndarray  # (n_owned,) int16, boundary-condition index or -1
-    x0: np.ndarray  # (n_owned, d) float64, reference (initial) position [m]
     area: np.ndarray  # (n_owned, n_blast) float64, tributary area per pressure load [m^2]
     n_owned: int
+    lattice: object = None  # pmpar.lattice.Lattice: reference positions from keys
     nbr: np.ndarray | None = None  # (n_owned, z) int32 local row of partner, -1 none
 
     @property
     def n_ghost(self) -> int:
         return len(self.gid) - self.n_owned
+
+    @property
+    def x0(self) -> np.ndarray:
+        """Reference (lattice) positions of the owned particles [m], computed from the keys."""
+        return self.reference_position(slice(0, self.n_owned))
+
+    def reference_position(self, rows) -> np.ndarray:
+        """Reference (lattice) position of ``rows`` [m], bitwise the one the body was built at."""
+        return self.lattice.positions(self.lattice.coords(self.key[rows]))
 
     def owned(self, name: str) -> np.ndarray:
         return getattr(self, name)[: self.n_owned]

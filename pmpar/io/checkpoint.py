@@ -2,8 +2,9 @@
 
 ``OUTDIR/checkpoint.h5`` holds everything a run needs to go on bitwise as if
 it had never stopped: per particle (rows = global id) position ``x_k``,
-half-step velocity ``v_{k-1/2}``, material, partner ids, bond states,
-original bond counts, boundary index and reference position; and the step,
+half-step velocity ``v_{k-1/2}``, material, lattice key (which names the
+particle's site, hence its reference position and its bond partners), bond
+states, original bond counts and boundary index; and the step,
 ``dt``, the global broken-bond count, fracture energy and external work, and
 how far ``particles.h5`` had got. Random numbers are a pure function of
 (seed, id), so there is no generator state to keep.
@@ -32,7 +33,7 @@ from ..errors import OutputError, RestartError
 from .parallel import write_rows
 
 FORMAT = "pmpar-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: lattice keys instead of partner ids and reference positions
 #: deck sections that must be the same to continue a run (run and output may change)
 PHYSICS = ("lattice", "material", "region", "boundary", "initial", "decomposition", "load")
 

@@ -50,7 +50,7 @@ class Probe:
         u = np.zeros(dim)
         k = np.searchsorted(st.gid[:n], self.gid)
         if k < n and st.gid[k] == self.gid:
-            u = st.x[k] - st.x0[k]
+            u = st.x[k] - st.reference_position(k)
         out = np.empty(dim)
         sim.comm.Allreduce(u, out, op=MPI.SUM)  # one owner: x + 0 is exact
         return {self.name: out}
