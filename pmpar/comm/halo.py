@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 from mpi4py import MPI
-
 from numba import njit
 
 from ..kernels import gather_rows
