@@ -427,8 +427,10 @@ def check_slot_order(gid, nbr, forward):
     return bad
 
 
-@njit(cache=True)
-def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, state, everyone):
+@njit(cache=True, error_model="numpy")
+def leapfrog(
+    x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, x_org, state, everyone
+):
     """One leapfrog step (Eqs. 16-18) of the owned particles, in place.
 
     On entry ``v`` holds ``v_{k-1/2}`` (or ``v_0`` when ``first``), ``f`` the
@@ -441,8 +443,9 @@ def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, s
     ke : float
         Kinetic energy at the whole step ``k`` from ``v_k = v_{k-1/2} + dt/2 a_k`` [J].
     max_disp2 : float
-        Largest squared displacement since ``x_ref`` of a particle that still has
-        an intact bond [m^2] (for halo rebuilds).
+        Largest squared displacement since ``x_ref`` (float32, relative to
+        ``x_org``) of a particle that still has an intact bond [m^2] (for halo
+        rebuilds; the caller allows for the float32 rounding of ``x_ref``).
     w_ext : float
         Work done on the body by the held (boundary) particles' supports in this
         step [J]: ``sum m (v_held - v_free) . v_held``.
@@ -474,7 +477,7 @@ def leapfrog(x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, s
             v[i, c] = vn
             x[i, c] = x[i, c] + dt * vn  # Eq. 18
             v2 += vk * vk
-            dd = x[i, c] - x_ref[i, c]
+            dd = (x[i, c] - x_org[c]) - x_ref[i, c]
             disp2 += dd * dd
         ke += 0.5 * m * v2
         if disp2 > max_disp2:
@@ -578,7 +581,7 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
         head[k + 1] += head[k]
     reach2 = reach * reach
     start = np.zeros(n_owned + 1, dtype=np.int64)
-    cap = 16 * n_owned + 16
+    cap = n_owned // 8 + 16  # grows by doubling; an unbroken solid has no candidates
     cand = np.empty(cap, dtype=np.int32)
     m = 0
     idx = np.empty(d, dtype=np.int64)

@@ -147,6 +147,9 @@ class Simulation:
         self.n_rebalances = 0
         self.n_migrated = 0
         self._need_rebuild = True
+        self.f = np.zeros((0, lat.dim))
+        self.x_ref = np.zeros((0, lat.dim), dtype=np.float32)
+        self.x_org = np.asarray(lat.origin, dtype=np.float64)
         self.thermo_rows: list[dict] = []
         self.on_break = None  # optional callback(sim, (rows, slots)) for event logs
         self.on_thermo = None  # optional callback(row) for time series
@@ -183,11 +186,33 @@ class Simulation:
             # pairs whose bond breaks before the next build join the contact search
             self.c_ex_row = np.zeros(0, dtype=np.int64)
             self.c_ex_j = np.zeros(0, dtype=np.int64)
-        self.x_ref = st.x[:n].copy()
-        self.f = np.zeros((n, self.lattice.dim))
+        self._set_reference(st.x[:n])
+        if self.f.shape[0] != n:
+            self.f = np.zeros((n, self.lattice.dim))
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
         self.n_rebuilds += 1
         self._need_rebuild = False
+
+    def _set_reference(self, x: np.ndarray) -> None:
+        """Remember the positions of this build for the rebuild check (float32, 12 B/particle).
+
+        ``x_ref = float32(x - x_org)``. Its rounding (at most ``ref_err`` per
+        component, the largest over all ranks) is taken off the ``skin/2``
+        limit, so the check never misses a displacement.
+        """
+        if self.x_ref.shape != x.shape:
+            self.x_ref = np.empty(x.shape, dtype=np.float32)
+        rel = x - self.x_org
+        self.x_ref[:] = rel
+        err = float(np.max(np.abs(rel - self.x_ref))) if len(x) else 0.0
+        err = self.comm.allreduce(err, op=MPI.MAX)
+        slack = 0.5 * self.skin - math.sqrt(x.shape[1]) * 2.0 * err
+        if not slack > 0.0:
+            raise RunError(
+                f"decomposition.skin: the rebuild check cannot resolve {0.5 * self.skin:.3g} m "
+                f"so far ({err:.3g} m) from the lattice origin; increase the skin"
+            )
+        self._limit2 = slack * slack
 
     def _maybe_rebalance(self) -> None:
         """Re-place the slab cuts when max/mean owned particles exceeds the threshold."""
@@ -300,6 +325,7 @@ class Simulation:
                 st.bc,
                 self.bc_vel,
                 self.x_ref,
+                self.x_org,
                 st.state,
                 self.contact.enabled,
             )
@@ -314,8 +340,7 @@ class Simulation:
         self.timers["integrate"] += time.perf_counter() - t3
         if advance:
             # one collective per step: does anyone need a rebuild?
-            limit = (0.5 * self.skin) ** 2
-            self._need_rebuild = bool(self.comm.allreduce(md2 > limit, op=MPI.LOR))
+            self._need_rebuild = bool(self.comm.allreduce(md2 > self._limit2, op=MPI.LOR))
             self.step_index += 1
             self.time = self.step_index * self.dt
         return ke

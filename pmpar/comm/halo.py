@@ -81,10 +81,12 @@ class Halo:
         xl, xr = self._exchange(
             store.x[:n][self.send_l], store.x[:n][self.send_r], n_l, n_r, np.float64, (d,)
         )
-        store.gid = np.concatenate([store.gid[:n], gl, gr])
-        store.mat = np.concatenate([store.mat[:n], ml, mr])
-        store.key = np.concatenate([store.key[:n], kl, kr])
-        store.x = np.ascontiguousarray(np.concatenate([store.x[:n], xl, xr]))
+        rows = n + n_l + n_r
+        for name, gl_, gr_ in (("gid", gl, gr), ("mat", ml, mr), ("key", kl, kr), ("x", xl, xr)):
+            a = _with_rows(getattr(store, name), n, rows)
+            a[n : n + n_l] = gl_
+            a[n + n_l : rows] = gr_
+            setattr(store, name, a)
         self.slice_l = slice(n, n + n_l)
         self.slice_r = slice(n + n_l, n + n_l + n_r)
         self.buf_l = np.empty((len(self.send_l), d))
@@ -126,6 +128,21 @@ class Halo:
     def finish(requests: list) -> None:
         """Wait for the exchange posted by :meth:`start`."""
         MPI.Request.Waitall(requests)
+
+
+def _with_rows(a: np.ndarray, n: int, rows: int) -> np.ndarray:
+    """``a`` with ``rows`` rows whose first ``n`` are ``a[:n]``, reusing ``a``'s buffer.
+
+    Ghost rows are appended after the owned rows at every rebuild; growing a
+    buffer with 10 % headroom instead of concatenating keeps the rebuild from
+    holding two copies of the position array.
+    """
+    buf = a.base if a.base is not None and a.base.ndim == a.ndim else a
+    if buf.shape[0] >= rows and buf.flags.c_contiguous and buf.ctypes.data == a.ctypes.data:
+        return buf[:rows]
+    out = np.empty((rows + rows // 10 + 16,) + a.shape[1:], dtype=a.dtype)
+    out[:n] = a[:n]
+    return out[:rows]
 
 
 def map_partners(store) -> int:

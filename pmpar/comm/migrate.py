@@ -27,6 +27,11 @@ def migrate(comm, decomp, store) -> int:
     leaving = dest != rank
     n_out = int(np.count_nonzero(leaving))
     total = comm.allreduce(n_out, op=MPI.SUM) if size > 1 else 0
+    if not total:
+        # nobody moves: the owned rows are already sorted by id; drop the ghosts
+        # without copying (views into the arrays the halo build will extend)
+        store.set_owned(owned)
+        return 0
     if total:
         order = np.nonzero(leaving)[0]
         order = order[np.argsort(dest[order], kind="stable")]

@@ -56,11 +56,14 @@ class Store:
         return getattr(self, name)[: self.n_owned]
 
     def set_owned(self, arrays: dict) -> None:
-        """Replace all travel arrays by owned-only arrays (drops ghosts)."""
+        """Replace all travel arrays by owned-only arrays (drops ghosts).
+
+        ``nbr`` keeps its buffer (the next :func:`pmpar.comm.halo.map_partners`
+        rewrites every entry, and reallocates only if the row count changed).
+        """
         for k, a in arrays.items():
             setattr(self, k, a)
         self.n_owned = len(arrays["gid"])
-        self.nbr = None
 
     def fracture_density(self) -> np.ndarray:
         """Eq. 20: broken bonds over original bonds, per owned particle."""
