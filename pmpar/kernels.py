@@ -111,6 +111,8 @@ def _fail_energy(law, r, laws):
 
 def _make_bond_kernels(D):
     """Compile pull and push for dimension ``D`` (2 or 3)."""
+    Z = 6 if D == 2 else 12  # slots (fixed trip counts: the slot loops unroll)
+    ZH = Z // 2  # backward or forward slots
 
     @njit(cache=True, error_model="numpy")
     def pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward):
@@ -120,7 +122,7 @@ def _make_bond_kernels(D):
         rt1, rc1 = laws[0, _RT], laws[0, _RC]
         linear1 = single and laws[0, _KIND] == 0.0
         S01, r01 = laws[0, _S0], laws[0, _R0]
-        z = nbr.shape[1]
+        z = Z
         pe = 0.0
         e_broken = 0.0
         n_broken = 0
@@ -201,7 +203,7 @@ def _make_bond_kernels(D):
             xi0 = x[i, 0]
             xi1 = x[i, 1]
             xi2 = x[i, 2] if d == 3 else 0.0
-            for t in range(backward.shape[0]):
+            for t in range(ZH):
                 s = backward[t]
                 if state[i, s] != INTACT:
                     continue
@@ -244,7 +246,7 @@ def _make_bond_kernels(D):
             xi0 = x[i, 0]
             xi1 = x[i, 1]
             xi2 = x[i, 2] if d == 3 else 0.0
-            for t in range(fwd.shape[0]):
+            for t in range(ZH):
                 s = fwd[t]
                 if state[i, s] != INTACT:
                     continue
@@ -298,6 +300,11 @@ def _make_bond_kernels(D):
 _BOND_KERNELS = {D: _make_bond_kernels(D) for D in (2, 3)}
 
 
+def _check_slots(x, nbr):
+    if nbr.shape[1] != (6 if x.shape[1] == 2 else 12):
+        raise ValueError(f"{x.shape[1]}D bond kernels need 6 or 12 slots, got {nbr.shape[1]}")
+
+
 def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward):
     """Bond forces on owned rows ``lo..hi-1``, every bond computed at this end.
 
@@ -337,6 +344,7 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
     n_slots : int
         Slots of these rows that broke now.
     """
+    _check_slots(x, nbr)
     return _BOND_KERNELS[x.shape[1]][0](
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward
     )
@@ -365,6 +373,7 @@ def bond_forces_push(
 
     Other parameters and the returns are those of :func:`bond_forces_pull`.
     """
+    _check_slots(x, nbr)
     return _BOND_KERNELS[x.shape[1]][1](
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
         opposite,

@@ -44,6 +44,7 @@ def child(kind: str, n: float, steps: int) -> dict:
     from pmpar.sim import Simulation
 
     sim = Simulation(deckmod.loads(block_deck(kind, n, steps + 1)), MPI.COMM_WORLD, log=None)
+    peak_startup = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     sim._need_rebuild = True
     for k in range(steps):
         sim.step()
@@ -62,6 +63,7 @@ def child(kind: str, n: float, steps: int) -> dict:
             arrays["halo." + name] = a.nbytes
     return {
         "particles": int(sim.n_total),
+        "peak_rss_startup": peak_startup,
         "peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "rss": _vm_rss(),
         "arrays_per_particle": {k: v / n_owned for k, v in sorted(arrays.items())},
@@ -93,10 +95,12 @@ def main() -> None:
     lo, hi = runs[0], runs[-1]
     dn = hi["particles"] - lo["particles"]
     peak = (hi["peak_rss"] - lo["peak_rss"]) / dn
+    peak_startup = (hi["peak_rss_startup"] - lo["peak_rss_startup"]) / dn
     steady = (hi["rss"] - lo["rss"]) / dn
     table = hi["arrays_per_particle"]
     print(f"{a.kind}: {lo['particles']} and {hi['particles']} particles")
     print(f"  peak RSS slope   {peak:7.1f} B/particle (start-up and rebuild temporaries included)")
+    print(f"  of which start-up {peak_startup:7.1f} B/particle (peak when the body is built)")
     print(f"  steady RSS slope {steady:7.1f} B/particle")
     print(f"  arrays (at {hi['particles']}), bytes per owned particle:")
     for k, v in table.items():
@@ -110,6 +114,7 @@ def main() -> None:
             "peak_rss_bytes": [lo["peak_rss"], hi["peak_rss"]],
             "rss_bytes": [lo["rss"], hi["rss"]],
             "peak_slope_bytes_per_particle": peak,
+            "startup_peak_slope_bytes_per_particle": peak_startup,
             "steady_slope_bytes_per_particle": steady,
             "arrays_bytes_per_particle": table,
         },

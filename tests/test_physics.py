@@ -14,22 +14,28 @@ from pmpar.deck import MaterialDeck
 
 
 def _two_particle_force(law_table, pair, r, d=2, push=False):
-    """Two particles on the x axis: slot 0 = +x (forward), slot 1 = -x (backward)."""
+    """Two particles on the x axis of a triangular lattice: slot 0 = +x, slot 3 = -x."""
     x = np.zeros((2, d))
     x[1, 0] = r
-    nbr = np.array([[1, -1], [-1, 0]], dtype=np.int32)
-    state = np.array([[1, 0], [0, 1]], dtype=np.int8)
+    nbr = np.full((2, 6), -1, dtype=np.int32)
+    state = np.zeros((2, 6), dtype=np.int8)
+    nbr[0, 0], nbr[1, 3] = 1, 0
+    state[0, 0] = state[1, 3] = kernels.INTACT
     f = np.zeros((2, d))
     common = (nbr, state, pair, law_table, f, True)
     mat = np.zeros(2, np.int32)
+    # slots 3, 4, 2 are backward (partner id smaller), 0, 1, 5 forward
+    backward, fwd = np.array([3, 4, 2]), np.array([0, 1, 5])
     if push:
-        b, fw = (np.array([s], dtype=np.int64) for s in (1, 0))
+        opposite = np.array([3, 4, 5, 0, 1, 2])
         out = kernels.bond_forces_push(
-            x, mat, 0, 2, *common, np.zeros(0, np.int64), b, fw, np.array([1, 0])
+            x, mat, 0, 2, *common, np.zeros(0, np.int64), backward, fwd, opposite
         )
     else:
-        order, forward = np.array([1, 0]), np.array([True, False])
-        out = kernels.bond_forces_pull(x, mat, 0, 2, *common, order, forward)
+        forward = np.isin(np.arange(6), fwd)
+        out = kernels.bond_forces_pull(
+            x, mat, 0, 2, *common, np.concatenate([backward, fwd]), forward
+        )
     pe, nb, eb, ns = out
     return f, pe, state, nb, eb
 
@@ -59,7 +65,7 @@ def test_kernel_force_law_matches_equation(m, push):
         assert f[0, 0] == pytest.approx(-F, rel=1e-12, abs=1e-12 * law.S0 * r0)
         assert f[1, 0] == pytest.approx(F, rel=1e-12, abs=1e-12 * law.S0 * r0)
         assert pe == pytest.approx(float(law.phi(r)), rel=1e-9, abs=1e-15)
-        assert state[0, 0] == state[1, 1] == kernels.INTACT and nb == 0
+        assert state[0, 0] == state[1, 3] == kernels.INTACT and nb == 0
         # F = -dphi/dr
         h = 1e-7 * r0
         assert F == pytest.approx(
@@ -67,11 +73,11 @@ def test_kernel_force_law_matches_equation(m, push):
         )
     # breaking past r_t (and below r_c if set), counted once, energy recorded
     f, pe, state, nb, eb = _two_particle_force(table, pair, law.r_t * 1.0001, push=push)
-    assert state[0, 0] == state[1, 1] == kernels.BROKEN_NOW and nb == 1 and np.all(f == 0.0)
+    assert state[0, 0] == state[1, 3] == kernels.BROKEN_NOW and nb == 1 and np.all(f == 0.0)
     assert eb == pytest.approx(float(law.phi(law.r_t)), rel=1e-9)
     if law.r_c > 0:
         _, _, state, nb, _ = _two_particle_force(table, pair, law.r_c * 0.9999, push=push)
-        assert state[0, 0] == state[1, 1] == kernels.BROKEN_NOW and nb == 1
+        assert state[0, 0] == state[1, 3] == kernels.BROKEN_NOW and nb == 1
 
 
 def test_lj_breaks_at_point_of_maximum_attraction_by_default():
