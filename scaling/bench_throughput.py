@@ -44,12 +44,12 @@ def main() -> None:
         t0 = time.perf_counter()
         for _ in range(a.steps):
             sim.step()
-        comm.Barrier()
-        wall = time.perf_counter() - t0
+        wall = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)  # the same on all ranks
         if best is None or wall < best[0]:
             best = (wall, dict(sim.timers))
     wall, timers = best
     sections = {p: comm.allreduce(timers[p], op=MPI.MAX) for p in PHASES}
+    sections_avg = {p: comm.allreduce(timers[p], op=MPI.SUM) / comm.Get_size() for p in PHASES}
     rss = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, op=MPI.MAX)
     if comm.Get_rank() == 0:
         record(
@@ -63,6 +63,7 @@ def main() -> None:
                 "particle_steps_per_s": sim.n_total * a.steps / wall,
                 "startup_s": sim.startup_seconds,
                 "sections_s_max": sections,
+                "sections_s_avg": sections_avg,
                 "peak_rss_bytes_max_rank": rss,
                 "rebuilds": sim.n_rebuilds,
             },
