@@ -340,10 +340,14 @@ class Simulation:
         self.timers["integrate"] += time.perf_counter() - t3
         if advance:
             # one collective per step: does anyone need a rebuild?
-            self._need_rebuild = bool(self.comm.allreduce(md2 > self._limit2, op=MPI.LOR))
+            self._need_rebuild = self._any_rank(md2 > self._limit2)
             self.step_index += 1
             self.time = self.step_index * self.dt
         return ke
+
+    def _any_rank(self, flag: bool) -> bool:
+        """True on every rank if ``flag`` is true on any (one ``Allreduce``)."""
+        return bool(self.comm.allreduce(flag, op=MPI.LOR))
 
     def whole_step_velocity(self) -> np.ndarray:
         """``v_k = v_{k-1/2} + dt/2 a_k`` of the owned particles (after the forces at k) [m/s]."""
