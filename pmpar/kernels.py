@@ -128,9 +128,10 @@ def _make_bond_kernels(D):
         n_broken = 0
         n_slots = 0
         for i in range(lo, hi):
-            fi0 = 0.0
-            fi1 = 0.0
-            fi2 = 0.0
+            # f holds the external forces (loads) already: bonds add to them
+            fi0 = f[i, 0]
+            fi1 = f[i, 1]
+            fi2 = f[i, 2] if d == 3 else 0.0
             mi = mat[i]
             # own position in registers (the compiler cannot prove f does not alias x)
             xi0 = x[i, 0]
@@ -177,9 +178,11 @@ def _make_bond_kernels(D):
     @njit(cache=True, error_model="numpy")
     def push(
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
-        opposite,
+        opposite, fuse, v, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, everyone,
     ):  # fmt: skip
         d = D
+        max_disp2 = 0.0
+        w_ext = 0.0
         # one material: the law's constants in registers (the table could alias f)
         single = pair_law.shape[0] == 1
         rt1, rc1 = laws[0, _RT], laws[0, _RC]
@@ -189,17 +192,12 @@ def _make_bond_kernels(D):
         e_broken = 0.0
         n_broken = 0
         n_slots = 0
-        for i in range(lo, hi):
-            f[i, 0] = 0.0
-            f[i, 1] = 0.0
-            if d == 3:
-                f[i, 2] = 0.0
         # backward bonds to rows < lo come first in the sum (smaller ids)
         for k in range(pull_rows.shape[0]):
             i = pull_rows[k]
-            fi0 = 0.0
-            fi1 = 0.0
-            fi2 = 0.0
+            fi0 = f[i, 0]
+            fi1 = f[i, 1]
+            fi2 = f[i, 2] if d == 3 else 0.0
             xi0 = x[i, 0]
             xi1 = x[i, 1]
             xi2 = x[i, 2] if d == 3 else 0.0
@@ -246,6 +244,7 @@ def _make_bond_kernels(D):
             xi0 = x[i, 0]
             xi1 = x[i, 1]
             xi2 = x[i, 2] if d == 3 else 0.0
+            broke = False
             for t in range(ZH):
                 s = fwd[t]
                 if state[i, s] != INTACT:
@@ -267,9 +266,12 @@ def _make_bond_kernels(D):
                     n_slots += 1
                     n_broken += 1
                     e_broken += _fail_energy(law, r, laws)
+                    broke = True
                     if j < hi:
                         state[j, opposite[s]] = BROKEN_NOW
                         n_slots += 1
+                        if fuse and hold[j] == 0:
+                            hold[j] = 2  # keep x_k until the break is logged
                     continue
                 if linear1:
                     c = -S01 * (r - r01) / r
@@ -292,7 +294,35 @@ def _make_bond_kernels(D):
             f[i, 1] = fi1
             if d == 3:
                 f[i, 2] = fi2
-        return pe, n_broken, e_broken, n_slots
+            if fuse and hold[i] == 0 and broke:
+                hold[i] = 2  # a bond broke: the log wants x_k; leapfrog() advances it
+            elif fuse and hold[i] == 0:
+                # f_i is complete and no later row reads x_i: leapfrog (Eqs. 17-18)
+                # now, while the row is in cache; the same arithmetic as leapfrog()
+                m = mass_of_mat[mi]
+                b = bc[i]
+                disp2 = 0.0
+                for c in range(d):
+                    fc = fi0 if c == 0 else (fi1 if c == 1 else fi2)
+                    a = fc / m
+                    vn = v[i, c] + dt * a
+                    if b >= 0:
+                        w_ext += m * (bc_vel[b, c] - vn) * bc_vel[b, c]
+                        vn = bc_vel[b, c]
+                    v[i, c] = vn
+                    xn = x[i, c] + dt * vn
+                    x[i, c] = xn
+                    dd = (xn - x_org[c]) - x_ref[i, c]
+                    disp2 += dd * dd
+                if disp2 > max_disp2:
+                    if everyone:
+                        max_disp2 = disp2
+                    else:
+                        for s in range(Z):
+                            if state[i, s] == INTACT:
+                                max_disp2 = disp2
+                                break
+        return pe, n_broken, e_broken, n_slots, max_disp2, w_ext
 
     return pull, push
 
@@ -351,8 +381,9 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
 
 
 def bond_forces_push(
-    x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd, opposite
-):
+    x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd, opposite,
+    fused=None,
+):  # fmt: skip
     """Bond forces on owned rows ``lo..hi-1``, each bond among them computed once.
 
     Needs only the positions of owned rows: the caller guarantees that no row
@@ -370,14 +401,37 @@ def bond_forces_push(
         Forward slots in slot order.
     opposite : (z,) int64
         Slot in which the partner sees the same bond.
+    fused : tuple or None
+        ``(v, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, everyone)``: also
+        advance every row with ``hold[i] == 0`` by leapfrog (as :func:`leapfrog`,
+        bitwise) as soon as its force is complete; the caller advances the
+        others (:func:`leapfrog` with the same ``lo, hi, hold``). Rows whose
+        position another row still needs this step (bonds leaving
+        ``lo..hi-1``, contact partners) must be held. Rows with a bond that
+        breaks now are not advanced either (marked ``hold = 2``, which the
+        caller resets after :func:`leapfrog`), so that the broken-bond log sees
+        every endpoint at ``x_k``. Only for steps after the first that need no
+        whole-step velocities or energies.
 
-    Other parameters and the returns are those of :func:`bond_forces_pull`.
+    Returns
+    -------
+    pe, n_broken, e_broken, n_slots
+        As :func:`bond_forces_pull`; with ``fused`` also ``max_disp2`` and
+        ``w_ext`` of the advanced rows (see :func:`leapfrog`).
     """
     _check_slots(x, nbr)
-    return _BOND_KERNELS[x.shape[1]][1](
+    if fused is None:
+        fuse = False
+        fused = (x, np.zeros(1), 1.0, np.zeros(0, np.int16), np.zeros((0, x.shape[1])),
+                 np.zeros((0, x.shape[1]), np.float32), np.zeros(x.shape[1]),
+                 np.zeros(0, np.uint8), False)  # fmt: skip
+    else:
+        fuse = True
+    out = _BOND_KERNELS[x.shape[1]][1](
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
-        opposite,
+        opposite, fuse, *fused,
     )  # fmt: skip
+    return out if fuse else out[:4]
 
 
 @njit(cache=True)
@@ -425,6 +479,26 @@ def rows_pulling_below(nbr, state, lo, hi, backward):
 
 
 @njit(cache=True)
+def hold_rows(nbr, state, lo, hi, c_start, hold):
+    """Mark (1) rows of ``lo..hi-1`` that a fused push must not advance.
+
+    A row is held if it has an intact bond to a row outside ``lo..hi-1`` (that
+    row reads its position after the push) or contact candidates
+    (``c_start``, empty: no contact; contact forces are added after the push).
+    ``hold`` is reset first.
+    """
+    hold[:] = 0
+    for i in range(lo, hi):
+        for s in range(nbr.shape[1]):
+            j = nbr[i, s]
+            if state[i, s] == INTACT and (j < lo or j >= hi):
+                hold[i] = 1
+                break
+        if c_start.shape[0] > i + 1 and c_start[i + 1] > c_start[i]:
+            hold[i] = 1
+
+
+@njit(cache=True)
 def check_slot_order(gid, nbr, forward):
     """Bonds of the owned rows that contradict ``forward`` (partner id larger <=> forward)."""
     bad = 0
@@ -438,9 +512,13 @@ def check_slot_order(gid, nbr, forward):
 
 @njit(cache=True, error_model="numpy")
 def leapfrog(
-    x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, x_org, state, everyone
-):
+    x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, x_org, state, everyone,
+    lo, hi, hold,
+):  # fmt: skip
     """One leapfrog step (Eqs. 16-18) of the owned particles, in place.
+
+    Rows ``lo <= i < hi`` with ``hold[i] == 0`` are skipped (a fused
+    :func:`bond_forces_push` advanced them already; ``lo = hi = 0``: none).
 
     On entry ``v`` holds ``v_{k-1/2}`` (or ``v_0`` when ``first``), ``f`` the
     force at ``x_k``. On exit ``v = v_{k+1/2}``, ``x = x_{k+1}``.
@@ -465,6 +543,8 @@ def leapfrog(
     w_ext = 0.0
     half = 0.5 * dt
     for i in range(n_owned):
+        if lo <= i < hi and hold[i] == 0:
+            continue
         m = mass_of_mat[mat[i]]
         b = bc[i]
         v2 = 0.0

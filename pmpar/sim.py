@@ -150,6 +150,10 @@ class Simulation:
         self.f = np.zeros((0, lat.dim))
         self.x_ref = np.zeros((0, lat.dim), dtype=np.float32)
         self.x_org = np.asarray(lat.origin, dtype=np.float64)
+        self.hold = np.zeros(0, dtype=np.uint8)
+        self._hold_next: list[np.ndarray] = []
+        self._fused = None
+        self._broke_now = False
         self.thermo_rows: list[dict] = []
         self.on_break = None  # optional callback(sim, (rows, slots)) for event logs
         self.on_thermo = None  # optional callback(row) for time series
@@ -184,12 +188,17 @@ class Simulation:
                 st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state
             )
             # pairs whose bond breaks before the next build join the contact search
+            self._hold_next = []  # rows of the old numbering; the new lists hold them
             self.c_ex_row = np.zeros(0, dtype=np.int64)
             self.c_ex_j = np.zeros(0, dtype=np.int64)
         self._set_reference(st.x[:n])
         if self.f.shape[0] != n:
             self.f = np.zeros((n, self.lattice.dim))
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
+        if self.hold.shape[0] != n:
+            self.hold = np.zeros(n, dtype=np.uint8)
+        c_start = self.c_start if self.contact.enabled else np.zeros(0, dtype=np.int64)
+        kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_start, self.hold)
         self.n_rebuilds += 1
         self._need_rebuild = False
 
@@ -238,14 +247,25 @@ class Simulation:
         """One time step; returns this rank's (kinetic, potential) energy at step k.
 
         With ``advance=False`` only forces and the whole-step velocity are
-        evaluated (used for the energies of the last step).
+        evaluated (used for the energies of the last step). Without
+        ``want_energy`` the step may be fused (the energies are then NaN).
         """
-        pe = self.compute_forces(want_energy)
+        fuse = advance and not want_energy and self.step_index > 0
+        pe = self.compute_forces(want_energy, fuse=fuse)
         ke = self.integrate(advance)
         return ke, pe
 
-    def compute_forces(self, want_energy: bool = False) -> float:
-        """Ghost update (or rebuild) and forces at ``x_k``, breaking bonds; returns PE [J]."""
+    def compute_forces(self, want_energy: bool = False, fuse: bool = False) -> float:
+        """Ghost update (or rebuild) and forces at ``x_k``, breaking bonds; returns PE [J].
+
+        Forces are summed as: loads, then bonds (in the id order of
+        pmpar.kernels), then contact; the same on every row and rank. With
+        ``fuse`` the rows that no other row needs later in this step are also
+        advanced to ``x_{k+1}`` inside the bond kernel (bitwise what
+        :meth:`integrate` would do; :meth:`integrate` then advances the rest),
+        so no whole-step quantities are available afterwards: only for steps
+        after the first without thermo, frames or measurements.
+        """
         st = self.store
         tm = self.timers
         self._w_before = self.w_ext_local  # work done up to this whole step
@@ -259,13 +279,26 @@ class Simulation:
             pending = self.halo.start(st.x)
             t2 = time.perf_counter()
             tm["halo"] += t2 - t
+        for rows in self._hold_next:
+            self.hold[rows] = 1
+        self._hold_next = []
+        self.f.fill(0.0)
+        for ld in self.loads:  # loads act on owned rows at x_k: no ghost needed
+            ld.apply(self)
         # rows that need no ghost: each bond once, while ghost positions travel
         lo, hi, pull_rows = self.plan
         common = (st.nbr, st.state, self.pair_law, self.law_table, self.f, want_energy)
-        pe, nb, eb, nslots = kernels.bond_forces_push(
+        fused = None
+        if fuse:
+            fused = (st.v, self.mass_of_mat, self.dt, st.bc, self.bc_vel, self.x_ref,
+                     self.x_org, self.hold, self.contact.enabled)  # fmt: skip
+        out = kernels.bond_forces_push(
             st.x, st.mat, lo, hi, *common, pull_rows, self.backward, self.forward_slots,
-            self.opposite,
+            self.opposite, fused=fused,
         )  # fmt: skip
+        pe, nb, eb, nslots = out[:4]
+        self._fused = out[4:] if fuse else None
+        self._broke_now = nslots > 0
         if pending is not None:
             t3 = time.perf_counter()
             self.halo.finish(pending)
@@ -282,27 +315,31 @@ class Simulation:
                 nb += nb2
                 eb += eb2
                 nslots += ns2
-        if nslots:
-            self.broken_local += nb
-            self.e_broken_local += eb
-            rows, slots = kernels.take_broken_now(st.state)
-            if self.on_break is not None:
-                self.on_break(self, (rows, slots))
-            if self.contact.enabled:
-                self._add_contact_pairs(rows, st.nbr[rows, slots])
         if self.contact.enabled:
             pe += kernels.contact_forces(
                 st.x, st.gid, st.mat, st.n_owned, self.c_start, self.c_cand, self.c_ex_row,
                 self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
                 self.contact.stiffness, self.f, want_energy,
             )  # fmt: skip
-        for ld in self.loads:
-            ld.apply(self)
+        if nslots:
+            self.broken_local += nb
+            self.e_broken_local += eb
+            rows, slots = kernels.take_broken_now(st.state)
+            if self.on_break is not None:
+                self.on_break(self, (rows, slots))
+            if self.contact.enabled:  # from the next step on
+                self._add_contact_pairs(rows, st.nbr[rows, slots])
         tm["force"] += time.perf_counter() - t2
         return pe
 
     def _add_contact_pairs(self, rows: np.ndarray, partners: np.ndarray) -> None:
-        """Add pairs (owned row, partner row) whose bond just broke to the contact search."""
+        """Add pairs (owned row, partner row) whose bond just broke to the contact search.
+
+        Their rows are held from fused updates from the next step on (contact
+        forces are added after the bond kernel; this step's fused rows are
+        already advanced, and :meth:`integrate` must not advance them again).
+        """
+        self._hold_next.append(rows)
         r = np.concatenate([self.c_ex_row, rows])
         j = np.concatenate([self.c_ex_j, partners.astype(np.int64)])
         o = np.lexsort((self.store.gid[j], r))
@@ -313,22 +350,19 @@ class Simulation:
         st = self.store
         t3 = time.perf_counter()
         if advance:
+            lo, hi = (self.plan[0], self.plan[1]) if self._fused is not None else (0, 0)
             ke, md2, w = kernels.leapfrog(
-                st.x,
-                st.v,
-                self.f,
-                st.mat,
-                self.mass_of_mat,
-                st.n_owned,
-                self.dt,
-                self.step_index == 0,
-                st.bc,
-                self.bc_vel,
-                self.x_ref,
-                self.x_org,
-                st.state,
-                self.contact.enabled,
-            )
+                st.x, st.v, self.f, st.mat, self.mass_of_mat, st.n_owned, self.dt,
+                self.step_index == 0, st.bc, self.bc_vel, self.x_ref, self.x_org, st.state,
+                self.contact.enabled, lo, hi, self.hold,
+            )  # fmt: skip
+            if self._fused is not None:
+                md2 = max(md2, self._fused[0])
+                w += self._fused[1]
+                ke = math.nan  # part of the rows only
+                self._fused = None
+                if self._broke_now:
+                    self.hold[self.hold == 2] = 0  # rows kept at x_k for the break log
             self.w_ext_local += w
             for ld in self.loads:
                 ld.after_integrate(self)
@@ -461,12 +495,15 @@ class Simulation:
                     if self.log:
                         self.log(f"checkpoint: step {k} -> {checkpoint_path}")
                     self.timers["output"] += t_last_ck - t
-            pe = self.compute_forces(want_energy=want)
+            frame = writer is not None and (k == 0 or last or (out.every and k % out.every == 0))
+            # plain steps (no thermo, frame or measurement) advance most rows inside the
+            # bond kernel
+            pe = self.compute_forces(want_energy=want, fuse=not (want or frame or k == 0))
             measured = {}
             if want:
                 for ld in self.loads:
                     measured.update(ld.measure(self))
-            if writer is not None and (k == 0 or last or (out.every and k % out.every == 0)):
+            if frame:
                 # x_k, v_k and the bonds broken by x_k
                 t = time.perf_counter()
                 writer.frame(self)

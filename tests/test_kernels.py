@@ -54,12 +54,15 @@ def _sim(kind, law):
     return make_sim(DECK.format(kind=kind, law=law, lo0=[0.0] * len(c["size"]), **c))
 
 
-def _forces(sim, x, split):
-    """Forces, states and counts with rows split as pull [0, lo), push [lo, hi), pull [hi, n)."""
+def _forces(sim, x, split, f_ext=None):
+    """Forces, states and counts with rows split as pull [0, lo), push [lo, hi), pull [hi, n).
+
+    The kernels add the bond forces to ``f_ext`` (external forces; zero if None).
+    """
     st = sim.store
     n = st.n_owned
     state = st.state.copy()
-    f = np.full((n, x.shape[1]), np.nan)
+    f = np.zeros((n, x.shape[1])) if f_ext is None else f_ext.copy()
     common = (st.nbr, state, sim.pair_law, sim.law_table, f, True)
     if split is None:
         out = kernels.bond_forces_pull(x, st.mat, 0, n, *common, sim.sum_order, sim.forward)
@@ -94,9 +97,12 @@ def test_push_and_pull_agree_bitwise(kind, law):
     i, s = np.nonzero(s_ref == kernels.BROKEN_NOW)
     j = st.nbr[i, s]
     assert np.all(s_ref[j, sim.opposite[s]] == kernels.BROKEN_NOW)
+    f_ext = rng.normal(size=f_ref.shape)
+    f_ext_ref = _forces(sim, x, None, f_ext)[0]
     for split in [(0, n), (n // 3, 2 * n // 3), (0, n // 2), (n // 2, n), (5, n - 7)]:
         f, s2, c = _forces(sim, x, split)
         assert np.array_equal(f, f_ref), split
+        assert np.array_equal(_forces(sim, x, split, f_ext)[0], f_ext_ref), split
         assert np.array_equal(s2, s_ref), split
         assert (c[1], c[3]) == (c_ref[1], c_ref[3]), split  # broken bonds, broken slots
         # energies are sums over the parts: equal up to rounding
@@ -118,3 +124,27 @@ def test_slot_order_is_the_id_order(kind):
     # a contradiction is found
     flipped = ~sim.forward
     assert kernels.check_slot_order(st.gid, nbr, flipped) == np.count_nonzero(nbr >= 0)
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_fused_step_is_bitwise_the_plain_step(kind):
+    """A fused step (most rows advanced inside the push kernel) equals force + leapfrog."""
+    runs = []
+    for fuse in (False, True):
+        sim = _sim(kind, "lj")
+        rng = np.random.default_rng(2)
+        sim.rebuild()
+        st = sim.store
+        st.v[:] = rng.normal(scale=30.0, size=st.v.shape)  # fast enough to break bonds
+        for _ in range(60):
+            if fuse:
+                sim.step(want_energy=False, advance=True)
+            else:
+                sim.compute_forces(False, fuse=False)
+                sim.integrate(True)
+        assert sim.n_rebuilds > 2 and len(sim.c_cand) > 0  # rebuilds and contacts on the way
+        runs.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), sim.broken_local))
+    (x0, v0, s0, b0), (x1, v1, s1, b1) = runs
+    assert b0 > 0  # bonds broke, contact pairs were added on the way
+    assert np.array_equal(x0, x1) and np.array_equal(v0, v1) and np.array_equal(s0, s1)
+    assert b0 == b1
