@@ -102,7 +102,9 @@ class Simulation:
             deck, lat, self.comm, self.axis, self.halo_width
         )
         # only materials that are really in the body constrain the time step
-        local = np.bincount(self.store.mat, minlength=len(self.laws)).astype(np.int64)
+        local = np.zeros(len(self.laws), dtype=np.int64)
+        for a in range(0, len(self.store.mat), 1 << 20):  # chunks: no 8 B/particle copy
+            local += np.bincount(self.store.mat[a : a + (1 << 20)], minlength=len(self.laws))
         present = np.empty_like(local)
         self.comm.Allreduce(local, present, op=MPI.SUM)
         used = [i for i in range(len(self.laws)) if present[i] > 0]
@@ -154,6 +156,7 @@ class Simulation:
         self._hold_next: list[np.ndarray] = []
         self._fused = None
         self._broke_now = False
+        self._rebuild_run = 0  # consecutive steps that ended with a rebuild request
         self.thermo_rows: list[dict] = []
         self.on_break = None  # optional callback(sim, (rows, slots)) for event logs
         self.on_thermo = None  # optional callback(row) for time series
@@ -375,6 +378,14 @@ class Simulation:
         if advance:
             # one collective per step: does anyone need a rebuild?
             self._need_rebuild = self._any_rank(md2 > self._limit2)
+            self._rebuild_run = self._rebuild_run + 1 if self._need_rebuild else 0
+            if self._rebuild_run == 20 and self.log:
+                self.log(
+                    f"warning: rebuilds at each of the last 20 steps (step {self.step_index}): "
+                    f"particles move more than skin/2 = {0.5 * self.skin:.3g} m per step; "
+                    "bonds stay correct, but contacts between bodies closing faster than "
+                    "skin/dt can be missed: increase decomposition.skin or lower run.dt"
+                )
             self.step_index += 1
             self.time = self.step_index * self.dt
         return ke
