@@ -620,6 +620,28 @@ def uniform(seed: int, purpose: int, ids: np.ndarray, k: int) -> np.ndarray:
 # --------------------------------------------------------------------------
 # contact between particles that are not (or no longer) bonded
 # --------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _cell_of(x, i, lo, cs, nc, d):
+    k = 0
+    for c in range(d):
+        k = k * nc[c] + min(int((x[i, c] - lo[c]) / cs), nc[c] - 1)
+    return k
+
+
+@njit(cache=True)
+def set_reference(x, x_org, x_ref):
+    """``x_ref = float32(x - x_org)`` in place; returns the largest rounding [m]."""
+    err = 0.0
+    for i in range(x_ref.shape[0]):
+        for c in range(x_ref.shape[1]):
+            rel = x[i, c] - x_org[c]
+            x_ref[i, c] = rel
+            e = abs(rel - x_ref[i, c])
+            if e > err:
+                err = e
+    return err
+
+
 @njit(cache=True)
 def contact_candidates(x, gid, n_owned, reach, nbr, state):
     """Verlet lists: for each owned particle, every unbonded particle closer than ``reach``.
@@ -649,25 +671,31 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
         for c in range(d):
             lo[c] = min(lo[c], x[i, c])
             hi[c] = max(hi[c], x[i, c])
+    # cells at least `reach` wide, and no more cells than about half the rows
+    # (debris flying far apart would otherwise ask for an enormous grid)
     nc = np.empty(d, dtype=np.int64)
-    for c in range(d):
-        nc[c] = max(1, min(int((hi[c] - lo[c]) / reach) + 1, 1 << 20))
-    ncell = 1
-    for c in range(d):
-        ncell *= nc[c]
-    cell = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        k = 0
+    cs = reach
+    cap = n // 2 + 64
+    while True:
+        ncell = 1
         for c in range(d):
-            ic = min(int((x[i, c] - lo[c]) / reach), nc[c] - 1)
-            k = k * nc[c] + ic
-        cell[i] = k
-    order = np.argsort(cell)
-    head = np.full(ncell + 1, 0, dtype=np.int64)
+            nc[c] = max(1, int((hi[c] - lo[c]) / cs) + 1)
+            ncell *= nc[c]
+        if ncell <= cap:
+            break
+        cs *= (ncell / cap) ** (1.0 / d) * 1.01
+    # rows sorted by cell by counting (int32 order, no per-row cell array)
+    head = np.zeros(ncell + 1, dtype=np.int32)
     for i in range(n):
-        head[cell[i] + 1] += 1
+        head[_cell_of(x, i, lo, cs, nc, d) + 1] += 1
     for k in range(ncell):
         head[k + 1] += head[k]
+    fill = head[:-1].copy()
+    order = np.empty(n, dtype=np.int32)
+    for i in range(n):
+        k = _cell_of(x, i, lo, cs, nc, d)
+        order[fill[k]] = i
+        fill[k] += 1
     reach2 = reach * reach
     start = np.zeros(n_owned + 1, dtype=np.int64)
     cap = n_owned // 8 + 16  # grows by doubling; an unbroken solid has no candidates
@@ -676,7 +704,7 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
     idx = np.empty(d, dtype=np.int64)
     for i in range(n_owned):
         for c in range(d):
-            idx[c] = min(int((x[i, c] - lo[c]) / reach), nc[c] - 1)
+            idx[c] = min(int((x[i, c] - lo[c]) / cs), nc[c] - 1)
         first = m
         n_nb = 3**d
         for t in range(n_nb):

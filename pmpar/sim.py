@@ -204,6 +204,7 @@ class Simulation:
         kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_start, self.hold)
         self.n_rebuilds += 1
         self._need_rebuild = False
+        _release_freed_memory()
 
     def _set_reference(self, x: np.ndarray) -> None:
         """Remember the positions of this build for the rebuild check (float32, 12 B/particle).
@@ -214,10 +215,7 @@ class Simulation:
         """
         if self.x_ref.shape != x.shape:
             self.x_ref = np.empty(x.shape, dtype=np.float32)
-        rel = x - self.x_org
-        self.x_ref[:] = rel
-        err = float(np.max(np.abs(rel - self.x_ref))) if len(x) else 0.0
-        err = self.comm.allreduce(err, op=MPI.MAX)
+        err = self.comm.allreduce(kernels.set_reference(x, self.x_org, self.x_ref), op=MPI.MAX)
         slack = 0.5 * self.skin - math.sqrt(x.shape[1]) * 2.0 * err
         if not slack > 0.0:
             raise RunError(
@@ -318,7 +316,7 @@ class Simulation:
                 nb += nb2
                 eb += eb2
                 nslots += ns2
-        if self.contact.enabled:
+        if self.contact.enabled and (len(self.c_cand) or len(self.c_ex_row)):
             pe += kernels.contact_forces(
                 st.x, st.gid, st.mat, st.n_owned, self.c_start, self.c_cand, self.c_ex_row,
                 self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
@@ -588,6 +586,24 @@ class Simulation:
             "nbr_gid": np.where(hit, gid[o][by_key[pos]], -1),
             "x0": self.lattice.positions(self.lattice.coords(key)),
         }
+
+
+def _libc_trim():
+    try:
+        import ctypes
+
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+_MALLOC_TRIM = _libc_trim()
+
+
+def _release_freed_memory() -> None:
+    """Give the rebuild's freed temporaries back to the OS (glibc keeps them otherwise)."""
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
 
 
 def _hms(seconds: float) -> str:

@@ -6,9 +6,9 @@ usage: mpirun -n P python scaling/profile_step.py [--kind fcc] [--n-per-rank 1e5
 Profiles ``--steps`` steps of the benchmark block with cProfile on every rank
 and splits each rank's loop time into numba kernels (functions of
 ``pmpar.kernels`` and ``pmpar.comm.halo`` compiled with numba), MPI calls
-(the halo's non-blocking posts and waits, the rebuild check's all-reduce)
-and the rest: Python glue, array
-views, dispatch. The rest is the overhead the issue bounds (5 % at 1e5
+(the halo's non-blocking posts and waits, the rebuild check's all-reduce),
+numpy array operations (zeroing the forces) and the rest: Python glue, array
+views, numba dispatch. The rest is the overhead the issue bounds (5 % at 1e5
 particles per rank). cProfile adds its own cost to every Python call, so the
 figure is an upper bound.
 """
@@ -73,23 +73,26 @@ def main() -> None:
         (halo.__file__, "finish"),
         (sim_module.__file__, "_any_rank"),
     }
-    kernel = mpi = 0.0
+    kernel = mpi = numpy = 0.0
     for (file, _line, name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(prof).stats.items():
         if (file, name) in compiled:
             kernel += tt
         elif (file, name) in mpi_wrappers or (file == "~" and "mpi4py" in name):
             mpi += tt
-    other = wall - kernel - mpi
+        elif file == "~" and "numpy" in name:
+            numpy += tt  # compiled array operations (e.g. zeroing the forces)
+    other = wall - kernel - mpi - numpy
     if a.verbose and comm.Get_rank() == comm.Get_size() - 1:
         pstats.Stats(prof).sort_stats("tottime").print_stats(12)
-    rows = comm.gather((wall, kernel, mpi, other), root=0)
+    rows = comm.gather((wall, kernel, mpi, numpy, other), root=0)
     if comm.Get_rank() == 0:
-        for r, (w, k, m, o) in enumerate(rows):
+        for r, (w, k, m, npy, o) in enumerate(rows):
             print(
                 f"rank {r}: loop {w:.3f} s, kernels {100 * k / w:5.1f} %, "
-                f"MPI {100 * m / w:5.1f} %, Python and the rest {100 * o / w:5.1f} %"
+                f"numpy {100 * npy / w:4.1f} %, MPI {100 * m / w:5.1f} %, "
+                f"Python {100 * o / w:4.1f} %"
             )
-        worst = max(o / w for w, _k, _m, o in rows)
+        worst = max(o / w for w, _k, _m, _n, o in rows)
         record(
             {
                 "benchmark": "overhead",
@@ -98,7 +101,8 @@ def main() -> None:
                 "ranks": comm.Get_size(),
                 "steps": a.steps,
                 "per_rank": [
-                    {"wall_s": w, "kernels_s": k, "mpi_s": m, "other_s": o} for w, k, m, o in rows
+                    {"wall_s": w, "kernels_s": k, "mpi_s": m, "numpy_s": npy, "python_s": o}
+                    for w, k, m, npy, o in rows
                 ],
                 "overhead_fraction_max": worst,
             },
