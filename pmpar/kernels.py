@@ -463,29 +463,38 @@ def bond_plan(nbr, state, n_owned, backward):
     return best_lo, best_hi, rows_pulling_below(nbr, state, best_lo, best_hi, backward)
 
 
+@njit(cache=True, inline="always")
+def _pulls_below(nbr, state, i, lo, backward):
+    for t in range(backward.shape[0]):
+        s = backward[t]
+        if state[i, s] == INTACT and nbr[i, s] < lo:
+            return 1
+    return 0
+
+
 @njit(cache=True)
 def rows_pulling_below(nbr, state, lo, hi, backward):
     """Rows in ``lo..hi-1`` with an intact backward bond to a row ``< lo``, increasing."""
-    rows = np.empty(max(hi - lo, 0), dtype=np.int64)
+    m = 0
+    for i in range(lo, hi):  # count first: no row-sized temporary
+        m += _pulls_below(nbr, state, i, lo, backward)
+    rows = np.empty(m, dtype=np.int64)
     m = 0
     for i in range(lo, hi):
-        for t in range(backward.shape[0]):
-            s = backward[t]
-            if state[i, s] == INTACT and nbr[i, s] < lo:
-                rows[m] = i
-                m += 1
-                break
-    return rows[:m].copy()
+        if _pulls_below(nbr, state, i, lo, backward):
+            rows[m] = i
+            m += 1
+    return rows
 
 
 @njit(cache=True)
-def hold_rows(nbr, state, lo, hi, c_start, hold):
+def hold_rows(nbr, state, lo, hi, contact_rows, hold):
     """Mark (1) rows of ``lo..hi-1`` that a fused push must not advance.
 
     A row is held if it has an intact bond to a row outside ``lo..hi-1`` (that
     row reads its position after the push) or contact candidates
-    (``c_start``, empty: no contact; contact forces are added after the push).
-    ``hold`` is reset first.
+    (``contact_rows``; contact forces are added after the push). ``hold`` is
+    reset first.
     """
     hold[:] = 0
     for i in range(lo, hi):
@@ -494,8 +503,8 @@ def hold_rows(nbr, state, lo, hi, c_start, hold):
             if state[i, s] == INTACT and (j < lo or j >= hi):
                 hold[i] = 1
                 break
-        if c_start.shape[0] > i + 1 and c_start[i + 1] > c_start[i]:
-            hold[i] = 1
+    for k in range(contact_rows.shape[0]):
+        hold[contact_rows[k]] = 1
 
 
 @njit(cache=True)
@@ -656,8 +665,11 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
 
     Returns
     -------
-    start : (n_owned + 1,) int64
-        CSR offsets.
+    rows : (r,) int32
+        Owned rows that have candidates, increasing (none in an unbroken solid:
+        the lists cost nothing there).
+    start : (r + 1,) int64
+        CSR offsets of their lists.
     cand : (m,) int32
         Local rows of the candidates.
     """
@@ -697,8 +709,11 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
         order[fill[k]] = i
         fill[k] += 1
     reach2 = reach * reach
-    start = np.zeros(n_owned + 1, dtype=np.int64)
-    cap = n_owned // 8 + 16  # grows by doubling; an unbroken solid has no candidates
+    cap_r = 64
+    rows = np.empty(cap_r, dtype=np.int32)
+    start = np.zeros(cap_r + 1, dtype=np.int64)
+    n_r = 0
+    cap = 256  # both grow by doubling; an unbroken solid has no candidates
     cand = np.empty(cap, dtype=np.int32)
     m = 0
     idx = np.empty(d, dtype=np.int64)
@@ -754,8 +769,19 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
                 cand[b + 1] = cand[b]
                 b -= 1
             cand[b + 1] = v
-        start[i + 1] = m
-    return start, cand[:m].copy()
+        if m > first:
+            if n_r == cap_r:
+                cap_r *= 2
+                grown_r = np.empty(cap_r, dtype=np.int32)
+                grown_r[:n_r] = rows[:n_r]
+                rows = grown_r
+                grown_s = np.zeros(cap_r + 1, dtype=np.int64)
+                grown_s[: n_r + 1] = start[: n_r + 1]
+                start = grown_s
+            rows[n_r] = i
+            n_r += 1
+            start[n_r] = m
+    return rows[:n_r].copy(), start[: n_r + 1].copy(), cand[:m].copy()
 
 
 @njit(cache=True, inline="always")
@@ -779,30 +805,38 @@ def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f):
 
 @njit(cache=True)
 def contact_forces(
-    x, gid, mat, n_owned, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
+    x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
     want_energy,
 ):  # fmt: skip
     """Repulsion between unbonded particles closer than ``distance``, added to ``f``.
 
     ``F = k (distance - r)`` along the pair, ``k = factor * S0`` of the pair's law.
-    Partners are the Verlet list (:func:`contact_candidates`) merged with the
-    pairs whose bond broke since it was built (``ex_row`` increasing, then
-    ``gid[ex_j]`` increasing), in increasing global id. Returns the contact
-    energy ``k (distance - r)^2 / 2`` counted at the smaller-id particle.
+    Partners are the Verlet lists (:func:`contact_candidates`: ``rows``,
+    ``start``, ``cand``) merged with the pairs whose bond broke since they were
+    built (``ex_row`` increasing, then ``gid[ex_j]`` increasing), in increasing
+    global id. Returns the contact energy ``k (distance - r)^2 / 2`` counted at
+    the smaller-id particle.
     """
     d = x.shape[1]
     pe = 0.0
-    q = 0
+    big = np.iinfo(np.int64).max
+    n_rows = rows.shape[0]
     n_ex = ex_row.shape[0]
-    for i in range(n_owned):
+    a = 0  # next entry of rows
+    q = 0  # next entry of ex_row
+    while a < n_rows or q < n_ex:
+        ra = rows[a] if a < n_rows else big
+        rq = ex_row[q] if q < n_ex else big
+        i = min(ra, rq)
+        p, p_end = 0, 0
+        if ra == i:
+            p, p_end = start[a], start[a + 1]
+            a += 1
         gi = gid[i]
-        p = start[i]
-        while q < n_ex and ex_row[q] < i:
-            q += 1
-        while p < start[i + 1] or (q < n_ex and ex_row[q] == i):
+        while p < p_end or (q < n_ex and ex_row[q] == i):
             # next partner in global-id order from the two sorted lists
             take_ex = q < n_ex and ex_row[q] == i
-            if take_ex and p < start[i + 1]:
+            if take_ex and p < p_end:
                 take_ex = gid[ex_j[q]] < gid[cand[p]]
             if take_ex:
                 j = ex_j[q]

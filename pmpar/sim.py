@@ -187,7 +187,8 @@ class Simulation:
             )
         n = st.n_owned
         if self.contact.enabled:
-            self.c_start, self.c_cand = kernels.contact_candidates(
+            self.c_rows = self.c_start = self.c_cand = None  # free the old lists first
+            self.c_rows, self.c_start, self.c_cand = kernels.contact_candidates(
                 st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state
             )
             # pairs whose bond breaks before the next build join the contact search
@@ -200,8 +201,8 @@ class Simulation:
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
         if self.hold.shape[0] != n:
             self.hold = np.zeros(n, dtype=np.uint8)
-        c_start = self.c_start if self.contact.enabled else np.zeros(0, dtype=np.int64)
-        kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_start, self.hold)
+        c_rows = self.c_rows if self.contact.enabled else np.zeros(0, dtype=np.int32)
+        kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_rows, self.hold)
         self.n_rebuilds += 1
         self._need_rebuild = False
         _release_freed_memory()
@@ -318,7 +319,7 @@ class Simulation:
                 nslots += ns2
         if self.contact.enabled and (len(self.c_cand) or len(self.c_ex_row)):
             pe += kernels.contact_forces(
-                st.x, st.gid, st.mat, st.n_owned, self.c_start, self.c_cand, self.c_ex_row,
+                st.x, st.gid, st.mat, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
                 self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
                 self.contact.stiffness, self.f, want_energy,
             )  # fmt: skip

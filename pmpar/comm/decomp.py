@@ -68,7 +68,7 @@ class SlabDecomposition:
 
     def owner(self, coord: np.ndarray) -> np.ndarray:
         """Rank owning each coordinate along the axis."""
-        return np.searchsorted(self.cuts[1:-1], coord, side="right").astype(np.int64)
+        return np.searchsorted(self.cuts[1:-1], coord, side="right")  # intp: no copy
 
     def planes(self, rank: int) -> tuple[int, int]:
         return int(self.plane_bounds[rank]), int(self.plane_bounds[rank + 1])

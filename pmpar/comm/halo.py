@@ -152,7 +152,7 @@ def map_partners(store) -> int:
     found among owned and ghost rows by a sorted search (no array of global
     size on any rank).
     """
-    order = np.argsort(store.key).astype(np.int64)
+    order = np.argsort(store.key)  # int64 already: no copy
     dkey = store.lattice.slot_key_offsets()
     n = store.n_owned
     if store.nbr is None or store.nbr.shape != store.state.shape:
