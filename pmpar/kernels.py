@@ -638,17 +638,37 @@ def _cell_of(x, i, lo, cs, nc, d):
 
 
 @njit(cache=True)
-def set_reference(x, x_org, x_ref):
-    """``x_ref = float32(x - x_org)`` in place; returns the largest rounding [m]."""
+def set_reference(x, x_org, x_ref, state, everyone):
+    """``x_ref = float32(x - x_org)`` in place; returns the largest rounding [m].
+
+    The rounding counts only for the rows the rebuild check looks at: every
+    row if ``everyone`` (contact), else rows with an intact bond.
+    """
     err = 0.0
     for i in range(x_ref.shape[0]):
+        counts = everyone
+        if not counts:
+            for s in range(state.shape[1]):
+                if state[i, s] == INTACT:
+                    counts = True
+                    break
         for c in range(x_ref.shape[1]):
             rel = x[i, c] - x_org[c]
             x_ref[i, c] = rel
             e = abs(rel - x_ref[i, c])
-            if e > err:
+            if counts and e > err:
                 err = e
     return err
+
+
+@njit(cache=True)
+def unsorted_rows(gid, n):
+    """Owned rows whose id is not larger than the previous row's (0: strictly increasing)."""
+    bad = 0
+    for i in range(1, n):
+        if gid[i] <= gid[i - 1]:
+            bad += 1
+    return bad
 
 
 @njit(cache=True)
@@ -689,13 +709,16 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
     cs = reach
     cap = n // 2 + 64
     while True:
-        ncell = 1
+        fcell = 1.0  # the product in floating point: no integer overflow
         for c in range(d):
-            nc[c] = max(1, int((hi[c] - lo[c]) / cs) + 1)
-            ncell *= nc[c]
-        if ncell <= cap:
+            fcell *= (hi[c] - lo[c]) / cs + 1.0
+        if fcell <= cap:
             break
-        cs *= (ncell / cap) ** (1.0 / d) * 1.01
+        cs *= (fcell / cap) ** (1.0 / d) * 1.01
+    ncell = 1
+    for c in range(d):
+        nc[c] = max(1, int((hi[c] - lo[c]) / cs) + 1)
+        ncell *= nc[c]
     # rows sorted by cell by counting (int32 order, no per-row cell array)
     head = np.zeros(ncell + 1, dtype=np.int32)
     for i in range(n):

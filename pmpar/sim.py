@@ -171,9 +171,13 @@ class Simulation:
         self.halo.build(st)
         missing = map_partners(st)
         bad = kernels.check_slot_order(st.gid, st.nbr, self.forward)
-        counts = np.array([missing, bad], dtype=np.int64)
+        # the push kernel and the fused step need the owned rows in increasing id
+        unsorted = kernels.unsorted_rows(st.gid, st.n_owned)
+        counts = np.array([missing, bad, unsorted], dtype=np.int64)
         self.comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
-        missing, bad = int(counts[0]), int(counts[1])
+        missing, bad, unsorted = (int(c) for c in counts)
+        if unsorted:
+            raise RunError(f"internal: {unsorted} owned rows out of id order after a rebuild")
         if bad:
             raise RunError(
                 f"decomposition.axis: {bad} bonds do not follow the id order of axis "
@@ -216,12 +220,15 @@ class Simulation:
         """
         if self.x_ref.shape != x.shape:
             self.x_ref = np.empty(x.shape, dtype=np.float32)
-        err = self.comm.allreduce(kernels.set_reference(x, self.x_org, self.x_ref), op=MPI.MAX)
+        st = self.store
+        err = kernels.set_reference(x, self.x_org, self.x_ref, st.state, self.contact.enabled)
+        err = self.comm.allreduce(err, op=MPI.MAX)
         slack = 0.5 * self.skin - math.sqrt(x.shape[1]) * 2.0 * err
         if not slack > 0.0:
             raise RunError(
                 f"decomposition.skin: the rebuild check cannot resolve {0.5 * self.skin:.3g} m "
-                f"so far ({err:.3g} m) from the lattice origin; increase the skin"
+                f"for particles this far from the lattice origin (float32 rounding "
+                f"{err:.3g} m); increase the skin"
             )
         self._limit2 = slack * slack
 
@@ -250,7 +257,8 @@ class Simulation:
 
         With ``advance=False`` only forces and the whole-step velocity are
         evaluated (used for the energies of the last step). Without
-        ``want_energy`` the step may be fused (the energies are then NaN).
+        ``want_energy`` the step may be fused: no energies are computed then
+        (the kinetic energy returned is NaN, the potential 0).
         """
         fuse = advance and not want_energy and self.step_index > 0
         pe = self.compute_forces(want_energy, fuse=fuse)
@@ -369,6 +377,8 @@ class Simulation:
             for ld in self.loads:
                 ld.after_integrate(self)
         else:
+            if self._fused is not None:
+                raise RuntimeError("a fused compute_forces must be followed by integrate(True)")
             vk = self.whole_step_velocity()
             m = self.mass_of_mat[st.mat[: st.n_owned]]
             ke = float(0.5 * np.sum(m[:, None] * vk * vk))

@@ -148,3 +148,15 @@ def test_fused_step_is_bitwise_the_plain_step(kind):
     assert b0 > 0  # bonds broke, contact pairs were added on the way
     assert np.array_equal(x0, x1) and np.array_equal(v0, v1) and np.array_equal(s0, s1)
     assert b0 == b1
+
+
+def test_contact_grid_survives_debris_far_away():
+    """A few particles astronomically far apart: the cell grid stays small, pairs are found."""
+    x = np.array([[0.0, 0.0, 0.0], [0.5e-3, 0.0, 0.0], [1e12, -1e12, 3e11], [1e12, -1e12, 3e11]])
+    x[3, 0] += 0.4e-3
+    gid = np.arange(4, dtype=np.int64)
+    nbr = np.full((4, 12), -1, dtype=np.int32)
+    state = np.zeros((4, 12), dtype=np.int8)
+    rows, start, cand = kernels.contact_candidates(x, gid, 4, 1e-3, nbr, state)
+    pairs = {(int(r), int(c)) for k, r in enumerate(rows) for c in cand[start[k] : start[k + 1]]}
+    assert pairs == {(0, 1), (1, 0), (2, 3), (3, 2)}

@@ -112,7 +112,8 @@ class Halo:
         """Post the position exchange (non-blocking); return the requests for :meth:`finish`.
 
         Until :meth:`finish` returns, the ghost rows of ``x`` are being written
-        by MPI and the owned rows that were packed may be read but not written.
+        by MPI; the owned rows were copied into the send buffers, so they may
+        change meanwhile (the fused step advances them).
         """
         gather_rows(x, self.send_l, self.buf_l)
         gather_rows(x, self.send_r, self.buf_r)
@@ -137,7 +138,14 @@ def _with_rows(a: np.ndarray, n: int, rows: int) -> np.ndarray:
     buffer with 10 % headroom instead of concatenating keeps the rebuild from
     holding two copies of the position array.
     """
-    buf = a.base if a.base is not None and a.base.ndim == a.ndim else a
+    base = a.base
+    ok = (
+        isinstance(base, np.ndarray)
+        and base.ndim == a.ndim
+        and base.shape[1:] == a.shape[1:]
+        and base.dtype == a.dtype
+    )
+    buf = base if ok else a
     if buf.shape[0] >= rows and buf.flags.c_contiguous and buf.ctypes.data == a.ctypes.data:
         return buf[:rows]
     out = np.empty((rows + rows // 10 + 16,) + a.shape[1:], dtype=a.dtype)
