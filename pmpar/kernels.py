@@ -330,6 +330,23 @@ def _make_bond_kernels(D):
 _BOND_KERNELS = {D: _make_bond_kernels(D) for D in (2, 3)}
 
 
+#: placeholder leapfrog arguments of an unfused push (typed like the real ones,
+#: so both calls use one compiled kernel), built once per dimension
+_NOT_FUSED = {
+    d: (
+        np.zeros(1),
+        1.0,
+        np.zeros(0, np.int16),
+        np.zeros((0, d)),
+        np.zeros((0, d), np.float32),
+        np.zeros(d),
+        np.zeros(0, np.uint8),
+        False,
+    )  # fmt: skip
+    for d in (2, 3)
+}
+
+
 def _check_slots(x, nbr):
     if nbr.shape[1] != (6 if x.shape[1] == 2 else 12):
         raise ValueError(f"{x.shape[1]}D bond kernels need 6 or 12 slots, got {nbr.shape[1]}")
@@ -420,13 +437,9 @@ def bond_forces_push(
         ``w_ext`` of the advanced rows (see :func:`leapfrog`).
     """
     _check_slots(x, nbr)
-    if fused is None:
-        fuse = False
-        fused = (x, np.zeros(1), 1.0, np.zeros(0, np.int16), np.zeros((0, x.shape[1])),
-                 np.zeros((0, x.shape[1]), np.float32), np.zeros(x.shape[1]),
-                 np.zeros(0, np.uint8), False)  # fmt: skip
-    else:
-        fuse = True
+    fuse = fused is not None
+    if not fuse:
+        fused = (x,) + _NOT_FUSED[x.shape[1]]
     out = _BOND_KERNELS[x.shape[1]][1](
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
         opposite, fuse, *fused,

@@ -59,35 +59,13 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from _common import commit, cpu_model
 from mpi4py import MPI
 
 from pmpar.io.parallel import write_rows
 
 BLOCK = 64 << 20
 FIELDS = ("position", "velocity", "fracture_density")
-
-
-def commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            cwd=Path(__file__).parent,
-        )
-        return out.stdout.strip() or "unknown"
-    except OSError:
-        return "unknown"
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def filesystem(path: Path) -> str:

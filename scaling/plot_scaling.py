@@ -156,8 +156,8 @@ def plot_breakdown(records, path):
     bottom_s = [0.0] * len(records)
     bottom_p = [0.0] * len(records)
     for s in (*SECTIONS, "other"):
-        # "other" can be slightly negative on several ranks (sections are maxima
-        # over ranks); a bar cannot show that, so it is drawn as zero
+        # "other" can come out slightly negative (timer rounding, or records with
+        # per-rank maxima); a bar cannot show that, so it is drawn as zero
         ms = [1e3 * max(b[s], 0.0) for b in parts]
         pct = [100 * max(b[s], 0.0) / b["total"] for b in parts]
         ax_s.bar(x, ms, bottom=bottom_s, color=COLORS[s], label=s)
