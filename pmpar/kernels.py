@@ -33,6 +33,12 @@ INTACT = 1
 BROKEN = 2
 BROKEN_NOW = 3
 
+#: rows per run of the vectorised push at most (its term buffer, ZH x D x
+#: RUN_MAX doubles, is 18 kB in 3D: it stays in L1) and at least (shorter
+#: runs are not worth the loop set-up)
+RUN_MAX = 128
+RUN_MIN = 8
+
 # law table columns (see pmpar.materials.base.COLUMNS)
 _KIND, _R0, _S0, _G, _H, _P, _Q, _RT, _RC, _PHI0 = range(10)
 
@@ -109,6 +115,177 @@ def _fail_energy(law, r, laws):
     return _phi(law, laws[law, _RT] if r > laws[law, _RT] else laws[law, _RC], laws)
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _advance_row(x, v, i, fc0, fc1, fc2, m, dt, b, bc_vel, x_ref, x_org, d):
+    """Leapfrog of row ``i`` under force ``fc`` (Eqs. 17-18), bitwise as :func:`leapfrog`.
+
+    Returns the squared displacement since ``x_ref`` [m^2] and the work of a
+    held particle's support in this step [J].
+    """
+    disp2 = 0.0
+    w_ext = 0.0
+    for c in range(d):
+        fc = fc0 if c == 0 else (fc1 if c == 1 else fc2)
+        a = fc / m
+        vn = v[i, c] + dt * a
+        if b >= 0:
+            w_ext += m * (bc_vel[b, c] - vn) * bc_vel[b, c]
+            vn = bc_vel[b, c]
+        v[i, c] = vn
+        xn = x[i, c] + dt * vn
+        x[i, c] = xn
+        dd = (xn - x_org[c]) - x_ref[i, c]
+        disp2 += dd * dd
+    return disp2, w_ext
+
+
+@njit(cache=True, inline="always")
+def _watched(state, i, everyone, z):
+    """Does row ``i``'s displacement count for the rebuild check (see :func:`leapfrog`)?"""
+    if everyone:
+        return True
+    for s in range(z):
+        if state[i, s] == INTACT:
+            return True
+    return False
+
+
+def _make_run_kernels(D):
+    """Compile the vectorised run loops of the push kernel for dimension ``D``.
+
+    Module-level functions (not closures of the push kernel): a compiled
+    function referenced from a closure cell would change numba's cache key in
+    every process, and the push kernel would be recompiled at every start.
+    """
+    Z = 6 if D == 2 else 12
+    ZH = Z // 2
+
+    @njit(cache=True, error_model="numpy")
+    def run_terms(x, state, a, m, fwd, off, S0, r0, rt, rc, T):
+        """Linear-law terms of the forward bonds of rows ``a..a+m-1`` (one run), into ``T``.
+
+        Rows of a run find the partner in slot ``fwd[t]`` at the row ``off[t]``
+        further on (:func:`bond_runs`), so every slot is a loop over
+        contiguous rows that the compiler vectorises (sqrt and divide included).
+        Slots that are not intact get a zero term. Returns False if a bond of
+        the run breaks now (``T`` is then incomplete; nothing else is written).
+        """
+        d = D
+        n_break = 0
+        for t in range(ZH):
+            s = np.uint64(fwd[t])
+            o = off[t]
+            for k in range(m):
+                # unsigned rows: no negative-index wraparound, so the loop vectorises
+                i = np.uint64(a + k)
+                j = np.uint64(a + k + o)
+                d0 = x[i, 0] - x[j, 0]
+                d1 = x[i, 1] - x[j, 1]
+                r2 = d0 * d0 + d1 * d1
+                d2 = 0.0
+                if d == 3:
+                    d2 = x[i, 2] - x[j, 2]
+                    r2 += d2 * d2
+                r = math.sqrt(r2)
+                c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
+                intact = state[i, s] == INTACT
+                n_break += intact & ((r > rt) | (r < rc))
+                c = c if intact else 0.0
+                # T[t] holds the run's terms like f holds forces: (row, component)
+                kk = np.uint64(d * k)
+                T[t, kk] = c * d0
+                T[t, kk + 1] = c * d1
+                if d == 3:
+                    T[t, kk + 2] = c * d2
+        return n_break == 0
+
+    @njit(cache=True, error_model="numpy")
+    def run_sum(f, a, m, off, order, T):
+        """Add the terms of one run to ``f`` in the push order (see the comment above).
+
+        First ``-T`` to the partners, slot by slot in decreasing offset (a
+        partner receives its backward terms in increasing id, after those of
+        earlier runs), then each row's own forward terms in slot order.
+        """
+        d = D
+        # f and T[t] flat: the row-interleaved components become one contiguous
+        # loop, which the compiler vectorises (strided stores it does not)
+        ff = f.reshape(-1)
+        n = d * m
+        for u in range(ZH):
+            t = order[u]
+            base = d * (a + off[t])
+            for q in range(n):
+                ff[np.uint64(base + q)] -= T[t, np.uint64(q)]
+        base = d * a
+        for q in range(n):
+            fq = ff[np.uint64(base + q)]
+            for t in range(ZH):
+                fq += T[t, np.uint64(q)]
+            ff[np.uint64(base + q)] = fq
+
+    @njit(cache=True, error_model="numpy")
+    def run_advance(
+        x, v, f, a, m, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, state, everyone,
+        max_disp2, w_ext, org, disp,
+    ):  # fmt: skip
+        """Fused leapfrog (Eqs. 17-18) of the rows of one run, bitwise :func:`_advance_row`.
+
+        Vectorised (flat loops over row-interleaved components) when no row of
+        the run is held or has a boundary velocity and all have one material;
+        row by row otherwise. ``org`` is ``x_org`` tiled ``RUN_MAX`` times,
+        ``disp`` scratch of ``D * RUN_MAX``.
+        Returns the updated ``max_disp2`` and ``w_ext``.
+        """
+        d = D
+        odd = 0  # rows that are held, have a boundary velocity or another material
+        m0 = mat[a]
+        for i in range(a, a + m):
+            odd += (hold[i] != 0) | (bc[i] >= 0) | (mat[i] != m0)
+        if odd:
+            for i in range(a, a + m):
+                if hold[i] != 0:
+                    continue
+                fc2 = f[i, 2] if d == 3 else 0.0
+                disp2, w = _advance_row(
+                    x, v, i, f[i, 0], f[i, 1], fc2, mass_of_mat[mat[i]], dt, bc[i], bc_vel, x_ref,
+                    x_org, d,
+                )  # fmt: skip
+                w_ext += w
+                if disp2 > max_disp2 and _watched(state, i, everyone, Z):
+                    max_disp2 = disp2
+            return max_disp2, w_ext
+        mass = mass_of_mat[m0]
+        xf = x.reshape(-1)
+        vf = v.reshape(-1)
+        ff = f.reshape(-1)
+        rf = x_ref.reshape(-1)
+        base = d * a
+        for q in range(d * m):
+            g = np.uint64(base + q)
+            acc = ff[g] / mass
+            vn = vf[g] + dt * acc
+            vf[g] = vn
+            xn = xf[g] + dt * vn
+            xf[g] = xn
+            dd = (xn - org[q]) - rf[g]
+            disp[q] = dd * dd
+        for k in range(m):
+            q = d * k
+            disp2 = disp[q] + disp[q + 1]  # = 0 + dd0^2 + dd1^2 (+ dd2^2), as row by row
+            if d == 3:
+                disp2 += disp[q + 2]
+            if disp2 > max_disp2 and _watched(state, a + k, everyone, Z):
+                max_disp2 = disp2
+        return max_disp2, w_ext
+
+    return run_terms, run_sum, run_advance
+
+
+_run_terms2, _run_sum2, _run_advance2 = _make_run_kernels(2)
+_run_terms3, _run_sum3, _run_advance3 = _make_run_kernels(3)
+
+
 def _make_bond_kernels(D):
     """Compile pull and push for dimension ``D`` (2 or 3)."""
     Z = 6 if D == 2 else 12  # slots (fixed trip counts: the slot loops unroll)
@@ -178,7 +355,8 @@ def _make_bond_kernels(D):
     @njit(cache=True, error_model="numpy")
     def push(
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
-        opposite, fuse, v, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, everyone,
+        opposite, starts, offs, order, vec, T, X_ORG, D2, fuse, v, mass_of_mat, dt, bc, bc_vel,
+        x_ref, x_org, hold, everyone,
     ):  # fmt: skip
         d = D
         max_disp2 = 0.0
@@ -235,93 +413,102 @@ def _make_bond_kernels(D):
             f[i, 1] = fi1
             if d == 3:
                 f[i, 2] = fi2
-        for i in range(lo, hi):
-            fi0 = f[i, 0]
-            fi1 = f[i, 1]
-            fi2 = f[i, 2] if d == 3 else 0.0
-            mi = mat[i]
-            # own position in registers (the compiler cannot prove f does not alias x)
-            xi0 = x[i, 0]
-            xi1 = x[i, 1]
-            xi2 = x[i, 2] if d == 3 else 0.0
-            broke = False
-            for t in range(ZH):
-                s = fwd[t]
-                if state[i, s] != INTACT:
-                    continue
-                j = nbr[i, s]
-                law = 0 if single else pair_law[mi, mat[j]]
-                d0 = xi0 - x[j, 0]
-                d1 = xi1 - x[j, 1]
-                r2 = d0 * d0 + d1 * d1
-                d2 = 0.0
-                if d == 3:
-                    d2 = xi2 - x[j, 2]
-                    r2 += d2 * d2
-                r = math.sqrt(r2)
-                rt = rt1 if single else laws[law, _RT]
-                rc = rc1 if single else laws[law, _RC]
-                if r > rt or r < rc:
-                    state[i, s] = BROKEN_NOW
-                    n_slots += 1
-                    n_broken += 1
-                    e_broken += _fail_energy(law, r, laws)
-                    broke = True
-                    if j < hi:
-                        state[j, opposite[s]] = BROKEN_NOW
-                        n_slots += 1
-                        if fuse and hold[j] == 0:
-                            hold[j] = 2  # keep x_k until the break is logged
-                    continue
-                if linear1:
-                    c = -S01 * (r - r01) / r
+        # the vector path: one linear law, no energies (the scalar rows sum pe in row order)
+        vector = linear1 and not want_energy
+        for b in range(starts.shape[0] - 1):
+            a = starts[b]
+            e = starts[b + 1]
+            if vector and vec[b]:
+                m = e - a
+                if D == 3:  # a constant: numba prunes the other branch
+                    whole = _run_terms3(x, state, a, m, fwd, offs[b], S01, r01, rt1, rc1, T)
                 else:
-                    c = _force(law, r, laws) / r
-                t0 = c * d0
-                t1 = c * d1
-                t2 = c * d2
-                fi0 += t0
-                fi1 += t1
-                fi2 += t2
-                if j < hi:  # Newton's third law; rows >= hi pull their own
-                    f[j, 0] -= t0
-                    f[j, 1] -= t1
-                    if d == 3:
-                        f[j, 2] -= t2
-                if want_energy:
-                    pe += _phi(law, r, laws)
-            f[i, 0] = fi0
-            f[i, 1] = fi1
-            if d == 3:
-                f[i, 2] = fi2
-            if fuse and hold[i] == 0 and broke:
-                hold[i] = 2  # a bond broke: the log wants x_k; leapfrog() advances it
-            elif fuse and hold[i] == 0:
-                # f_i is complete and no later row reads x_i: leapfrog (Eqs. 17-18)
-                # now, while the row is in cache; the same arithmetic as leapfrog()
-                m = mass_of_mat[mi]
-                b = bc[i]
-                disp2 = 0.0
-                for c in range(d):
-                    fc = fi0 if c == 0 else (fi1 if c == 1 else fi2)
-                    a = fc / m
-                    vn = v[i, c] + dt * a
-                    if b >= 0:
-                        w_ext += m * (bc_vel[b, c] - vn) * bc_vel[b, c]
-                        vn = bc_vel[b, c]
-                    v[i, c] = vn
-                    xn = x[i, c] + dt * vn
-                    x[i, c] = xn
-                    dd = (xn - x_org[c]) - x_ref[i, c]
-                    disp2 += dd * dd
-                if disp2 > max_disp2:
-                    if everyone:
-                        max_disp2 = disp2
+                    whole = _run_terms2(x, state, a, m, fwd, offs[b], S01, r01, rt1, rc1, T)
+                if whole:
+                    if D == 3:
+                        _run_sum3(f, a, m, offs[b], order[b], T)
                     else:
-                        for s in range(Z):
-                            if state[i, s] == INTACT:
-                                max_disp2 = disp2
-                                break
+                        _run_sum2(f, a, m, offs[b], order[b], T)
+                    if fuse:
+                        args = (x, v, f, a, m, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
+                                hold, state, everyone, max_disp2, w_ext, X_ORG, D2)  # fmt: skip
+                        if D == 3:
+                            max_disp2, w_ext = _run_advance3(*args)
+                        else:
+                            max_disp2, w_ext = _run_advance2(*args)
+                    continue
+                # a bond of the run breaks now: the scalar rows below take the run
+            for i in range(a, e):
+                fi0 = f[i, 0]
+                fi1 = f[i, 1]
+                fi2 = f[i, 2] if d == 3 else 0.0
+                mi = mat[i]
+                # own position in registers (the compiler cannot prove f does not alias x)
+                xi0 = x[i, 0]
+                xi1 = x[i, 1]
+                xi2 = x[i, 2] if d == 3 else 0.0
+                broke = False
+                for t in range(ZH):
+                    s = fwd[t]
+                    if state[i, s] != INTACT:
+                        continue
+                    j = nbr[i, s]
+                    law = 0 if single else pair_law[mi, mat[j]]
+                    d0 = xi0 - x[j, 0]
+                    d1 = xi1 - x[j, 1]
+                    r2 = d0 * d0 + d1 * d1
+                    d2 = 0.0
+                    if d == 3:
+                        d2 = xi2 - x[j, 2]
+                        r2 += d2 * d2
+                    r = math.sqrt(r2)
+                    rt = rt1 if single else laws[law, _RT]
+                    rc = rc1 if single else laws[law, _RC]
+                    if r > rt or r < rc:
+                        state[i, s] = BROKEN_NOW
+                        n_slots += 1
+                        n_broken += 1
+                        e_broken += _fail_energy(law, r, laws)
+                        broke = True
+                        if j < hi:
+                            state[j, opposite[s]] = BROKEN_NOW
+                            n_slots += 1
+                            if fuse and hold[j] == 0:
+                                hold[j] = 2  # keep x_k until the break is logged
+                        continue
+                    if linear1:
+                        c = -S01 * (r - r01) / r
+                    else:
+                        c = _force(law, r, laws) / r
+                    t0 = c * d0
+                    t1 = c * d1
+                    t2 = c * d2
+                    fi0 += t0
+                    fi1 += t1
+                    fi2 += t2
+                    if j < hi:  # Newton's third law; rows >= hi pull their own
+                        f[j, 0] -= t0
+                        f[j, 1] -= t1
+                        if d == 3:
+                            f[j, 2] -= t2
+                    if want_energy:
+                        pe += _phi(law, r, laws)
+                f[i, 0] = fi0
+                f[i, 1] = fi1
+                if d == 3:
+                    f[i, 2] = fi2
+                if fuse and hold[i] == 0 and broke:
+                    hold[i] = 2  # a bond broke: the log wants x_k; leapfrog() advances it
+                elif fuse and hold[i] == 0:
+                    # f_i is complete and no later row reads x_i: leapfrog (Eqs. 17-18)
+                    # now, while the row is in cache; the same arithmetic as leapfrog()
+                    disp2, w = _advance_row(
+                        x, v, i, fi0, fi1, fi2, mass_of_mat[mi], dt, bc[i], bc_vel, x_ref, x_org,
+                        d,
+                    )  # fmt: skip
+                    w_ext += w
+                    if disp2 > max_disp2 and _watched(state, i, everyone, Z):
+                        max_disp2 = disp2
         return pe, n_broken, e_broken, n_slots, max_disp2, w_ext
 
     return pull, push
@@ -345,6 +532,11 @@ _NOT_FUSED = {
     )  # fmt: skip
     for d in (2, 3)
 }
+
+
+#: term buffer of the vectorised push, one per dimension (pmpar runs one thread per rank)
+_TERMS = {d: np.zeros((3 if d == 2 else 6, d * RUN_MAX)) for d in (2, 3)}
+_SCRATCH = {d: (np.zeros(d * RUN_MAX), np.zeros(d * RUN_MAX)) for d in (2, 3)}
 
 
 def _check_slots(x, nbr):
@@ -399,7 +591,7 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
 
 def bond_forces_push(
     x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd, opposite,
-    fused=None,
+    runs=None, fused=None,
 ):  # fmt: skip
     """Bond forces on owned rows ``lo..hi-1``, each bond among them computed once.
 
@@ -418,6 +610,10 @@ def bond_forces_push(
         Forward slots in slot order.
     opposite : (z,) int64
         Slot in which the partner sees the same bond.
+    runs : tuple or None
+        :func:`bond_runs` of these rows (built here if None). With one linear
+        law and no energy wanted, the regular runs are computed by vectorised
+        loops, bitwise what the scalar rows give.
     fused : tuple or None
         ``(v, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, everyone)``: also
         advance every row with ``hold[i] == 0`` by leapfrog (as :func:`leapfrog`,
@@ -437,12 +633,17 @@ def bond_forces_push(
         ``w_ext`` of the advanced rows (see :func:`leapfrog`).
     """
     _check_slots(x, nbr)
+    d = x.shape[1]
+    if runs is None:
+        runs = bond_runs(nbr, state, fwd, lo, hi)
     fuse = fused is not None
     if not fuse:
-        fused = (x,) + _NOT_FUSED[x.shape[1]]
-    out = _BOND_KERNELS[x.shape[1]][1](
+        fused = (x,) + _NOT_FUSED[d]
+    else:
+        _SCRATCH[d][0][:] = np.tile(fused[6], RUN_MAX)  # x_org per row-interleaved component
+    out = _BOND_KERNELS[d][1](
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
-        opposite, fuse, *fused,
+        opposite, *runs, _TERMS[d], *_SCRATCH[d], fuse, *fused,
     )  # fmt: skip
     return out if fuse else out[:4]
 
@@ -474,6 +675,101 @@ def bond_plan(nbr, state, n_owned, backward):
                 best_hi = i
             run_lo = i + 1
     return best_lo, best_hi, rows_pulling_below(nbr, state, best_lo, best_hi, backward)
+
+
+@njit(cache=True)
+def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, fill):
+    """Cut ``lo..hi-1`` into runs (see :func:`bond_runs`); count them, or also fill the arrays."""
+    zh = fwd.shape[0]
+    cur = np.full(zh, -1, np.int64)  # partner offset per slot in the open run (-1: none yet)
+    nr = 0
+    a = lo
+    regular = True  # the open run [a, i) is regular
+    for i in range(lo, hi + 1):
+        # can row i be in a regular run at all (no intact bond leaving lo..hi-1)?
+        ok_row = i < hi
+        for t in range(zh if i < hi else 0):
+            s = fwd[t]
+            if state[i, s] == INTACT and not i < nbr[i, s] < hi:
+                ok_row = False
+        # can it join the open run?
+        join = i < hi and ok_row == regular
+        if join and regular:
+            join = i - a < RUN_MAX
+            for t in range(zh):
+                s = fwd[t]
+                if cur[t] < 0:
+                    continue
+                if state[i, s] == INTACT:
+                    join = join and nbr[i, s] - i == cur[t]
+                else:  # the zero term still loads and stores row i + cur[t]
+                    join = join and i + cur[t] < hi
+        if not join:
+            if i > a:  # close [a, i)
+                if fill:
+                    starts[nr] = a
+                    vec[nr] = regular and i - a >= RUN_MIN
+                    for t in range(zh):
+                        offs[nr, t] = max(cur[t], 0)  # offset 0: the row itself, zero terms
+                nr += 1
+            a = i
+            regular = ok_row
+            cur[:] = -1
+        if i < hi and regular:
+            for t in range(zh):
+                if cur[t] < 0 and state[i, fwd[t]] == INTACT:
+                    cur[t] = nbr[i, fwd[t]] - i
+    if fill:
+        starts[nr] = hi
+    return nr
+
+
+@njit(cache=True)
+def _decreasing(offs):
+    """Per run, the slots ordered by decreasing offset."""
+    nr, zh = offs.shape
+    order = np.empty((nr, zh), np.int64)
+    for b in range(nr):
+        for t in range(zh):
+            order[b, t] = t
+        for t in range(1, zh):  # insertion sort, stable
+            u = t
+            while u > 0 and offs[b, order[b, u - 1]] < offs[b, order[b, u]]:
+                order[b, u - 1], order[b, u] = order[b, u], order[b, u - 1]
+                u -= 1
+    return order
+
+
+def bond_runs(nbr, state, fwd, lo, hi):
+    """Cut the push rows ``lo..hi-1`` into runs for the vectorised bond kernel.
+
+    In a run of consecutive rows, the partner in forward slot ``fwd[t]`` is
+    always the row ``off[t]`` further on (a line of the lattice: its partners
+    are the same line in the next plane or layer); slots that are not intact
+    may point anywhere inside ``0..hi-1`` (their terms are zero). Rows with an
+    intact bond to a row ``>= hi`` form scalar runs. Bonds only ever break, so
+    the runs stay valid until the next rebuild.
+
+    Returns
+    -------
+    starts : (n_runs + 1,) int64
+        Run ``b`` is rows ``starts[b]..starts[b+1]-1``.
+    offs : (n_runs, z_f) int64
+        Row offset of the partner per forward slot.
+    order : (n_runs, z_f) int64
+        Forward slots by decreasing offset (the order partners receive terms).
+    vec : (n_runs,) bool
+        The run is computed vectorised (regular and at least RUN_MIN rows).
+    """
+    e = np.zeros(0, np.int64)
+    nr = _scan_runs(nbr, state, fwd, lo, hi, e, e.reshape(0, 0), np.zeros(0, np.bool_), False)
+    starts = np.empty(nr + 1, np.int64)
+    offs = np.empty((nr, len(fwd)), np.int64)
+    vec = np.empty(nr, np.bool_)
+    _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, True)
+    if nr == 0:
+        starts[0] = hi
+    return starts, offs, _decreasing(offs), vec
 
 
 @njit(cache=True, inline="always")

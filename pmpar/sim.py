@@ -203,6 +203,10 @@ class Simulation:
         if self.f.shape[0] != n:
             self.f = np.zeros((n, self.lattice.dim))
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
+        self.runs = None  # free the old runs first
+        self.runs = kernels.bond_runs(
+            st.nbr, st.state, self.forward_slots, self.plan[0], self.plan[1]
+        )
         if self.hold.shape[0] != n:
             self.hold = np.zeros(n, dtype=np.uint8)
         c_rows = self.c_rows if self.contact.enabled else np.zeros(0, dtype=np.int32)
@@ -304,7 +308,7 @@ class Simulation:
                      self.x_org, self.hold, self.contact.enabled)  # fmt: skip
         out = kernels.bond_forces_push(
             st.x, st.mat, lo, hi, *common, pull_rows, self.backward, self.forward_slots,
-            self.opposite, fused=fused,
+            self.opposite, runs=self.runs, fused=fused,
         )  # fmt: skip
         pe, nb, eb, nslots = out[:4]
         self._fused = out[4:] if fuse else None

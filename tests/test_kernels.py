@@ -49,12 +49,17 @@ CASES = {
 
 
 def _sim(kind, law):
+    """Two materials (``law``: material a's law), or one linear material (``law="one"``)."""
     c = CASES[kind]
+    if law == "one":  # the vectorised push: one linear law
+        one = DECK.split('[[material]]\nname = "b"')[0] + "[run]\nsteps = 10\n"
+        size = [3 * v for v in c["size"]]  # lines long enough for runs
+        return make_sim(one.format(kind=kind, law='law = "linear"', size=size))
     law = 'law = "lj"\np = 3\nq = 5' if law == "lj" else 'law = "linear"'
     return make_sim(DECK.format(kind=kind, law=law, lo0=[0.0] * len(c["size"]), **c))
 
 
-def _forces(sim, x, split, f_ext=None):
+def _forces(sim, x, split, f_ext=None, want_energy=True):
     """Forces, states and counts with rows split as pull [0, lo), push [lo, hi), pull [hi, n).
 
     The kernels add the bond forces to ``f_ext`` (external forces; zero if None).
@@ -63,7 +68,7 @@ def _forces(sim, x, split, f_ext=None):
     n = st.n_owned
     state = st.state.copy()
     f = np.zeros((n, x.shape[1])) if f_ext is None else f_ext.copy()
-    common = (st.nbr, state, sim.pair_law, sim.law_table, f, True)
+    common = (st.nbr, state, sim.pair_law, sim.law_table, f, want_energy)
     if split is None:
         out = kernels.bond_forces_pull(x, st.mat, 0, n, *common, sim.sum_order, sim.forward)
         return f, state, out
@@ -78,6 +83,70 @@ def _forces(sim, x, split, f_ext=None):
     for a, b in ((0, lo), (hi, n)):
         tot += kernels.bond_forces_pull(x, st.mat, a, b, *common, sim.sum_order, sim.forward)
     return f, state, tuple(tot)
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_vectorised_push_is_bitwise_the_scalar_rows(kind):
+    """One linear law, no energies: regular runs of rows go through the vectorised loops.
+
+    Same forces, states and counts as pulling every bond row by row, for any
+    split of the rows, with bonds breaking in some runs (those fall back to
+    the scalar rows) and external forces already in f.
+    """
+    sim = _sim(kind, "one")
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    rng = np.random.default_rng(7)
+    x = st.x + rng.normal(scale=0.005 * sim.lattice.r0, size=st.x.shape)
+    f_ext = rng.normal(size=(n, x.shape[1]))
+    ref = _forces(sim, x, None, f_ext, want_energy=False)
+    breaks = np.any(ref[1][:, sim.forward_slots] == kernels.BROKEN_NOW, axis=1)
+    for split in [(0, n), (n // 3, 2 * n // 3), (5, n - 7)]:
+        starts, offs, order, vec = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, *split)
+        assert np.array_equal(np.diff(starts) > 0, np.ones(len(vec), bool))  # no empty runs
+        assert starts[0] == split[0] and starts[-1] == split[1]
+        # most rows are in vectorised runs; some of those runs break a bond (and
+        # fall back to the scalar rows), others do not
+        assert np.diff(starts)[vec].sum() > 0.6 * (split[1] - split[0]), split
+        broke = np.add.reduceat(breaks[split[0] : split[1]], starts[:-1] - split[0]) > 0
+        assert 0 < broke[vec].sum() < vec.sum(), split
+        f, s2, c = _forces(sim, x, split, f_ext, want_energy=False)
+        assert np.array_equal(f, ref[0]), split
+        assert np.array_equal(s2, ref[1]), split
+        assert (c[1], c[3]) == (ref[2][1], ref[2][3]), split
+        assert c[2] == pytest.approx(ref[2][2], rel=1e-12), split
+
+
+def test_bond_runs_partner_offsets():
+    """In a run, every intact forward partner sits at the run's offset; zero terms stay inside."""
+    sim = _sim("fcc", "one")
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    st.state[np.random.default_rng(3).random(st.state.shape) < 0.05] = kernels.BROKEN
+    hi = n - n // 4  # rows below hi with partners at or above it: scalar runs
+    starts, offs, order, vec = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, 0, hi)
+    assert vec.any() and not vec.all()
+    assert starts[0] == 0 and starts[-1] == hi and np.all(np.diff(starts) > 0)
+    for b in range(len(vec)):
+        rows = np.arange(starts[b], starts[b + 1])
+        intact = st.state[rows][:, sim.forward_slots] == kernels.INTACT
+        partner = st.nbr[rows][:, sim.forward_slots]
+        if not vec[b]:
+            continue
+        assert kernels.RUN_MIN <= len(rows) <= kernels.RUN_MAX
+        assert np.all(partner[intact] < hi)
+        for t in range(len(sim.forward_slots)):
+            ok = intact[:, t]
+            assert np.all(partner[ok, t] == rows[ok] + offs[b, t])
+            assert np.all(rows + offs[b, t] < hi)
+        assert np.all(np.diff(offs[b, order[b]]) <= 0)
+    # a row with a bond to a row >= hi is never in a vectorised run
+    leaving = np.any((st.state[:hi][:, sim.forward_slots] == kernels.INTACT)
+                     & (st.nbr[:hi][:, sim.forward_slots] >= hi), axis=1)  # fmt: skip
+    in_vec = np.repeat(vec, np.diff(starts))
+    assert leaving.any() and not np.any(leaving & in_vec)
 
 
 @pytest.mark.parametrize("law", ["linear", "lj"])
@@ -126,12 +195,17 @@ def test_slot_order_is_the_id_order(kind):
     assert kernels.check_slot_order(st.gid, nbr, flipped) == np.count_nonzero(nbr >= 0)
 
 
+@pytest.mark.parametrize("law", ["lj", "one"])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
-def test_fused_step_is_bitwise_the_plain_step(kind):
-    """A fused step (most rows advanced inside the push kernel) equals force + leapfrog."""
+def test_fused_step_is_bitwise_the_plain_step(kind, law):
+    """A fused step (most rows advanced inside the push kernel) equals force + leapfrog.
+
+    With ``law="one"`` (one linear law) the regular runs are advanced by the
+    vectorised loops.
+    """
     runs = []
     for fuse in (False, True):
-        sim = _sim(kind, "lj")
+        sim = _sim(kind, law)
         rng = np.random.default_rng(2)
         sim.rebuild()
         st = sim.store
@@ -143,6 +217,7 @@ def test_fused_step_is_bitwise_the_plain_step(kind):
                 sim.compute_forces(False, fuse=False)
                 sim.integrate(True)
         assert sim.n_rebuilds > 2 and len(sim.c_cand) > 0  # rebuilds and contacts on the way
+        assert law != "one" or sim.runs[3].any()  # vectorised runs
         runs.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), sim.broken_local))
     (x0, v0, s0, b0), (x1, v1, s1, b1) = runs
     assert b0 > 0  # bonds broke, contact pairs were added on the way
