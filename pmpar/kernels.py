@@ -116,15 +116,17 @@ def _fail_energy(law, r, laws):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _advance_row(x, v, i, fc0, fc1, fc2, m, dt, b, bc_vel, x_ref, x_org, d):
+def _advance_row(x, v, f, i, fc0, fc1, fc2, m, dt, b, bc_vel, x_ref, x_org, d):
     """Leapfrog of row ``i`` under force ``fc`` (Eqs. 17-18), bitwise as :func:`leapfrog`.
 
-    Returns the squared displacement since ``x_ref`` [m^2] and the work of a
-    held particle's support in this step [J].
+    Zeroes ``f[i]`` (used up: the next step accumulates into it). Returns the
+    squared displacement since ``x_ref`` [m^2] and the work of a held
+    particle's support in this step [J].
     """
     disp2 = 0.0
     w_ext = 0.0
     for c in range(d):
+        f[i, c] = 0.0
         fc = fc0 if c == 0 else (fc1 if c == 1 else fc2)
         a = fc / m
         vn = v[i, c] + dt * a
@@ -248,8 +250,8 @@ def _make_run_kernels(D):
                     continue
                 fc2 = f[i, 2] if d == 3 else 0.0
                 disp2, w = _advance_row(
-                    x, v, i, f[i, 0], f[i, 1], fc2, mass_of_mat[mat[i]], dt, bc[i], bc_vel, x_ref,
-                    x_org, d,
+                    x, v, f, i, f[i, 0], f[i, 1], fc2, mass_of_mat[mat[i]], dt, bc[i], bc_vel,
+                    x_ref, x_org, d,
                 )  # fmt: skip
                 w_ext += w
                 if disp2 > max_disp2 and _watched(state, i, everyone, Z):
@@ -264,6 +266,7 @@ def _make_run_kernels(D):
         for q in range(d * m):
             g = np.uint64(base + q)
             acc = ff[g] / mass
+            ff[g] = 0.0  # used up: the next step accumulates into it
             vn = vf[g] + dt * acc
             vf[g] = vn
             xn = xf[g] + dt * vn
@@ -503,8 +506,8 @@ def _make_bond_kernels(D):
                     # f_i is complete and no later row reads x_i: leapfrog (Eqs. 17-18)
                     # now, while the row is in cache; the same arithmetic as leapfrog()
                     disp2, w = _advance_row(
-                        x, v, i, fi0, fi1, fi2, mass_of_mat[mi], dt, bc[i], bc_vel, x_ref, x_org,
-                        d,
+                        x, v, f, i, fi0, fi1, fi2, mass_of_mat[mi], dt, bc[i], bc_vel, x_ref,
+                        x_org, d,
                     )  # fmt: skip
                     w_ext += w
                     if disp2 > max_disp2 and _watched(state, i, everyone, Z):
@@ -839,7 +842,9 @@ def leapfrog(
     :func:`bond_forces_push` advanced them already; ``lo = hi = 0``: none).
 
     On entry ``v`` holds ``v_{k-1/2}`` (or ``v_0`` when ``first``), ``f`` the
-    force at ``x_k``. On exit ``v = v_{k+1/2}``, ``x = x_{k+1}``.
+    force at ``x_k``. On exit ``v = v_{k+1/2}``, ``x = x_{k+1}``, and ``f`` is
+    zero in the rows advanced (the next step accumulates into it without a
+    separate zeroing pass over the array).
 
     Particles with ``bc[i] >= 0`` have their velocity held at ``bc_vel[bc[i]]``.
 
@@ -869,6 +874,7 @@ def leapfrog(
         disp2 = 0.0
         for c in range(d):
             a = f[i, c] / m
+            f[i, c] = 0.0  # used up: the next step accumulates into it
             if first:
                 vk = v[i, c]
                 vn = vk + half * a  # Eq. 16 (starter)

@@ -150,6 +150,7 @@ class Simulation:
         self.n_migrated = 0
         self._need_rebuild = True
         self.f = np.zeros((0, lat.dim))
+        self._f_zero = True  # every row of f is zero (the leapfrog zeroes what it uses)
         self.x_ref = np.zeros((0, lat.dim), dtype=np.float32)
         self.x_org = np.asarray(lat.origin, dtype=np.float64)
         self.hold = np.zeros(0, dtype=np.uint8)
@@ -202,6 +203,7 @@ class Simulation:
         self._set_reference(st.x[:n])
         if self.f.shape[0] != n:
             self.f = np.zeros((n, self.lattice.dim))
+            self._f_zero = True
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
         self.runs = None  # free the old runs first
         self.runs = kernels.bond_runs(
@@ -296,7 +298,9 @@ class Simulation:
         for rows in self._hold_next:
             self.hold[rows] = 1
         self._hold_next = []
-        self.f.fill(0.0)
+        if not self._f_zero:  # integrate() leaves it zero: no pass over the array
+            self.f.fill(0.0)
+        self._f_zero = False
         for ld in self.loads:  # loads act on owned rows at x_k: no ghost needed
             ld.apply(self)
         # rows that need no ghost: each bond once, while ghost positions travel
@@ -370,6 +374,7 @@ class Simulation:
                 self.step_index == 0, st.bc, self.bc_vel, self.x_ref, self.x_org, st.state,
                 self.contact.enabled, lo, hi, self.hold,
             )  # fmt: skip
+            self._f_zero = True  # each row zeroed by whichever leapfrog advanced it
             if self._fused is not None:
                 md2 = max(md2, self._fused[0])
                 w += self._fused[1]
