@@ -265,13 +265,19 @@ def _make_run_kernels(D):
         base = d * a
         for q in range(d * m):
             g = np.uint64(base + q)
-            acc = ff[g] / mass
+            # all loads before the stores: x, v and f lie at the same offsets
+            # modulo 4 kB, and a load after a store there waits on it
+            fq = ff[g]
+            vq = vf[g]
+            xq = xf[g]
+            rq = rf[g]
+            acc = fq / mass
+            vn = vq + dt * acc
+            xn = xq + dt * vn
+            dd = (xn - org[q]) - rq
             ff[g] = 0.0  # used up: the next step accumulates into it
-            vn = vf[g] + dt * acc
             vf[g] = vn
-            xn = xf[g] + dt * vn
             xf[g] = xn
-            dd = (xn - org[q]) - rf[g]
             disp[q] = dd * dd
         for k in range(m):
             q = d * k
@@ -831,6 +837,14 @@ def check_slot_order(gid, nbr, forward):
     return bad
 
 
+@njit(cache=True, inline="always")
+def _none_held(hold, a, b):
+    h = 0
+    for k in range(a, b):
+        h |= hold[k]
+    return h == 0
+
+
 @njit(cache=True, error_model="numpy")
 def leapfrog(
     x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, x_org, state, everyone,
@@ -865,8 +879,13 @@ def leapfrog(
     max_disp2 = 0.0
     w_ext = 0.0
     half = 0.5 * dt
-    for i in range(n_owned):
+    i = -1
+    while i + 1 < n_owned:
+        i += 1
         if lo <= i < hi and hold[i] == 0:
+            # advanced by the fused push: skip 64 rows at a time while none is held
+            while i + 65 <= hi and _none_held(hold, i + 1, i + 65):
+                i += 64
             continue
         m = mass_of_mat[mat[i]]
         b = bc[i]
