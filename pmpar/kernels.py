@@ -34,9 +34,10 @@ BROKEN = 2
 BROKEN_NOW = 3
 
 #: rows per run of the vectorised push at most (its term buffer, ZH x D x
-#: RUN_MAX doubles, is 18 kB in 3D: it stays in L1) and at least (shorter
-#: runs are not worth the loop set-up)
-RUN_MAX = 128
+#: RUN_MAX doubles, is 12 kB in 2D and at most 36 kB in 3D, where lattice
+#: lines are shorter: it stays in L1) and at least (shorter runs are not worth
+#: the loop set-up)
+RUN_MAX = 256
 RUN_MIN = 8
 
 # law table columns (see pmpar.materials.base.COLUMNS)

@@ -29,13 +29,15 @@ usage: python scaling/stream.py [--n 5e7] [--repeat 10] [--rate R] [--kind fcc]
 2. **Divider throughput**: ``sqrt`` followed by a divide, as in a bond,
    ``c = -S0 (r - r0) / r`` with ``r = sqrt(r2)``, on an array that stays in L1,
    in two forms: *scalar* (four independent accumulators: no vectorisation
-   without fast-math, which is how pmpar's bond loops compile: ``vsqrtsd`` and
-   ``vdivsd``) and *vector* (an array map the compiler vectorises). Also a
-   scalar divide alone (leapfrog's ``f / m``). Reported in ns per element.
+   without fast-math, which is how pmpar's scalar rows compile: ``vsqrtsd`` and
+   ``vdivsd``) and *vector* (an array map the compiler vectorises, as it does
+   pmpar's runs of rows, ``pmpar.kernels.bond_runs``). Also a divide alone
+   (leapfrog's ``f / m``), scalar and vector. Reported in ns per element.
 
-3. **The model of a particle-step** (one material, push path, no bond breaking;
-   read from ``pmpar.kernels.bond_forces_push`` and ``leapfrog`` as called by
-   ``pmpar.sim.Simulation.compute_forces`` / ``integrate``): the bytes of every
+3. **The model of a particle-step** (one linear law, the vectorised push over
+   runs of rows with the fused leapfrog, no bond breaking; read from
+   ``pmpar.kernels.bond_forces_push`` as called by
+   ``pmpar.sim.Simulation.compute_forces`` on a plain step): the bytes of every
    array a particle-step touches, the bandwidth-bound ceiling in
    particle-steps/s (measured bandwidth / bytes), the flops, square roots and
    divides, and the divider-bound compute ceiling. ``--rate`` compares a measured
@@ -106,6 +108,15 @@ def _sqrt_div_vector(r2, out, s0, r0, reps):
             r = np.sqrt(r2[i])
             out[i] = -s0 * (r - r0) / r
         r0 = r0 + out[0] * 1e-300  # keep the repeats from being merged
+
+
+@njit(error_model="numpy")
+def _div_vector(f, out, m, reps):
+    """``f / m`` as an array map (vectorised: the fused leapfrog's acceleration)."""
+    for _ in range(reps):
+        for i in range(f.size):
+            out[i] = f[i] / m
+        m = m + out[0] * 1e-300
 
 
 @njit(error_model="numpy")
@@ -224,8 +235,9 @@ def measure_divider(comm, n: int = 2048, seconds: float = 0.02, tries: int = 30)
     Returns
     -------
     dict
-        ``sqrt_div_scalar_ns``, ``sqrt_div_vector_ns``, ``div_scalar_ns`` [ns per
-        element] and the instruction counts found in the compiled code.
+        ``sqrt_div_scalar_ns``, ``sqrt_div_vector_ns``, ``div_scalar_ns``,
+        ``div_vector_ns`` [ns per element] and the instruction counts found in
+        the compiled code.
     """
     rng = np.random.default_rng(1)
     r2 = 1.0 + 0.01 * rng.random(n)
@@ -234,6 +246,7 @@ def measure_divider(comm, n: int = 2048, seconds: float = 0.02, tries: int = 30)
         "sqrt_div_scalar_ns": lambda reps: _sqrt_div_scalar(r2, 1.0, 1.0, reps),
         "sqrt_div_vector_ns": lambda reps: _sqrt_div_vector(r2, out, 1.0, 1.0, reps),
         "div_scalar_ns": lambda reps: _div_scalar(r2, 1.5, reps),
+        "div_vector_ns": lambda reps: _div_vector(r2, out, 1.5, reps),
     }
     res = {}
     for key, run in kernels.items():
@@ -283,24 +296,32 @@ def step_bytes(kind: str) -> list[dict]:
         and ``note``.
     """
     d, z = LATTICES[kind]
-    pos = 8 * d  # one float64 row (x, v, f, x_ref)
+    pos = 8 * d  # one float64 row (x, v, f)
     rows = [
-        # bond_forces_push: for i in lo..hi: read x[i], nbr[i], state[i], mat[i],
-        # f[i] (zeroed before), partners x[j] and f[j] (forward: j > i, recent)
+        # bond_forces_push over runs of rows (pmpar.kernels.bond_runs), vectorised:
+        # per forward slot read x[i] and x[i + off] (partner rows are a line, a
+        # layer or a plane ahead: cached once read), state[i] (masks); the terms
+        # go to a 12-36 kB buffer in L1; f[i + off] -= terms, then f[i] += own terms
         ("force", "x", "float64", "r", pos, 0, pos, "x_i; partner rows cached (once)"),
-        ("force", "nbr", "int32", "r", 4 * z, 0, 4 * z, f"{z} slots, row read whole"),
-        ("force", "state", "int8", "r", z, 0, z, f"{z} slots; written when a bond breaks"),
-        ("force", "mat", "int32", "r", 4, 0, 4, "mat[i] (one material: law 0)"),
-        ("force", "f", "float64", "w", pos, pos, 4 * pos, "zeroing pass (w+RFO), then r+w"),
-        ("force", "f[j]", "float64", "rmw", 0, 0, 0, "forward partners: just touched, cached"),
-        # leapfrog: for i in 0..n_owned: f, v, x, x_ref, mat, bc; state only when
-        # the running max displacement grows (a few rows per step)
-        ("leapfrog", "f", "float64", "r", pos, 0, pos, "a = f / m"),
+        ("force", "nbr", "int32", "r", 0, 0, 0, "not read by vectorised runs (scalar rows only)"),
+        ("force", "state", "int8", "r", z, 0, z, f"{z} slots, row read whole (masks)"),
+        ("force", "mat, bc, hold", "mixed", "r", 7, 0, 7, "run check before the fused update"),
+        (
+            "force",
+            "f",
+            "float64",
+            "rmw",
+            0,
+            0,
+            2 * pos,
+            "first touched by a partner scatter "
+            "(line read), zeroed after use, written back; no zeroing pass",
+        ),  # fmt: skip
+        # fused leapfrog of the run right after its forces (rows in L1): f[i]
+        # cached; v read and written; x written (read above); x_ref (float32) read
         ("leapfrog", "v", "float64", "rmw", 2 * pos, 0, 2 * pos, "read and written"),
-        ("leapfrog", "x", "float64", "rmw", 2 * pos, 0, 2 * pos, "read and written"),
-        ("leapfrog", "x_ref", "float64", "r", pos, 0, pos, "displacement since rebuild"),
-        ("leapfrog", "mat", "int32", "r", 4, 0, 4, "mass_of_mat[mat[i]], table cached"),
-        ("leapfrog", "bc", "int16", "r", 2, 0, 2, "held-velocity index"),
+        ("leapfrog", "x", "float64", "w", pos, 0, pos, "written (read in force)"),
+        ("leapfrog", "x_ref", "float32", "r", 4 * d, 0, 4 * d, "displacement since rebuild"),
         ("leapfrog", "state", "int8", "r", 0, 0, 0, "only if disp2 beats the running max"),
     ]
     keys = ("kernel", "array", "dtype", "access", "min", "wa", "coded", "note")
@@ -440,6 +461,7 @@ def main() -> None:
         f"  sqrt + div, vector : {dv['sqrt_div_vector_ns']:.3f} ns   {dv['asm']['sqrt_div_vector']}"
     )
     say(f"  div alone, scalar  : {dv['div_scalar_ns']:.3f} ns")
+    say(f"  div alone, vector  : {dv['div_vector_ns']:.3f} ns")
 
     model = {}
     for kind in LATTICES:
@@ -453,8 +475,9 @@ def main() -> None:
             "min_wa": bw_total_wa * 1e9 / tot["min_wa"],
             "coded_wa": bw_total_wa * 1e9 / tot["coded"],
         }
+        # the vectorised runs: bonds and the fused leapfrog's f / m are vector loops
         t_div = (
-            fl["sqrt"] * dv["sqrt_div_scalar_ns"] + (fl["div"] - fl["sqrt"]) * dv["div_scalar_ns"]
+            fl["sqrt"] * dv["sqrt_div_vector_ns"] + (fl["div"] - fl["sqrt"]) * dv["div_vector_ns"]
         )
         compute = size / (t_div * 1e-9)
         model[kind] = {
@@ -483,9 +506,9 @@ def main() -> None:
             f"{fl['sqrt']} sqrt, {fl['div']} div"
         )
         say(
-            f"divider-bound compute ceiling (scalar, as pmpar compiles): {fl['sqrt']} x "
-            f"{dv['sqrt_div_scalar_ns']:.2f} + {fl['div'] - fl['sqrt']} x "
-            f"{dv['div_scalar_ns']:.2f} ns = {t_div:.1f} ns per particle-step per core "
+            f"divider-bound compute ceiling (vectorised, as pmpar's runs compile): "
+            f"{fl['sqrt']} x {dv['sqrt_div_vector_ns']:.2f} + {fl['div'] - fl['sqrt']} x "
+            f"{dv['div_vector_ns']:.2f} ns = {t_div:.1f} ns per particle-step per core "
             f"-> {compute:.3g} particle-steps/s on {size} rank(s) (an estimate: "
             f"the other {fl['flops']} flops, loads and branches are assumed to overlap)"
         )
