@@ -13,7 +13,7 @@ Bond states (``state[i, s]`` for slot ``s`` of particle ``i``):
 
 Determinism: the force on a particle is a sum over its bonds in a fixed
 order (backward bonds by increasing partner id, then forward bonds in slot
-order; see the comment above :func:`bond_forces_pull`), of terms computed from
+order; see the comment above :func:`_fail_energy`), of terms computed from
 the two endpoint positions only, and ``x_i - x_j`` is exactly ``-(x_j - x_i)``
 in IEEE arithmetic, so both endpoints of a bond compute the bitwise-same
 length and take the same breaking decision — on whichever rank each of them
@@ -105,9 +105,21 @@ def _phi(law, r, laws):
 # The term a bond adds to its two endpoints is c*(x_i - x_j) and
 # c*(x_j - x_i) with the same c (r^2 is the same sum of the same squares), so
 # push and pull give bitwise the same force. (The separation is written out in
-# each loop: a tuple-returning helper made numba's loops 3x slower.) That is what lets a rank push
-# over the rows that need no ghost (while ghost positions are in flight) and
-# pull over the rest, and still get what one rank would get.
+# each loop: a tuple-returning helper made numba's loops 3x slower.) That is
+# what lets a rank push over the rows that need no ghost (while ghost
+# positions are in flight) and pull over the rest, and still get what one rank
+# would get.
+#
+# Vectorised push (bond_runs, _make_run_kernels): in a run of rows whose
+# partner in each forward slot is a fixed number of rows further on, the terms
+# of one slot are a loop over contiguous rows. run_sum then subtracts them
+# from the partners slot by slot in decreasing offset (a partner gets its
+# backward terms in increasing id: smaller ids sit further back) and adds each
+# row's own terms in slot order: per row, the same operations in the same
+# order as the scalar push. Slots that are not intact contribute +0.0 (chosen
+# after the product: a non-finite position of a row that is not a partner
+# does not leak in), which changes no bit of a sum as long as f holds no -0.0
+# (in a Simulation it cannot: f starts at +0.0 and only accumulates).
 
 
 @njit(cache=True, inline="always")
@@ -193,13 +205,14 @@ def _make_run_kernels(D):
                 c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
                 intact = state[i, s] == INTACT
                 n_break += intact & ((r > rt) | (r < rc))
-                c = c if intact else 0.0
-                # T[t] holds the run's terms like f holds forces: (row, component)
+                # T[t] holds the run's terms like f holds forces: (row, component);
+                # zero chosen after the product, so that a non-finite position of a
+                # row that is not a partner cannot leak in (0 * nan = nan)
                 kk = np.uint64(d * k)
-                T[t, kk] = c * d0
-                T[t, kk + 1] = c * d1
+                T[t, kk] = c * d0 if intact else 0.0
+                T[t, kk + 1] = c * d1 if intact else 0.0
                 if d == 3:
-                    T[t, kk + 2] = c * d2
+                    T[t, kk + 2] = c * d2 if intact else 0.0
         return n_break == 0
 
     @njit(cache=True, error_model="numpy")
@@ -646,6 +659,8 @@ def bond_forces_push(
     d = x.shape[1]
     if runs is None:
         runs = bond_runs(nbr, state, fwd, lo, hi)
+    if runs[0][0] != lo or runs[0][-1] != hi:  # the kernel trusts them: no bounds checks
+        raise ValueError(f"runs cover rows {runs[0][0]}..{runs[0][-1]}, not {lo}..{hi}")
     fuse = fused is not None
     if not fuse:
         fused = (x,) + _NOT_FUSED[d]
@@ -1066,6 +1081,11 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
         k = _cell_of(x, i, lo, cs, nc, d)
         order[fill[k]] = i
         fill[k] += 1
+    # positions in cell order: a cell's members are contiguous in memory
+    xs = np.empty((n, d))
+    for p in range(n):
+        for c in range(d):
+            xs[p, c] = x[order[p], c]
     reach2 = reach * reach
     cap_r = 64
     rows = np.empty(cap_r, dtype=np.int32)
@@ -1074,50 +1094,44 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
     cap = 256  # both grow by doubling; an unbroken solid has no candidates
     cand = np.empty(cap, dtype=np.int32)
     m = 0
-    idx = np.empty(d, dtype=np.int64)
+    idx = np.zeros(3, dtype=np.int64)
+    ncz = nc[2] if d == 3 else 1
     for i in range(n_owned):
         for c in range(d):
             idx[c] = min(int((x[i, c] - lo[c]) / cs), nc[c] - 1)
         first = m
-        n_nb = 3**d
-        for t in range(n_nb):
-            # neighbour cell: offsets (t // 3^c) % 3 - 1 per axis, indexed as in `cell`
-            k = 0
-            ok = True
-            p3 = 1
-            for c in range(d):
-                q = idx[c] + (t // p3) % 3 - 1
-                p3 *= 3
-                if q < 0 or q >= nc[c]:
-                    ok = False
-                    break
-                k = k * nc[c] + q
-            if not ok:
-                continue
-            for p in range(head[k], head[k + 1]):
-                j = order[p]
-                if j == i:
-                    continue
-                r2 = 0.0
-                for c in range(d):
-                    dd = x[i, c] - x[j, c]
-                    r2 += dd * dd
-                if r2 < reach2:
-                    if i < nbr.shape[0]:
-                        bonded = False
-                        for s in range(nbr.shape[1]):
-                            if nbr[i, s] == j and state[i, s] == INTACT:
-                                bonded = True
-                                break
-                        if bonded:
+        # the 3^d neighbour cells (cell index: x slowest, as in _cell_of)
+        for q0 in range(max(idx[0] - 1, 0), min(idx[0] + 2, nc[0])):
+            for q1 in range(max(idx[1] - 1, 0), min(idx[1] + 2, nc[1])):
+                z_lo = max(idx[2] - 1, 0) if d == 3 else 0
+                z_hi = min(idx[2] + 2, ncz) if d == 3 else 1
+                for q2 in range(z_lo, z_hi):
+                    k = (q0 * nc[1] + q1) * ncz + q2 if d == 3 else q0 * nc[1] + q1
+                    for p in range(head[k], head[k + 1]):
+                        r2 = 0.0
+                        for c in range(d):
+                            dd = x[i, c] - xs[p, c]
+                            r2 += dd * dd
+                        if not r2 < reach2:
                             continue
-                    if m == cap:
-                        cap *= 2
-                        grown = np.empty(cap, dtype=np.int32)
-                        grown[:m] = cand[:m]
-                        cand = grown
-                    cand[m] = j
-                    m += 1
+                        j = order[p]
+                        if j == i:
+                            continue
+                        if i < nbr.shape[0]:
+                            bonded = False
+                            for s in range(nbr.shape[1]):
+                                if nbr[i, s] == j and state[i, s] == INTACT:
+                                    bonded = True
+                                    break
+                            if bonded:
+                                continue
+                        if m == cap:
+                            cap *= 2
+                            grown = np.empty(cap, dtype=np.int32)
+                            grown[:m] = cand[:m]
+                            cand = grown
+                        cand[m] = j
+                        m += 1
         # sort this particle's candidates by global id (insertion sort: short lists)
         for a in range(first + 1, m):
             v = cand[a]

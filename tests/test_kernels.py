@@ -9,6 +9,7 @@ import pytest
 from helpers import make_sim
 
 from pmpar import kernels
+from pmpar.comm import halo
 
 DECK = """
 [lattice]
@@ -112,7 +113,7 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind):
         broke = np.add.reduceat(breaks[split[0] : split[1]], starts[:-1] - split[0]) > 0
         assert 0 < broke[vec].sum() < vec.sum(), split
         f, s2, c = _forces(sim, x, split, f_ext, want_energy=False)
-        assert np.array_equal(f, ref[0]), split
+        assert np.array_equal(f.view(np.int64), ref[0].view(np.int64)), split  # sign of 0 too
         assert np.array_equal(s2, ref[1]), split
         assert (c[1], c[3]) == (ref[2][1], ref[2][3]), split
         assert c[2] == pytest.approx(ref[2][2], rel=1e-12), split
@@ -136,7 +137,8 @@ def test_bond_runs_partner_offsets():
         if not vec[b]:
             continue
         assert kernels.RUN_MIN <= len(rows) <= kernels.RUN_MAX
-        assert np.all(partner[intact] < hi)
+        assert np.all(offs[b] >= 0) and np.all(partner[intact] < hi)
+        assert np.all(intact[:, offs[b] == 0] == 0)  # offset 0: a slot never intact here
         for t in range(len(sim.forward_slots)):
             ok = intact[:, t]
             assert np.all(partner[ok, t] == rows[ok] + offs[b, t])
@@ -225,6 +227,43 @@ def test_fused_step_is_bitwise_the_plain_step(kind, law):
     assert b0 == b1
 
 
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_vectorised_fused_update_is_bitwise_the_plain_step(kind):
+    """Gentle motion (few breaks): runs go through the vectorised fused leapfrog.
+
+    Positions, velocities, states, rebuild decisions and the support work equal
+    the plain step bit for bit, and every step leaves f zero (the next one
+    skips zeroing it).
+    """
+    out = []
+    for fuse in (False, True):
+        sim = _sim(kind, "one")
+        sim.rebuild()
+        st = sim.store
+        st.v[:] = np.random.default_rng(2).normal(scale=3.0, size=st.v.shape)
+        d = st.x.shape[1]
+        fast = 0
+        rebuilds = []
+        for _ in range(40):
+            if fuse:
+                kernels._SCRATCH[d][1][:] = np.nan  # written only by the vectorised update
+                sim.step(want_energy=False, advance=True)
+                fast += np.isfinite(kernels._SCRATCH[d][1]).any()
+            else:
+                sim.compute_forces(False, fuse=False)
+                sim.integrate(True)
+            rebuilds.append(sim._need_rebuild)
+            assert np.all(sim.f == 0)
+        if fuse:
+            assert fast > 30  # the vectorised update ran on most steps
+        out.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), rebuilds,
+                    sim.broken_local, sim.w_ext_local))  # fmt: skip
+    (x0, v0, s0, *r0), (x1, v1, s1, *r1) = out
+    assert np.array_equal(x0.view(np.int64), x1.view(np.int64))
+    assert np.array_equal(v0.view(np.int64), v1.view(np.int64))
+    assert np.array_equal(s0, s1) and r0 == r1
+
+
 def test_contact_grid_survives_debris_far_away():
     """A few particles astronomically far apart: the cell grid stays small, pairs are found."""
     x = np.array([[0.0, 0.0, 0.0], [0.5e-3, 0.0, 0.0], [1e12, -1e12, 3e11], [1e12, -1e12, 3e11]])
@@ -235,3 +274,23 @@ def test_contact_grid_survives_debris_far_away():
     rows, start, cand = kernels.contact_candidates(x, gid, 4, 1e-3, nbr, state)
     pairs = {(int(r), int(c)) for k, r in enumerate(rows) for c in cand[start[k] : start[k + 1]]}
     assert pairs == {(0, 1), (1, 0), (2, 3), (3, 2)}
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_map_partners_finds_every_site(kind):
+    """The merge search gives each slot the row on site key + dkey[s] (a dict as reference)."""
+    sim = _sim(kind, "lj")
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    st.state[np.random.default_rng(4).random(st.state.shape) < 0.1] = kernels.BROKEN
+    halo.map_partners(st)
+    where = {int(k): r for r, k in enumerate(st.key)}
+    dkey = sim.lattice.slot_key_offsets()
+    want = np.full((n, len(dkey)), -1, dtype=np.int64)
+    for i in range(n):
+        for s, dk in enumerate(dkey):
+            if st.state[i, s] != kernels.NO_BOND:
+                want[i, s] = where.get(int(st.key[i] + dk), -1)
+    assert np.array_equal(st.nbr[:n], want)
+    assert np.count_nonzero(want >= 0) > 5 * n  # most slots have a partner

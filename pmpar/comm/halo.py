@@ -157,8 +157,8 @@ def map_partners(store) -> int:
     """Set ``store.nbr`` (local row of every bond partner); return intact bonds missing one.
 
     The partner in slot ``s`` is the particle on lattice site ``key + dkey[s]``,
-    found among owned and ghost rows by a sorted search (no array of global
-    size on any rank).
+    found among owned and ghost rows by merging the sorted keys with
+    themselves shifted by ``dkey[s]`` (no array of global size on any rank).
     """
     order = np.argsort(store.key)  # int64 already: no copy
     dkey = store.lattice.slot_key_offsets()
@@ -170,23 +170,31 @@ def map_partners(store) -> int:
 
 @njit(cache=True)
 def _map_partners(key, order, n_owned, dkey, state, nbr):
+    """Partner rows by a merge: walking the rows in key order, the site wanted in
+    slot ``s`` (``key + dkey[s]``) only increases, so one pointer per slot into
+    the sorted keys moves forward only. O(rows x slots), sequential reads."""
     missing = 0
     m = order.shape[0]
-    for i in range(n_owned):
-        for s in range(dkey.shape[0]):
+    z = dkey.shape[0]
+    ks = np.empty(m, np.int64)  # the keys in sorted order (no indirection in the walk)
+    for t in range(m):
+        ks[t] = key[order[t]]
+    ptr = np.zeros(z, np.int64)
+    for t in range(m):
+        i = order[t]
+        if i >= n_owned:
+            continue  # ghosts have no partner slots
+        for s in range(z):
+            q = ks[t] + dkey[s]
+            p = ptr[s]
+            while p < m and ks[p] < q:
+                p += 1
+            ptr[s] = p
             nbr[i, s] = -1
             if state[i, s] == 0:  # NO_BOND: no site there
                 continue
-            q = key[i] + dkey[s]
-            lo, hi = 0, m
-            while lo < hi:
-                mid = (lo + hi) >> 1
-                if key[order[mid]] < q:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            if lo < m and key[order[lo]] == q:
-                nbr[i, s] = order[lo]
+            if p < m and ks[p] == q:
+                nbr[i, s] = order[p]
             elif state[i, s] == 1:  # INTACT
                 missing += 1
     return missing
