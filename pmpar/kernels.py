@@ -1100,38 +1100,42 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
         for c in range(d):
             idx[c] = min(int((x[i, c] - lo[c]) / cs), nc[c] - 1)
         first = m
-        # the 3^d neighbour cells (cell index: x slowest, as in _cell_of)
+        # the 3^d neighbour cells (cell index: x slowest, as in _cell_of); the
+        # (up to) three along the last axis are consecutive cells, so their
+        # members are one contiguous range of xs
+        last = d - 1
+        e_lo = max(idx[last] - 1, 0)
+        e_hi = min(idx[last] + 2, nc[last])
+        q1_lo = max(idx[1] - 1, 0) if d == 3 else 0
+        q1_hi = min(idx[1] + 2, nc[1]) if d == 3 else 1
         for q0 in range(max(idx[0] - 1, 0), min(idx[0] + 2, nc[0])):
-            for q1 in range(max(idx[1] - 1, 0), min(idx[1] + 2, nc[1])):
-                z_lo = max(idx[2] - 1, 0) if d == 3 else 0
-                z_hi = min(idx[2] + 2, ncz) if d == 3 else 1
-                for q2 in range(z_lo, z_hi):
-                    k = (q0 * nc[1] + q1) * ncz + q2 if d == 3 else q0 * nc[1] + q1
-                    for p in range(head[k], head[k + 1]):
-                        r2 = 0.0
-                        for c in range(d):
-                            dd = x[i, c] - xs[p, c]
-                            r2 += dd * dd
-                        if not r2 < reach2:
+            for q1 in range(q1_lo, q1_hi):
+                k = (q0 * nc[1] + q1) * ncz if d == 3 else q0 * nc[1]
+                for p in range(head[k + e_lo], head[k + e_hi]):
+                    r2 = 0.0
+                    for c in range(d):
+                        dd = x[i, c] - xs[p, c]
+                        r2 += dd * dd
+                    if not r2 < reach2:
+                        continue
+                    j = order[p]
+                    if j == i:
+                        continue
+                    if i < nbr.shape[0]:
+                        bonded = False
+                        for s in range(nbr.shape[1]):
+                            if nbr[i, s] == j and state[i, s] == INTACT:
+                                bonded = True
+                                break
+                        if bonded:
                             continue
-                        j = order[p]
-                        if j == i:
-                            continue
-                        if i < nbr.shape[0]:
-                            bonded = False
-                            for s in range(nbr.shape[1]):
-                                if nbr[i, s] == j and state[i, s] == INTACT:
-                                    bonded = True
-                                    break
-                            if bonded:
-                                continue
-                        if m == cap:
-                            cap *= 2
-                            grown = np.empty(cap, dtype=np.int32)
-                            grown[:m] = cand[:m]
-                            cand = grown
-                        cand[m] = j
-                        m += 1
+                    if m == cap:
+                        cap *= 2
+                        grown = np.empty(cap, dtype=np.int32)
+                        grown[:m] = cand[:m]
+                        cand = grown
+                    cand[m] = j
+                    m += 1
         # sort this particle's candidates by global id (insertion sort: short lists)
         for a in range(first + 1, m):
             v = cand[a]
