@@ -129,12 +129,13 @@ def _fail_energy(law, r, laws):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _advance_row(x, v, f, i, fc0, fc1, fc2, m, dt, b, bc_vel, x_ref, x_org, d):
+def _advance_row(x, v, f, i, fc0, fc1, fc2, m, dt, b, bc_vel, x_ref, x_org, d, exact):
     """Leapfrog of row ``i`` under force ``fc`` (Eqs. 17-18), bitwise as :func:`leapfrog`.
 
     Zeroes ``f[i]`` (used up: the next step accumulates into it). Returns the
-    squared displacement since ``x_ref`` [m^2] and the work of a held
-    particle's support in this step [J].
+    rebuild measure (with ``exact``: the squared displacement since ``x_ref``
+    [m^2]; without: the largest squared velocity component [m^2/s^2], see
+    :func:`leapfrog`) and the work of a held particle's support in this step [J].
     """
     disp2 = 0.0
     w_ext = 0.0
@@ -149,8 +150,11 @@ def _advance_row(x, v, f, i, fc0, fc1, fc2, m, dt, b, bc_vel, x_ref, x_org, d):
         v[i, c] = vn
         xn = x[i, c] + dt * vn
         x[i, c] = xn
-        dd = (xn - x_org[c]) - x_ref[i, c]
-        disp2 += dd * dd
+        if exact:
+            dd = (xn - x_org[c]) - x_ref[i, c]
+            disp2 += dd * dd
+        else:
+            disp2 = max(disp2, vn * vn)
     return disp2, w_ext
 
 
@@ -243,7 +247,7 @@ def _make_run_kernels(D):
     @njit(cache=True, error_model="numpy")
     def run_advance(
         x, v, f, a, m, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, state, everyone,
-        max_disp2, w_ext, org, disp,
+        max_disp2, w_ext, org, disp, exact,
     ):  # fmt: skip
         """Fused leapfrog (Eqs. 17-18) of the rows of one run, bitwise :func:`_advance_row`.
 
@@ -265,7 +269,7 @@ def _make_run_kernels(D):
                 fc2 = f[i, 2] if d == 3 else 0.0
                 disp2, w = _advance_row(
                     x, v, f, i, f[i, 0], f[i, 1], fc2, mass_of_mat[mat[i]], dt, bc[i], bc_vel,
-                    x_ref, x_org, d,
+                    x_ref, x_org, d, exact,
                 )  # fmt: skip
                 w_ext += w
                 if disp2 > max_disp2 and _watched(state, i, everyone, Z):
@@ -277,27 +281,46 @@ def _make_run_kernels(D):
         ff = f.reshape(-1)
         rf = x_ref.reshape(-1)
         base = d * a
-        for q in range(d * m):
-            g = np.uint64(base + q)
-            # all loads before the stores: x, v and f lie at the same offsets
-            # modulo 4 kB, and a load after a store there waits on it
-            fq = ff[g]
-            vq = vf[g]
-            xq = xf[g]
-            rq = rf[g]
-            acc = fq / mass
-            vn = vq + dt * acc
-            xn = xq + dt * vn
-            dd = (xn - org[q]) - rq
-            ff[g] = 0.0  # used up: the next step accumulates into it
-            vf[g] = vn
-            xf[g] = xn
-            disp[q] = dd * dd
+        if exact:
+            for q in range(d * m):
+                g = np.uint64(base + q)
+                # all loads before the stores: x, v and f lie at the same offsets
+                # modulo 4 kB, and a load after a store there waits on it
+                fq = ff[g]
+                vq = vf[g]
+                xq = xf[g]
+                rq = rf[g]
+                acc = fq / mass
+                vn = vq + dt * acc
+                xn = xq + dt * vn
+                dd = (xn - org[q]) - rq
+                ff[g] = 0.0  # used up: the next step accumulates into it
+                vf[g] = vn
+                xf[g] = xn
+                disp[q] = dd * dd
+        else:  # the same update; no x_ref read, the velocity components kept instead
+            for q in range(d * m):
+                g = np.uint64(base + q)
+                fq = ff[g]
+                vq = vf[g]
+                xq = xf[g]
+                acc = fq / mass
+                vn = vq + dt * acc
+                xn = xq + dt * vn
+                ff[g] = 0.0
+                vf[g] = vn
+                xf[g] = xn
+                disp[q] = vn * vn
         for k in range(m):
             q = d * k
-            disp2 = disp[q] + disp[q + 1]  # = 0 + dd0^2 + dd1^2 (+ dd2^2), as row by row
-            if d == 3:
-                disp2 += disp[q + 2]
+            if exact:
+                disp2 = disp[q] + disp[q + 1]  # = 0 + dd0^2 + dd1^2 (+ dd2^2), as row by row
+                if d == 3:
+                    disp2 += disp[q + 2]
+            else:
+                disp2 = max(max(0.0, disp[q]), disp[q + 1])  # as row by row
+                if d == 3:
+                    disp2 = max(disp2, disp[q + 2])
             if disp2 > max_disp2 and _watched(state, a + k, everyone, Z):
                 max_disp2 = disp2
         return max_disp2, w_ext
@@ -379,7 +402,7 @@ def _make_bond_kernels(D):
     def push(
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
         opposite, starts, offs, order, vec, T, X_ORG, D2, fuse, v, mass_of_mat, dt, bc, bc_vel,
-        x_ref, x_org, hold, everyone,
+        x_ref, x_org, hold, everyone, exact,
     ):  # fmt: skip
         d = D
         max_disp2 = 0.0
@@ -454,7 +477,8 @@ def _make_bond_kernels(D):
                         _run_sum2(f, a, m, offs[b], order[b], T)
                     if fuse:
                         args = (x, v, f, a, m, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
-                                hold, state, everyone, max_disp2, w_ext, X_ORG, D2)  # fmt: skip
+                                hold, state, everyone, max_disp2, w_ext, X_ORG, D2,
+                                exact)  # fmt: skip
                         if D == 3:
                             max_disp2, w_ext = _run_advance3(*args)
                         else:
@@ -527,7 +551,7 @@ def _make_bond_kernels(D):
                     # now, while the row is in cache; the same arithmetic as leapfrog()
                     disp2, w = _advance_row(
                         x, v, f, i, fi0, fi1, fi2, mass_of_mat[mi], dt, bc[i], bc_vel, x_ref,
-                        x_org, d,
+                        x_org, d, exact,
                     )  # fmt: skip
                     w_ext += w
                     if disp2 > max_disp2 and _watched(state, i, everyone, Z):
@@ -551,6 +575,7 @@ _NOT_FUSED = {
         np.zeros((0, d), np.float32),
         np.zeros(d),
         np.zeros(0, np.uint8),
+        False,
         False,
     )  # fmt: skip
     for d in (2, 3)
@@ -638,7 +663,7 @@ def bond_forces_push(
         law and no energy wanted, the regular runs are computed by vectorised
         loops, bitwise what the scalar rows give.
     fused : tuple or None
-        ``(v, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, everyone)``: also
+        ``(v, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, everyone, exact)``: also
         advance every row with ``hold[i] == 0`` by leapfrog (as :func:`leapfrog`,
         bitwise) as soon as its force is complete; the caller advances the
         others (:func:`leapfrog` with the same ``lo, hi, hold``). Rows whose
@@ -864,7 +889,7 @@ def _none_held(hold, a, b):
 @njit(cache=True, error_model="numpy")
 def leapfrog(
     x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, x_org, state, everyone,
-    lo, hi, hold,
+    lo, hi, hold, exact=True,
 ):  # fmt: skip
     """One leapfrog step (Eqs. 16-18) of the owned particles, in place.
 
@@ -883,9 +908,12 @@ def leapfrog(
     ke : float
         Kinetic energy at the whole step ``k`` from ``v_k = v_{k-1/2} + dt/2 a_k`` [J].
     max_disp2 : float
-        Largest squared displacement since ``x_ref`` (float32, relative to
-        ``x_org``) of a particle that still has an intact bond [m^2] (for halo
-        rebuilds; the caller allows for the float32 rounding of ``x_ref``).
+        With ``exact``: largest squared displacement since ``x_ref`` (float32,
+        relative to ``x_org``) of a particle that still has an intact bond
+        [m^2] (for halo rebuilds; the caller allows for the float32 rounding of
+        ``x_ref``). Without: the largest squared component of ``v_{k+1/2}`` of
+        those particles [m^2/s^2], from which the caller bounds their drift
+        (``x_ref`` is not read).
     w_ext : float
         Work done on the body by the held (boundary) particles' supports in this
         step [J]: ``sum m (v_held - v_free) . v_held``.
@@ -925,8 +953,11 @@ def leapfrog(
             v[i, c] = vn
             x[i, c] = x[i, c] + dt * vn  # Eq. 18
             v2 += vk * vk
-            dd = (x[i, c] - x_org[c]) - x_ref[i, c]
-            disp2 += dd * dd
+            if exact:
+                dd = (x[i, c] - x_org[c]) - x_ref[i, c]
+                disp2 += dd * dd
+            else:
+                disp2 = max(disp2, vn * vn)
         ke += 0.5 * m * v2
         if disp2 > max_disp2:
             if everyone:  # contact: every particle needs fresh neighbour lists
@@ -1009,6 +1040,22 @@ def set_reference(x, x_org, x_ref, state, everyone):
             if counts and e > err:
                 err = e
     return err
+
+
+@njit(cache=True)
+def max_displacement2(x, x_org, x_ref, state, everyone, n_owned):
+    """Largest squared displacement since ``x_ref`` of a watched row [m^2] (as :func:`leapfrog`)."""
+    d = x.shape[1]
+    z = state.shape[1]
+    out = 0.0
+    for i in range(n_owned):
+        disp2 = 0.0
+        for c in range(d):
+            dd = (x[i, c] - x_org[c]) - x_ref[i, c]
+            disp2 += dd * dd
+        if disp2 > out and _watched(state, i, everyone, z):
+            out = disp2
+    return out
 
 
 @njit(cache=True)

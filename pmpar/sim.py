@@ -151,6 +151,11 @@ class Simulation:
         self._need_rebuild = True
         self.f = np.zeros((0, lat.dim))
         self._f_zero = True  # every row of f is zero (the leapfrog zeroes what it uses)
+        # rebuild check: until the bound on the drift since the build reaches
+        # skin/2, the leapfrog reports velocities instead of reading x_ref
+        self._drift = 0.0
+        self._exact = False
+        self.drift_bound = True  # False: the exact displacement every step
         self.x_ref = np.zeros((0, lat.dim), dtype=np.float32)
         self.x_org = np.asarray(lat.origin, dtype=np.float64)
         self.hold = np.zeros(0, dtype=np.uint8)
@@ -215,6 +220,8 @@ class Simulation:
         kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_rows, self.hold)
         self.n_rebuilds += 1
         self._need_rebuild = False
+        self._drift = 0.0
+        self._exact = not self.drift_bound
         _release_freed_memory()
 
     def _set_reference(self, x: np.ndarray) -> None:
@@ -309,7 +316,7 @@ class Simulation:
         fused = None
         if fuse:
             fused = (st.v, self.mass_of_mat, self.dt, st.bc, self.bc_vel, self.x_ref,
-                     self.x_org, self.hold, self.contact.enabled)  # fmt: skip
+                     self.x_org, self.hold, self.contact.enabled, self._exact)  # fmt: skip
         out = kernels.bond_forces_push(
             st.x, st.mat, lo, hi, *common, pull_rows, self.backward, self.forward_slots,
             self.opposite, runs=self.runs, fused=fused,
@@ -372,7 +379,7 @@ class Simulation:
             ke, md2, w = kernels.leapfrog(
                 st.x, st.v, self.f, st.mat, self.mass_of_mat, st.n_owned, self.dt,
                 self.step_index == 0, st.bc, self.bc_vel, self.x_ref, self.x_org, st.state,
-                self.contact.enabled, lo, hi, self.hold,
+                self.contact.enabled, lo, hi, self.hold, self._exact,
             )  # fmt: skip
             self._f_zero = True  # each row zeroed by whichever leapfrog advanced it
             if self._fused is not None:
@@ -394,8 +401,7 @@ class Simulation:
             md2 = 0.0
         self.timers["integrate"] += time.perf_counter() - t3
         if advance:
-            # one collective per step: does anyone need a rebuild?
-            self._need_rebuild = self._any_rank(md2 > self._limit2)
+            self._need_rebuild = self._rebuild_check(md2)
             self._rebuild_run = self._rebuild_run + 1 if self._need_rebuild else 0
             if self._rebuild_run == 20 and self.log:
                 self.log(
@@ -407,6 +413,32 @@ class Simulation:
             self.step_index += 1
             self.time = self.step_index * self.dt
         return ke
+
+    def _rebuild_check(self, m2: float) -> bool:
+        """Does the next step need a rebuild? One collective per step.
+
+        ``m2`` is this rank's largest squared displacement since the build
+        (exact mode) or largest squared velocity component (bound mode), over
+        the particles the check watches. In bound mode the drift of every
+        watched particle since the build is at most the sum over steps of
+        ``dt sqrt(d) max|v_c|``; while that stays under ``skin/2`` no rebuild
+        can be due and ``x_ref`` is not read. When it passes, the displacement
+        is measured once and the check is exact until the next build, so
+        rebuilds happen at exactly the steps the exact check gives.
+        """
+        g = self.comm.allreduce(m2, op=MPI.MAX)
+        if self._exact:
+            return g > self._limit2
+        # the sum rounded up a little: it must stay an upper bound
+        self._drift += self.dt * math.sqrt(self.lattice.dim * g) * (1.0 + 1e-12)
+        if self._drift * self._drift <= self._limit2:
+            return False
+        st = self.store
+        e = kernels.max_displacement2(
+            st.x, self.x_org, self.x_ref, st.state, self.contact.enabled, st.n_owned
+        )
+        self._exact = True
+        return self.comm.allreduce(e, op=MPI.MAX) > self._limit2
 
     def _any_rank(self, flag: bool) -> bool:
         """True on every rank if ``flag`` is true on any (one ``Allreduce``)."""

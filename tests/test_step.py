@@ -46,3 +46,75 @@ def test_warns_when_every_step_rebuilds():
     sim, lines = _run(10.0)
     assert sim.n_rebuilds < 5
     assert not [ln for ln in lines if ln.startswith("warning")]
+
+
+DRIFT = """
+[lattice]
+kind = "triangular"
+spacing = 0.01
+size = [0.3, 0.15]
+[[material]]
+name = "m"
+density = 1000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.02
+[initial]
+random_velocity = 30.0
+seed = 4
+[[initial.region]]
+shape = "box"
+min = [0.0, 0.0]
+max = [0.05, 0.15]
+velocity = [-60.0, 0.0]
+[run]
+steps = 300
+dt = 2.0e-6
+thermo_every = 50
+[decomposition]
+skin = 0.5
+"""
+
+
+def _drift_run(bound: bool):
+    import numpy as np
+
+    sim = Simulation(deckmod.loads(DRIFT), MPI.COMM_SELF, log=None)
+    sim.drift_bound = bound
+    rebuilt_at = []
+    exact_steps = 0
+    for _ in range(300):
+        n = sim.n_rebuilds
+        sim.step(want_energy=sim.step_index % 50 == 0)
+        exact_steps += sim._exact
+        if sim.n_rebuilds > n:
+            rebuilt_at.append(sim.step_index)
+    st = sim.store
+    order = np.argsort(st.gid[: st.n_owned])
+    return sim, rebuilt_at, exact_steps, st.x[order], st.v[order], st.state[order]
+
+
+def test_drift_bound_rebuilds_exactly_when_the_displacement_check_does():
+    """Bound mode (velocities, no x_ref) gives the same rebuild steps and bitwise the
+    same trajectory as checking the displacement every step; it does use the bound."""
+    import numpy as np
+
+    exact, bound = _drift_run(False), _drift_run(True)
+    assert len(exact[1]) > 5  # rebuilds on the way (a fast end flies off, bonds break)
+    assert exact[0].broken_local > 0
+    assert bound[1] == exact[1]
+    assert bound[2] < 0.9 * exact[2]  # steps in exact mode: fewer with the bound
+    for a, b in zip(exact[3:], bound[3:], strict=True):
+        assert np.array_equal(a, b)
+
+
+def test_drift_bound_quiet_body_never_reads_the_reference():
+    """A body at rest but for slow vibration: the bound stays under skin/2, no rebuild."""
+    sim = Simulation(deckmod.loads(DRIFT.replace("random_velocity = 30.0", "random_velocity = 0.01")
+                                   .replace("velocity = [-60.0, 0.0]", "velocity = [0.0, 0.0]")
+                                   .replace("r_t = 1.02", "r_t = 1.5")),
+                     MPI.COMM_SELF, log=None)  # fmt: skip
+    sim.x_ref[:] = float("nan")  # would show in an exact check
+    for _ in range(200):
+        sim.step()
+    assert sim.n_rebuilds == 1 and not sim._exact
