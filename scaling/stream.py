@@ -321,7 +321,16 @@ def step_bytes(kind: str) -> list[dict]:
         # cached; v read and written; x written (read above); x_ref (float32) read
         ("leapfrog", "v", "float64", "rmw", 2 * pos, 0, 2 * pos, "read and written"),
         ("leapfrog", "x", "float64", "w", pos, 0, pos, "written (read in force)"),
-        ("leapfrog", "x_ref", "float32", "r", 4 * d, 0, 4 * d, "displacement since rebuild"),
+        (
+            "leapfrog",
+            "x_ref",
+            "float32",
+            "r",
+            0,
+            0,
+            0,
+            "read only once the drift bound passes skin/2 (Simulation._rebuild_check)",
+        ),  # fmt: skip
         ("leapfrog", "state", "int8", "r", 0, 0, 0, "only if disp2 beats the running max"),
     ]
     keys = ("kernel", "array", "dtype", "access", "min", "wa", "coded", "note")
