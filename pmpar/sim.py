@@ -155,7 +155,10 @@ class Simulation:
         # skin/2, the leapfrog reports velocities instead of reading x_ref
         self._drift = 0.0
         self._exact = False
-        self.drift_bound = True  # False: the exact displacement every step
+        self._ref_err = 0.0
+        # False: the exact displacement every step (the same on every rank;
+        # takes effect at the next rebuild)
+        self.drift_bound = True
         self.x_ref = np.zeros((0, lat.dim), dtype=np.float32)
         self.x_org = np.asarray(lat.origin, dtype=np.float64)
         self.hold = np.zeros(0, dtype=np.uint8)
@@ -236,6 +239,7 @@ class Simulation:
         st = self.store
         err = kernels.set_reference(x, self.x_org, self.x_ref, st.state, self.contact.enabled)
         err = self.comm.allreduce(err, op=MPI.MAX)
+        self._ref_err = err
         slack = 0.5 * self.skin - math.sqrt(x.shape[1]) * 2.0 * err
         if not slack > 0.0:
             raise RunError(
@@ -429,9 +433,14 @@ class Simulation:
         g = self.comm.allreduce(m2, op=MPI.MAX)
         if self._exact:
             return g > self._limit2
-        # the sum rounded up a little: it must stay an upper bound
-        self._drift += self.dt * math.sqrt(self.lattice.dim * g) * (1.0 + 1e-12)
-        if self._drift * self._drift <= self._limit2:
+        self._drift += self.dt * math.sqrt(self.lattice.dim * g)
+        # The exact measure is the displacement plus the float32 rounding of
+        # x_ref (up to sqrt(d) err per particle) and its own rounding; the drift
+        # sum and the position updates round too (ulp-sized per step). Switch
+        # with that margin and 1 % to spare, so that the exact check could not
+        # have fired yet.
+        d = self.lattice.dim
+        if self._drift <= 0.99 * (math.sqrt(self._limit2) - 2.0 * math.sqrt(d) * self._ref_err):
             return False
         st = self.store
         e = kernels.max_displacement2(
@@ -439,10 +448,6 @@ class Simulation:
         )
         self._exact = True
         return self.comm.allreduce(e, op=MPI.MAX) > self._limit2
-
-    def _any_rank(self, flag: bool) -> bool:
-        """True on every rank if ``flag`` is true on any (one ``Allreduce``)."""
-        return bool(self.comm.allreduce(flag, op=MPI.LOR))
 
     def whole_step_velocity(self) -> np.ndarray:
         """``v_k = v_{k-1/2} + dt/2 a_k`` of the owned particles (after the forces at k) [m/s]."""

@@ -71,7 +71,7 @@ def main() -> None:
     mpi_wrappers = {
         (halo.__file__, "start"),
         (halo.__file__, "finish"),
-        (sim_module.__file__, "_any_rank"),
+        (sim_module.__file__, "_rebuild_check"),
     }
     kernel = mpi = numpy = 0.0
     for (file, _line, name), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(prof).stats.items():

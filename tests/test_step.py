@@ -108,13 +108,46 @@ def test_drift_bound_rebuilds_exactly_when_the_displacement_check_does():
         assert np.array_equal(a, b)
 
 
+QUIET = (
+    DRIFT.replace("random_velocity = 30.0", "random_velocity = 0.01")
+    .replace("velocity = [-60.0, 0.0]", "velocity = [0.0, 0.0]")
+    .replace("r_t = 1.02", "r_t = 1.5")
+)
+
+
 def test_drift_bound_quiet_body_never_reads_the_reference():
-    """A body at rest but for slow vibration: the bound stays under skin/2, no rebuild."""
-    sim = Simulation(deckmod.loads(DRIFT.replace("random_velocity = 30.0", "random_velocity = 0.01")
-                                   .replace("velocity = [-60.0, 0.0]", "velocity = [0.0, 0.0]")
-                                   .replace("r_t = 1.02", "r_t = 1.5")),
-                     MPI.COMM_SELF, log=None)  # fmt: skip
-    sim.x_ref[:] = float("nan")  # would show in an exact check
-    for _ in range(200):
-        sim.step()
-    assert sim.n_rebuilds == 1 and not sim._exact
+    """A body at rest but for slow vibration: the bound stays under skin/2 and x_ref
+    is never read (a reference made far off would force a rebuild if it were)."""
+    runs = []
+    for bound in (True, False):
+        sim = Simulation(deckmod.loads(QUIET), MPI.COMM_SELF, log=None)
+        sim.drift_bound = bound
+        sim.step()  # the first build: x_ref is set here, exact mode as chosen
+        sim.x_ref[:] = 1.0e3
+        for _ in range(200):
+            sim.step()
+        runs.append(sim)
+    quiet, control = runs
+    assert quiet.n_rebuilds == 1 and not quiet._exact
+    assert 0.0 < quiet._drift < 0.5 * quiet.skin
+    assert control.n_rebuilds > 1  # the exact check reads x_ref and rebuilds
+
+
+def test_drift_bound_diagonal_translation_at_the_limit():
+    """A body translating diagonally at a speed that brings the exact check just past
+    skin/2 (float32 rounding of x_ref included): the same rebuild steps."""
+    deck = DRIFT.replace("random_velocity = 30.0\nseed = 4", "velocity = [0.0503, 0.0503]")
+    deck = deck.replace("velocity = [-60.0, 0.0]", "velocity = [0.0503, 0.0503]")
+    deck = deck.replace("skin = 0.5", "skin = 0.002")
+    at = {}
+    for bound in (False, True):
+        sim = Simulation(deckmod.loads(deck), MPI.COMM_SELF, log=None)
+        sim.drift_bound = bound
+        at[bound] = []
+        for _ in range(400):
+            n = sim.n_rebuilds
+            sim.step()
+            if sim.n_rebuilds > n:
+                at[bound].append(sim.step_index)
+    assert len(at[False]) > 3
+    assert at[True] == at[False]
