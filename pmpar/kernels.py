@@ -690,7 +690,7 @@ def bond_forces_push(
     if not fuse:
         fused = (x,) + _NOT_FUSED[d]
     else:
-        _SCRATCH[d][0][:] = np.tile(fused[6], RUN_MAX)  # x_org per row-interleaved component
+        _SCRATCH[d][0].reshape(RUN_MAX, d)[:] = fused[6]  # x_org per interleaved component
     out = _BOND_KERNELS[d][1](
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
         opposite, *runs, _TERMS[d], *_SCRATCH[d], fuse, *fused,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
 import subprocess
 import time
@@ -90,3 +91,20 @@ def record(rec: dict, path: str | None) -> dict:
         with p.open("a") as fh:
             fh.write(json.dumps(rec) + "\n")
     return rec
+
+
+def mpi_env() -> dict:
+    """Environment of the ``mpirun`` children.
+
+    Returns
+    -------
+    dict
+        ``os.environ`` plus, unless already set, Open MPI's switches for running
+        as root and for more ranks than detected slots.
+    """
+    env = dict(os.environ)
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
+        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
+    env.setdefault("OMPI_MCA_rmaps_base_oversubscribe", "1")
+    return env

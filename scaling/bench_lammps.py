@@ -109,7 +109,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import block_deck, record
+from _common import block_deck, mpi_env, record
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -333,16 +333,6 @@ def parse_lammps(out: str, steps: int) -> dict:
         "version": version.group(1) if version else None,
         "ghost_cutoff": float(ghost.group(1)) if ghost else None,
     }
-
-
-def mpi_env() -> dict:
-    """Environment of pmpar's ``mpirun`` children (Open MPI as root, oversubscription)."""
-    env = dict(os.environ)
-    if hasattr(os, "geteuid") and os.geteuid() == 0:
-        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
-        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-    env.setdefault("OMPI_MCA_rmaps_base_oversubscribe", "1")
-    return env
 
 
 def lammps_tools(venv: Path) -> tuple[Path, Path, dict]:

@@ -50,6 +50,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _common import mpi_env
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 BENCH = HERE / "bench_throughput.py"
@@ -214,23 +216,6 @@ def children_cpu_seconds():
     """
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     return ru.ru_utime + ru.ru_stime
-
-
-def mpi_env():
-    """Environment of the ``mpirun`` children.
-
-    Returns
-    -------
-    dict
-        ``os.environ`` plus, unless already set, Open MPI's switches for running
-        as root and for more ranks than detected slots.
-    """
-    env = dict(os.environ)
-    if hasattr(os, "geteuid") and os.geteuid() == 0:
-        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT", "1")
-        env.setdefault("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
-    env.setdefault("OMPI_MCA_rmaps_base_oversubscribe", "1")
-    return env
 
 
 def run_point(cmd, env, timeout):
