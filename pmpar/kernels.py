@@ -191,23 +191,29 @@ def _make_run_kernels(D):
         """
         d = D
         n_break = 0
+        # flat views, indexed with compile-time strides: with x[i, c] the row
+        # stride is the runtime x.shape[1], and LLVM versions the loop on
+        # "stride == 1", which never holds, so the vector loop would never run
+        xf = x.reshape(-1)
+        sf = state.reshape(-1)
         for t in range(ZH):
             s = np.uint64(fwd[t])
             o = off[t]
             for k in range(m):
                 # unsigned rows: no negative-index wraparound, so the loop vectorises
                 i = np.uint64(a + k)
-                j = np.uint64(a + k + o)
-                d0 = x[i, 0] - x[j, 0]
-                d1 = x[i, 1] - x[j, 1]
+                pi = np.uint64(d) * i
+                pj = np.uint64(d) * np.uint64(a + k + o)
+                d0 = xf[pi] - xf[pj]
+                d1 = xf[pi + np.uint64(1)] - xf[pj + np.uint64(1)]
                 r2 = d0 * d0 + d1 * d1
                 d2 = 0.0
                 if d == 3:
-                    d2 = x[i, 2] - x[j, 2]
+                    d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
                     r2 += d2 * d2
                 r = math.sqrt(r2)
                 c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
-                intact = state[i, s] == INTACT
+                intact = sf[np.uint64(Z) * i + s] == INTACT
                 n_break += intact & ((r > rt) | (r < rc))
                 # T[t] holds the run's terms like f holds forces: (row, component);
                 # zero chosen after the product, so that a non-finite position of a
