@@ -175,32 +175,63 @@ def _make_run_kernels(D):
     Module-level functions (not closures of the push kernel): a compiled
     function referenced from a closure cell would change numba's cache key in
     every process, and the push kernel would be recompiled at every start.
+    Inlined into the push kernel (numba IR): called per run, each call paid an
+    atomic NRT incref and decref for every array passed, 8 % of a step.
     """
     Z = 6 if D == 2 else 12
     ZH = Z // 2
 
-    @njit(cache=True, error_model="numpy")
-    def run_terms(x, state, a, m, fwd, off, S0, r0, rt, rc, T):
+    @njit(cache=True, error_model="numpy", inline="always")
+    def run_terms(xf, sf, a, m, fwd, off, span, S0, r0, rt, rc, T):
         """Linear-law terms of the forward bonds of rows ``a..a+m-1`` (one run), into ``T``.
 
         Rows of a run find the partner in slot ``fwd[t]`` at the row ``off[t]``
         further on (:func:`bond_runs`), so every slot is a loop over
         contiguous rows that the compiler vectorises (sqrt and divide included).
-        Slots that are not intact get a zero term. Returns False if a bond of
-        the run breaks now (``T`` is then incomplete; nothing else is written).
+        Slots that are not intact get a zero term. Where slot ``t`` is intact
+        exactly in rows ``span[t, 0]..span[t, 1]-1`` of the run (a lattice
+        line: all rows but those at its ends, :func:`bond_runs`), the states
+        are not read: read from ``state[i, s]``, ``Z`` bytes apart, they cost
+        a scalar load and insert per row. Returns False if a bond of the run
+        breaks now (``T`` is then incomplete; nothing else is written).
         """
         d = D
         n_break = 0
-        # flat views, indexed with compile-time strides: with x[i, c] the row
-        # stride is the runtime x.shape[1], and LLVM versions the loop on
-        # "stride == 1", which never holds, so the vector loop would never run
-        xf = x.reshape(-1)
-        sf = state.reshape(-1)
+        # xf, sf: x and state flat, indexed with compile-time strides (with x[i, c]
+        # the row stride is the runtime x.shape[1], LLVM versions the loop on
+        # "stride == 1", which never holds, and the vector loop never runs)
         for t in range(ZH):
             s = np.uint64(fwd[t])
             o = off[t]
+            k0 = span[t, 0]
+            if k0 >= 0:  # the intact rows known: no state reads, no selects
+                k1 = span[t, 1]
+                for q in range(d * k0):
+                    T[t, q] = 0.0
+                for k in range(k0, k1):
+                    # unsigned rows: no negative-index wraparound, so the loop vectorises
+                    pi = np.uint64(d) * np.uint64(a + k)
+                    pj = np.uint64(d) * np.uint64(a + k + o)
+                    d0 = xf[pi] - xf[pj]
+                    d1 = xf[pi + np.uint64(1)] - xf[pj + np.uint64(1)]
+                    r2 = d0 * d0 + d1 * d1
+                    d2 = 0.0
+                    if d == 3:
+                        d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
+                        r2 += d2 * d2
+                    r = math.sqrt(r2)
+                    c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
+                    n_break += (r > rt) | (r < rc)
+                    # T[t] holds the run's terms like f holds forces: (row, component)
+                    kk = np.uint64(d) * np.uint64(k)  # unsigned all through: no wraparound
+                    T[t, kk] = c * d0
+                    T[t, kk + np.uint64(1)] = c * d1
+                    if d == 3:
+                        T[t, kk + np.uint64(2)] = c * d2
+                for q in range(d * k1, d * m):
+                    T[t, q] = 0.0
+                continue
             for k in range(m):
-                # unsigned rows: no negative-index wraparound, so the loop vectorises
                 i = np.uint64(a + k)
                 pi = np.uint64(d) * i
                 pj = np.uint64(d) * np.uint64(a + k + o)
@@ -212,10 +243,9 @@ def _make_run_kernels(D):
                     d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
                     r2 += d2 * d2
                 r = math.sqrt(r2)
-                c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
+                c = -S0 * (r - r0) / r
                 intact = sf[np.uint64(Z) * i + s] == INTACT
                 n_break += intact & ((r > rt) | (r < rc))
-                # T[t] holds the run's terms like f holds forces: (row, component);
                 # zero chosen after the product, so that a non-finite position of a
                 # row that is not a partner cannot leak in (0 * nan = nan)
                 kk = np.uint64(d * k)
@@ -225,8 +255,8 @@ def _make_run_kernels(D):
                     T[t, kk + 2] = c * d2 if intact else 0.0
         return n_break == 0
 
-    @njit(cache=True, error_model="numpy")
-    def run_sum(f, a, m, off, order, T):
+    @njit(cache=True, error_model="numpy", inline="always")
+    def run_sum(ff, a, m, off, order, T):
         """Add the terms of one run to ``f`` in the push order (see the comment above).
 
         First ``-T`` to the partners, slot by slot in decreasing offset (a
@@ -234,9 +264,8 @@ def _make_run_kernels(D):
         earlier runs), then each row's own forward terms in slot order.
         """
         d = D
-        # f and T[t] flat: the row-interleaved components become one contiguous
+        # ff: f flat; with T[t] the row-interleaved components become one contiguous
         # loop, which the compiler vectorises (strided stores it does not)
-        ff = f.reshape(-1)
         n = d * m
         for u in range(ZH):
             t = order[u]
@@ -250,17 +279,18 @@ def _make_run_kernels(D):
                 fq += T[t, np.uint64(q)]
             ff[np.uint64(base + q)] = fq
 
-    @njit(cache=True, error_model="numpy")
+    @njit(cache=True, error_model="numpy", inline="always")
     def run_advance(
-        x, v, f, a, m, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, state, everyone,
-        max_disp2, w_ext, org, disp, exact,
+        x, v, f, xf, vf, ff, rf, a, m, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, state,
+        everyone, max_disp2, w_ext, org, disp, exact,
     ):  # fmt: skip
         """Fused leapfrog (Eqs. 17-18) of the rows of one run, bitwise :func:`_advance_row`.
 
         Vectorised (flat loops over row-interleaved components) when no row of
         the run is held or has a boundary velocity and all have one material;
-        row by row otherwise. ``org`` is ``x_org`` tiled ``RUN_MAX`` times,
-        ``disp`` scratch of ``D * RUN_MAX``.
+        row by row otherwise. ``xf, vf, ff, rf`` are ``x, v, f, x_ref`` flat,
+        ``org`` is ``x_org`` tiled ``RUN_MAX`` times, ``disp`` scratch of
+        ``D * RUN_MAX``.
         Returns the updated ``max_disp2`` and ``w_ext``.
         """
         d = D
@@ -282,10 +312,6 @@ def _make_run_kernels(D):
                     max_disp2 = disp2
             return max_disp2, w_ext
         mass = mass_of_mat[m0]
-        xf = x.reshape(-1)
-        vf = v.reshape(-1)
-        ff = f.reshape(-1)
-        rf = x_ref.reshape(-1)
         base = d * a
         if exact:
             for q in range(d * m):
@@ -407,8 +433,8 @@ def _make_bond_kernels(D):
     @njit(cache=True, error_model="numpy")
     def push(
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
-        opposite, starts, offs, order, vec, T, X_ORG, D2, fuse, v, mass_of_mat, dt, bc, bc_vel,
-        x_ref, x_org, hold, everyone, exact,
+        opposite, starts, offs, order, vec, span, T, X_ORG, D2, fuse, v, mass_of_mat, dt, bc,
+        bc_vel, x_ref, x_org, hold, everyone, exact,
     ):  # fmt: skip
         d = D
         max_disp2 = 0.0
@@ -467,28 +493,39 @@ def _make_bond_kernels(D):
                 f[i, 2] = fi2
         # the vector path: one linear law, no energies (the scalar rows sum pe in row order)
         vector = linear1 and not want_energy
+        # flat views for it, made once (a reshape per run costs a C call)
+        xf = x.reshape(-1)
+        sf = state.reshape(-1)
+        ff = f.reshape(-1)
+        vf = v.reshape(-1)
+        rf = x_ref.reshape(-1)
         for b in range(starts.shape[0] - 1):
             a = starts[b]
             e = starts[b + 1]
             if vector and vec[b]:
                 m = e - a
                 if D == 3:  # a constant: numba prunes the other branch
-                    whole = _run_terms3(x, state, a, m, fwd, offs[b], S01, r01, rt1, rc1, T)
+                    whole = _run_terms3(xf, sf, a, m, fwd, offs[b], span[b], S01, r01, rt1, rc1, T)
                 else:
-                    whole = _run_terms2(x, state, a, m, fwd, offs[b], S01, r01, rt1, rc1, T)
+                    whole = _run_terms2(xf, sf, a, m, fwd, offs[b], span[b], S01, r01, rt1, rc1, T)
                 if whole:
                     if D == 3:
-                        _run_sum3(f, a, m, offs[b], order[b], T)
+                        _run_sum3(ff, a, m, offs[b], order[b], T)
                     else:
-                        _run_sum2(f, a, m, offs[b], order[b], T)
+                        _run_sum2(ff, a, m, offs[b], order[b], T)
                     if fuse:
-                        args = (x, v, f, a, m, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
-                                hold, state, everyone, max_disp2, w_ext, X_ORG, D2,
-                                exact)  # fmt: skip
                         if D == 3:
-                            max_disp2, w_ext = _run_advance3(*args)
+                            max_disp2, w_ext = _run_advance3(
+                                x, v, f, xf, vf, ff, rf, a, m, mat, mass_of_mat, dt, bc, bc_vel,
+                                x_ref, x_org, hold, state, everyone, max_disp2, w_ext, X_ORG, D2,
+                                exact,
+                            )  # fmt: skip
                         else:
-                            max_disp2, w_ext = _run_advance2(*args)
+                            max_disp2, w_ext = _run_advance2(
+                                x, v, f, xf, vf, ff, rf, a, m, mat, mass_of_mat, dt, bc, bc_vel,
+                                x_ref, x_org, hold, state, everyone, max_disp2, w_ext, X_ORG, D2,
+                                exact,
+                            )  # fmt: skip
                     continue
                 # a bond of the run breaks now: the scalar rows below take the run
             for i in range(a, e):
@@ -550,6 +587,9 @@ def _make_bond_kernels(D):
                 f[i, 1] = fi1
                 if d == 3:
                     f[i, 2] = fi2
+                if broke:
+                    # the intact rows of the run's slots are no longer a known range
+                    span[b, :, 0] = -1
                 if fuse and hold[i] == 0 and broke:
                     hold[i] = 2  # a bond broke: the log wants x_k; leapfrog() advances it
                 elif fuse and hold[i] == 0:
@@ -734,10 +774,14 @@ def bond_plan(nbr, state, n_owned, backward):
 
 
 @njit(cache=True)
-def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, fill):
+def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, fill):
     """Cut ``lo..hi-1`` into runs (see :func:`bond_runs`); count them, or also fill the arrays."""
     zh = fwd.shape[0]
     cur = np.full(zh, -1, np.int64)  # partner offset per slot in the open run (-1: none yet)
+    # per slot in the open run: first and last+1 intact row (one range), how many
+    first = np.zeros(zh, np.int64)
+    last = np.zeros(zh, np.int64)
+    count = np.zeros(zh, np.int64)
     nr = 0
     a = lo
     regular = True  # the open run [a, i) is regular
@@ -758,6 +802,7 @@ def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, fill):
                     continue
                 if state[i, s] == INTACT:
                     join = join and nbr[i, s] - i == cur[t]
+                    join = join and last[t] == i  # the slot's intact rows stay one range
                 else:  # the zero term still loads and stores row i + cur[t]
                     join = join and i + cur[t] < hi
         if not join:
@@ -767,14 +812,23 @@ def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, fill):
                     vec[nr] = regular and i - a >= RUN_MIN
                     for t in range(zh):
                         offs[nr, t] = max(cur[t], 0)  # offset 0: the row itself, zero terms
+                        # the slot's intact rows (one range, or none)
+                        span[nr, t, 0] = first[t] - a if count[t] > 0 else 0
+                        span[nr, t, 1] = last[t] - a if count[t] > 0 else 0
                 nr += 1
             a = i
             regular = ok_row
             cur[:] = -1
+            count[:] = 0
         if i < hi and regular:
             for t in range(zh):
                 if cur[t] < 0 and state[i, fwd[t]] == INTACT:
                     cur[t] = nbr[i, fwd[t]] - i
+                if state[i, fwd[t]] == INTACT:
+                    if count[t] == 0:
+                        first[t] = i
+                    last[t] = i + 1
+                    count[t] += 1
     if fill:
         starts[nr] = hi
     return nr
@@ -802,7 +856,9 @@ def bond_runs(nbr, state, fwd, lo, hi):
     In a run of consecutive rows, the partner in forward slot ``fwd[t]`` is
     always the row ``off[t]`` further on (a line of the lattice: its partners
     are the same line in the next plane or layer); slots that are not intact
-    may point anywhere inside ``0..hi-1`` (their terms are zero). Rows with an
+    may point anywhere inside ``0..hi-1`` (their terms are zero). In each slot
+    the intact rows of a run are one range (a run ends where a lattice line
+    does), so the kernel knows them without reading the states. Rows with an
     intact bond to a row ``>= hi`` form scalar runs. Bonds only ever break, so
     the runs stay valid until the next rebuild.
 
@@ -816,16 +872,25 @@ def bond_runs(nbr, state, fwd, lo, hi):
         Forward slots by decreasing offset (the order partners receive terms).
     vec : (n_runs,) bool
         The run is computed vectorised (regular and at least RUN_MIN rows).
+    span : (n_runs, z_f, 2) int64
+        The slot is intact exactly in rows ``span[b, t, 0]..span[b, t, 1]-1``
+        of the run (counted from its start). The push kernel sets
+        ``span[b, :, 0] = -1`` (not known: read the states) when a bond of run
+        ``b`` breaks; anything else that changes bond states must build the
+        runs anew.
     """
     e = np.zeros(0, np.int64)
-    nr = _scan_runs(nbr, state, fwd, lo, hi, e, e.reshape(0, 0), np.zeros(0, np.bool_), False)
+    e2 = e.reshape(0, 0)
+    nr = _scan_runs(nbr, state, fwd, lo, hi, e, e2, np.zeros(0, np.bool_), e.reshape(0, 0, 2),
+                    False)  # fmt: skip
     starts = np.empty(nr + 1, np.int64)
     offs = np.empty((nr, len(fwd)), np.int64)
     vec = np.empty(nr, np.bool_)
-    _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, True)
+    span = np.empty((nr, len(fwd), 2), np.int64)
+    _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, True)
     if nr == 0:
         starts[0] = hi
-    return starts, offs, _decreasing(offs), vec
+    return starts, offs, _decreasing(offs), vec, span
 
 
 @njit(cache=True, inline="always")

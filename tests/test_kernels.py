@@ -104,12 +104,15 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind):
     ref = _forces(sim, x, None, f_ext, want_energy=False)
     breaks = np.any(ref[1][:, sim.forward_slots] == kernels.BROKEN_NOW, axis=1)
     for split in [(0, n), (n // 3, 2 * n // 3), (5, n - 7)]:
-        starts, offs, order, vec = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, *split)
+        starts, offs, order, vec, span = kernels.bond_runs(
+            st.nbr, st.state, sim.forward_slots, *split
+        )
         assert np.array_equal(np.diff(starts) > 0, np.ones(len(vec), bool))  # no empty runs
         assert starts[0] == split[0] and starts[-1] == split[1]
         # most rows are in vectorised runs; some of those runs break a bond (and
         # fall back to the scalar rows), others do not
         assert np.diff(starts)[vec].sum() > 0.6 * (split[1] - split[0]), split
+        assert np.all(span[vec, :, 0] >= 0), split  # lattice lines: the intact rows are one range
         broke = np.add.reduceat(breaks[split[0] : split[1]], starts[:-1] - split[0]) > 0
         assert 0 < broke[vec].sum() < vec.sum(), split
         f, s2, c = _forces(sim, x, split, f_ext, want_energy=False)
@@ -117,6 +120,51 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind):
         assert np.array_equal(s2, ref[1]), split
         assert (c[1], c[3]) == (ref[2][1], ref[2][3]), split
         assert c[2] == pytest.approx(ref[2][2], rel=1e-12), split
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_run_flags_follow_breaking_bonds(kind):
+    """Runs are built once per rebuild; a bond that breaks voids its run's intact-row spans.
+
+    The push kernel is called twice with the same runs, as between two
+    rebuilds: the first call breaks bonds inside vectorised runs whose slots
+    had known intact rows, the second must then leave the broken bonds out, bitwise
+    as pulling every bond with the new states. With the stale spans put back
+    the forces differ (the check can fail).
+    """
+    sim = _sim(kind, "one")
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    r0 = sim.lattice.r0
+    rng = np.random.default_rng(11)
+    state = st.state.copy()
+    runs = kernels.bond_runs(st.nbr, state, sim.forward_slots, 0, n)
+    starts, vec, span = runs[0], runs[3], runs[4]
+    span0 = span.copy()
+    none = np.zeros(0, np.int64)
+    args = (st.nbr, state, sim.pair_law, sim.law_table)
+    tail = (none, sim.backward, sim.forward_slots, sim.opposite)
+    x1 = st.x + rng.normal(scale=0.005 * r0, size=st.x.shape)
+    kernels.bond_forces_push(x1, st.mat, 0, n, *args, np.zeros_like(x1), False, *tail, runs=runs)
+    broke_rows = np.any(state[:, sim.forward_slots] == kernels.BROKEN_NOW, axis=1)
+    state[state == kernels.BROKEN_NOW] = kernels.BROKEN  # as the simulation logs them
+    broke = np.add.reduceat(broke_rows, starts[:-1]) > 0
+    hit = broke & vec & np.any(span0[:, :, 0] >= 0, axis=1)
+    assert hit.sum() > 2 and (vec & ~broke).sum() > 2
+    assert np.all(span[hit, :, 0] == -1) and np.array_equal(span[~broke], span0[~broke])
+    # second call: gentle positions, no new break
+    x2 = st.x + rng.normal(scale=1e-4 * r0, size=st.x.shape)
+    ref = np.zeros_like(x2)
+    s_ref = state.copy()
+    kernels.bond_forces_pull(x2, st.mat, 0, n, st.nbr, s_ref, sim.pair_law, sim.law_table, ref,
+                             False, sim.sum_order, sim.forward)  # fmt: skip
+    assert np.array_equal(s_ref, state)
+    for spans, same in ((span.copy(), True), (span0, False)):
+        span[:] = spans
+        f = np.zeros_like(x2)
+        kernels.bond_forces_push(x2, st.mat, 0, n, *args, f, False, *tail, runs=runs)
+        assert np.array_equal(f.view(np.int64), ref.view(np.int64)) == same
 
 
 def test_bond_runs_partner_offsets():
@@ -127,7 +175,7 @@ def test_bond_runs_partner_offsets():
     n = st.n_owned
     st.state[np.random.default_rng(3).random(st.state.shape) < 0.05] = kernels.BROKEN
     hi = n - n // 4  # rows below hi with partners at or above it: scalar runs
-    starts, offs, order, vec = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, 0, hi)
+    starts, offs, order, vec, span = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, 0, hi)
     assert vec.any() and not vec.all()
     assert starts[0] == 0 and starts[-1] == hi and np.all(np.diff(starts) > 0)
     for b in range(len(vec)):
@@ -138,6 +186,10 @@ def test_bond_runs_partner_offsets():
             continue
         assert kernels.RUN_MIN <= len(rows) <= kernels.RUN_MAX
         assert np.all(offs[b] >= 0) and np.all(partner[intact] < hi)
+        k = np.arange(len(rows))
+        for t in range(len(sim.forward_slots)):  # span: the intact rows, one range
+            k0, k1 = span[b, t]
+            assert np.array_equal(intact[:, t], (k >= k0) & (k < k1)), (b, t)
         assert np.all(intact[:, offs[b] == 0] == 0)  # offset 0: a slot never intact here
         for t in range(len(sim.forward_slots)):
             ok = intact[:, t]
