@@ -182,14 +182,14 @@ def _make_run_kernels(D):
     ZH = Z // 2
 
     @njit(cache=True, error_model="numpy", inline="always")
-    def run_terms(xf, sf, a, m, fwd, off, span, S0, r0, rt, rc, T):
+    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, T):
         """Linear-law terms of the forward bonds of rows ``a..a+m-1`` (one run), into ``T``.
 
-        Rows of a run find the partner in slot ``fwd[t]`` at the row ``off[t]``
-        further on (:func:`bond_runs`), so every slot is a loop over
+        Rows of run ``b`` find the partner in slot ``fwd[t]`` at the row
+        ``offs[b, t]`` further on (:func:`bond_runs`), so every slot is a loop over
         contiguous rows that the compiler vectorises (sqrt and divide included).
         Slots that are not intact get a zero term. Where slot ``t`` is intact
-        exactly in rows ``span[t, 0]..span[t, 1]-1`` of the run (a lattice
+        exactly in rows ``span[b, t, 0]..span[b, t, 1]-1`` of the run (a lattice
         line: all rows but those at its ends, :func:`bond_runs`), the states
         are not read: read from ``state[i, s]``, ``Z`` bytes apart, they cost
         a scalar load and insert per row. Returns False if a bond of the run
@@ -202,10 +202,10 @@ def _make_run_kernels(D):
         # "stride == 1", which never holds, and the vector loop never runs)
         for t in range(ZH):
             s = np.uint64(fwd[t])
-            o = off[t]
-            k0 = span[t, 0]
+            o = offs[b, t]  # (the run's rows of offs and span are not sliced: a view
+            k0 = span[b, t, 0]  # costs an atomic incref and decref)
             if k0 >= 0:  # the intact rows known: no state reads, no selects
-                k1 = span[t, 1]
+                k1 = span[b, t, 1]
                 for q in range(d * k0):
                     T[t, q] = 0.0
                 for k in range(k0, k1):
@@ -256,7 +256,7 @@ def _make_run_kernels(D):
         return n_break == 0
 
     @njit(cache=True, error_model="numpy", inline="always")
-    def run_sum(ff, a, m, off, order, T):
+    def run_sum(ff, a, m, offs, order, b, T):
         """Add the terms of one run to ``f`` in the push order (see the comment above).
 
         First ``-T`` to the partners, slot by slot in decreasing offset (a
@@ -268,8 +268,8 @@ def _make_run_kernels(D):
         # loop, which the compiler vectorises (strided stores it does not)
         n = d * m
         for u in range(ZH):
-            t = order[u]
-            base = d * (a + off[t])
+            t = order[b, u]
+            base = d * (a + offs[b, t])
             for q in range(n):
                 ff[np.uint64(base + q)] -= T[t, np.uint64(q)]
         base = d * a
@@ -279,89 +279,36 @@ def _make_run_kernels(D):
                 fq += T[t, np.uint64(q)]
             ff[np.uint64(base + q)] = fq
 
-    @njit(cache=True, error_model="numpy", inline="always")
-    def run_advance(
-        x, v, f, xf, vf, ff, rf, a, m, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, state,
-        everyone, max_disp2, w_ext, org, disp, exact,
+    @njit(cache=True, error_model="numpy")
+    def advance_rows(
+        x, v, f, a, e, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, state, everyone,
+        max_disp2, w_ext, exact,
     ):  # fmt: skip
-        """Fused leapfrog (Eqs. 17-18) of the rows of one run, bitwise :func:`_advance_row`.
+        """Fused leapfrog of the rows ``a..e-1`` that are not held, row by row.
 
-        Vectorised (flat loops over row-interleaved components) when no row of
-        the run is held or has a boundary velocity and all have one material;
-        row by row otherwise. ``xf, vf, ff, rf`` are ``x, v, f, x_ref`` flat,
-        ``org`` is ``x_org`` tiled ``RUN_MAX`` times, ``disp`` scratch of
-        ``D * RUN_MAX``.
+        Bitwise :func:`_advance_row`, which it calls.
+
         Returns the updated ``max_disp2`` and ``w_ext``.
         """
         d = D
-        odd = 0  # rows that are held, have a boundary velocity or another material
-        m0 = mat[a]
-        for i in range(a, a + m):
-            odd += (hold[i] != 0) | (bc[i] >= 0) | (mat[i] != m0)
-        if odd:
-            for i in range(a, a + m):
-                if hold[i] != 0:
-                    continue
-                fc2 = f[i, 2] if d == 3 else 0.0
-                disp2, w = _advance_row(
-                    x, v, f, i, f[i, 0], f[i, 1], fc2, mass_of_mat[mat[i]], dt, bc[i], bc_vel,
-                    x_ref, x_org, d, exact,
-                )  # fmt: skip
-                w_ext += w
-                if disp2 > max_disp2 and _watched(state, i, everyone, Z):
-                    max_disp2 = disp2
-            return max_disp2, w_ext
-        mass = mass_of_mat[m0]
-        base = d * a
-        if exact:
-            for q in range(d * m):
-                g = np.uint64(base + q)
-                # all loads before the stores: x, v and f lie at the same offsets
-                # modulo 4 kB, and a load after a store there waits on it
-                fq = ff[g]
-                vq = vf[g]
-                xq = xf[g]
-                rq = rf[g]
-                acc = fq / mass
-                vn = vq + dt * acc
-                xn = xq + dt * vn
-                dd = (xn - org[q]) - rq
-                ff[g] = 0.0  # used up: the next step accumulates into it
-                vf[g] = vn
-                xf[g] = xn
-                disp[q] = dd * dd
-        else:  # the same update; no x_ref read, the velocity components kept instead
-            for q in range(d * m):
-                g = np.uint64(base + q)
-                fq = ff[g]
-                vq = vf[g]
-                xq = xf[g]
-                acc = fq / mass
-                vn = vq + dt * acc
-                xn = xq + dt * vn
-                ff[g] = 0.0
-                vf[g] = vn
-                xf[g] = xn
-                disp[q] = vn * vn
-        for k in range(m):
-            q = d * k
-            if exact:
-                disp2 = disp[q] + disp[q + 1]  # = 0 + dd0^2 + dd1^2 (+ dd2^2), as row by row
-                if d == 3:
-                    disp2 += disp[q + 2]
-            else:
-                disp2 = max(max(0.0, disp[q]), disp[q + 1])  # as row by row
-                if d == 3:
-                    disp2 = max(disp2, disp[q + 2])
-            if disp2 > max_disp2 and _watched(state, a + k, everyone, Z):
+        for i in range(a, e):
+            if hold[i] != 0:
+                continue
+            fc2 = f[i, 2] if d == 3 else 0.0
+            disp2, w = _advance_row(
+                x, v, f, i, f[i, 0], f[i, 1], fc2, mass_of_mat[mat[i]], dt, bc[i], bc_vel,
+                x_ref, x_org, d, exact,
+            )  # fmt: skip
+            w_ext += w
+            if disp2 > max_disp2 and _watched(state, i, everyone, Z):
                 max_disp2 = disp2
         return max_disp2, w_ext
 
-    return run_terms, run_sum, run_advance
+    return run_terms, run_sum, advance_rows
 
 
-_run_terms2, _run_sum2, _run_advance2 = _make_run_kernels(2)
-_run_terms3, _run_sum3, _run_advance3 = _make_run_kernels(3)
+_run_terms2, _run_sum2, _advance_rows2 = _make_run_kernels(2)
+_run_terms3, _run_sum3, _advance_rows3 = _make_run_kernels(3)
 
 
 def _make_bond_kernels(D):
@@ -505,27 +452,79 @@ def _make_bond_kernels(D):
             if vector and vec[b]:
                 m = e - a
                 if D == 3:  # a constant: numba prunes the other branch
-                    whole = _run_terms3(xf, sf, a, m, fwd, offs[b], span[b], S01, r01, rt1, rc1, T)
+                    whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S01, r01, rt1, rc1, T)
                 else:
-                    whole = _run_terms2(xf, sf, a, m, fwd, offs[b], span[b], S01, r01, rt1, rc1, T)
+                    whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S01, r01, rt1, rc1, T)
                 if whole:
                     if D == 3:
-                        _run_sum3(ff, a, m, offs[b], order[b], T)
+                        _run_sum3(ff, a, m, offs, order, b, T)
                     else:
-                        _run_sum2(ff, a, m, offs[b], order[b], T)
+                        _run_sum2(ff, a, m, offs, order, b, T)
                     if fuse:
-                        if D == 3:
-                            max_disp2, w_ext = _run_advance3(
-                                x, v, f, xf, vf, ff, rf, a, m, mat, mass_of_mat, dt, bc, bc_vel,
-                                x_ref, x_org, hold, state, everyone, max_disp2, w_ext, X_ORG, D2,
-                                exact,
+                        # fused leapfrog (Eqs. 17-18) of the run, bitwise _advance_row: written
+                        # out here, since an inlined call increfs and decrefs every array it
+                        # is passed, atomically, once per run
+                        odd = 0  # rows held, with a boundary velocity or another material
+                        m0 = mat[a]
+                        for i in range(a, e):
+                            odd += (hold[i] != 0) | (bc[i] >= 0) | (mat[i] != m0)
+                        if odd and D == 3:  # (D a constant: numba prunes the other branch)
+                            max_disp2, w_ext = _advance_rows3(
+                                x, v, f, a, e, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
+                                hold, state, everyone, max_disp2, w_ext, exact,
+                            )  # fmt: skip
+                        elif odd:
+                            max_disp2, w_ext = _advance_rows2(
+                                x, v, f, a, e, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
+                                hold, state, everyone, max_disp2, w_ext, exact,
                             )  # fmt: skip
                         else:
-                            max_disp2, w_ext = _run_advance2(
-                                x, v, f, xf, vf, ff, rf, a, m, mat, mass_of_mat, dt, bc, bc_vel,
-                                x_ref, x_org, hold, state, everyone, max_disp2, w_ext, X_ORG, D2,
-                                exact,
-                            )  # fmt: skip
+                            # flat loops over the row-interleaved components (vectorised);
+                            # X_ORG is x_org tiled RUN_MAX times, D2 scratch
+                            mass = mass_of_mat[m0]
+                            base = d * a
+                            if exact:
+                                for q in range(d * m):
+                                    g = np.uint64(base + q)
+                                    # all loads before the stores: x, v and f lie at the same
+                                    # offsets modulo 4 kB, and a load after a store there waits
+                                    fq = ff[g]
+                                    vq = vf[g]
+                                    xq = xf[g]
+                                    rq = rf[g]
+                                    acc = fq / mass
+                                    vn = vq + dt * acc
+                                    xn = xq + dt * vn
+                                    dd = (xn - X_ORG[q]) - rq
+                                    ff[g] = 0.0  # used up: the next step accumulates into it
+                                    vf[g] = vn
+                                    xf[g] = xn
+                                    D2[q] = dd * dd
+                            else:  # the same update; no x_ref read, velocities kept instead
+                                for q in range(d * m):
+                                    g = np.uint64(base + q)
+                                    fq = ff[g]
+                                    vq = vf[g]
+                                    xq = xf[g]
+                                    acc = fq / mass
+                                    vn = vq + dt * acc
+                                    xn = xq + dt * vn
+                                    ff[g] = 0.0
+                                    vf[g] = vn
+                                    xf[g] = xn
+                                    D2[q] = vn * vn
+                            for k in range(m):
+                                q = d * k
+                                if exact:  # = 0 + dd0^2 + dd1^2 (+ dd2^2), as row by row
+                                    disp2 = D2[q] + D2[q + 1]
+                                    if d == 3:
+                                        disp2 += D2[q + 2]
+                                else:
+                                    disp2 = max(max(0.0, D2[q]), D2[q + 1])  # as row by row
+                                    if d == 3:
+                                        disp2 = max(disp2, D2[q + 2])
+                                if disp2 > max_disp2 and _watched(state, a + k, everyone, Z):
+                                    max_disp2 = disp2
                     continue
                 # a bond of the run breaks now: the scalar rows below take the run
             for i in range(a, e):
