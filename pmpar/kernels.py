@@ -1139,7 +1139,7 @@ def unsorted_rows(gid, n):
 
 
 @njit(cache=True)
-def contact_candidates(x, gid, n_owned, reach, nbr, state):
+def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
     """Verlet lists: for each owned particle, every unbonded particle closer than ``reach``.
 
     Built on a cell grid over owned and ghost particles. Pairs joined by an
@@ -1148,7 +1148,10 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
     caller (:func:`contact_forces`' ``ex_row``/``ex_j``). Each list is sorted by
     global id, so the contact forces summed over it do not depend on which
     rank holds which particle (or on when the lists were built: pairs beyond
-    the contact distance contribute nothing).
+    the contact distance contribute nothing). The positions are copied in cell
+    order into ``scratch`` (float64, at least as many rows as ``x``; a new
+    array if it is smaller), in a Simulation the force array's memory, which
+    is free during a rebuild: that copy was the largest temporary of a run.
 
     Returns
     -------
@@ -1186,20 +1189,22 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state):
     for c in range(d):
         nc[c] = max(1, int((hi[c] - lo[c]) / cs) + 1)
         ncell *= nc[c]
-    # rows sorted by cell by counting (int32 order, no per-row cell array)
-    head = np.zeros(ncell + 1, dtype=np.int32)
+    # rows sorted by cell by counting (int32 order, no per-row cell array):
+    # head[k + 1] counts, then ends, then (filled from the back) starts of cell k
+    head = np.zeros(ncell + 2, dtype=np.int32)
     for i in range(n):
         head[_cell_of(x, i, lo, cs, nc, d) + 1] += 1
     for k in range(ncell):
         head[k + 1] += head[k]
-    fill = head[:-1].copy()
     order = np.empty(n, dtype=np.int32)
-    for i in range(n):
+    for i in range(n - 1, -1, -1):
         k = _cell_of(x, i, lo, cs, nc, d)
-        order[fill[k]] = i
-        fill[k] += 1
+        head[k + 1] -= 1
+        order[head[k + 1]] = i
+    head = head[1:]  # cell k: head[k]..head[k+1]-1
+    head[ncell] = n
     # positions in cell order: a cell's members are contiguous in memory
-    xs = np.empty((n, d))
+    xs = scratch[:n] if scratch.shape[0] >= n else np.empty((n, d))
     for p in range(n):
         for c in range(d):
             xs[p, c] = x[order[p], c]

@@ -149,7 +149,8 @@ class Simulation:
         self.n_rebalances = 0
         self.n_migrated = 0
         self._need_rebuild = True
-        self.f = np.zeros((0, lat.dim))
+        self._f_buf = np.zeros((0, lat.dim))
+        self.f = self._f_buf
         self._f_zero = True  # every row of f is zero (the leapfrog zeroes what it uses)
         # rebuild check: until the bound on the drift since the build reaches
         # skin/2, the leapfrog reports velocities instead of reading x_ref
@@ -179,6 +180,7 @@ class Simulation:
         self.n_migrated += migrate(self.comm, self.decomp, st)
         self.halo.build(st)
         missing = map_partners(st)
+        _release_freed_memory()  # its sort temporaries, before the contact search makes its own
         bad = kernels.check_slot_order(st.gid, st.nbr, self.forward)
         # the push kernel and the fused step need the owned rows in increasing id
         unsorted = kernels.unsorted_rows(st.gid, st.n_owned)
@@ -199,19 +201,25 @@ class Simulation:
                 f"the halo width {self.halo_width:.3g} m (increase decomposition.skin)"
             )
         n = st.n_owned
+        # f is a view of the first n rows of a buffer with room for the ghost rows
+        # too: between force calls it is free, and the contact search uses it
+        rows = st.x.shape[0]
+        if self._f_buf.shape[0] < rows:
+            self.f = self._f_buf = None  # free the old one first (peak memory)
+            self._f_buf = np.zeros((rows + rows // 128 + 16, self.lattice.dim))
+        self.f = self._f_buf[:n]
+        self._f_zero = False  # rows moved or the search below used them
         if self.contact.enabled:
             self.c_rows = self.c_start = self.c_cand = None  # free the old lists first
             self.c_rows, self.c_start, self.c_cand = kernels.contact_candidates(
-                st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state
-            )
+                st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
+                self._f_buf,
+            )  # fmt: skip
             # pairs whose bond breaks before the next build join the contact search
             self._hold_next = []  # rows of the old numbering; the new lists hold them
             self.c_ex_row = np.zeros(0, dtype=np.int64)
             self.c_ex_j = np.zeros(0, dtype=np.int64)
         self._set_reference(st.x[:n])
-        if self.f.shape[0] != n:
-            self.f = np.zeros((n, self.lattice.dim))
-            self._f_zero = True
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
         self.runs = None  # free the old runs first
         self.runs = kernels.bond_runs(
@@ -235,6 +243,7 @@ class Simulation:
         limit, so the check never misses a displacement.
         """
         if self.x_ref.shape != x.shape:
+            self.x_ref = None  # free the old one first (peak memory)
             self.x_ref = np.empty(x.shape, dtype=np.float32)
         st = self.store
         err = kernels.set_reference(x, self.x_org, self.x_ref, st.state, self.contact.enabled)

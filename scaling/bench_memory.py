@@ -56,7 +56,8 @@ def child(kind: str, n: float, steps: int) -> dict:
         if isinstance(a, np.ndarray):
             arrays["store." + name] = a.nbytes
     for name, a in vars(sim).items():
-        if isinstance(a, np.ndarray) and a.nbytes > 1000:
+        # (sim.f is a view of sim._f_buf, which also holds the contact search's scratch)
+        if isinstance(a, np.ndarray) and a.nbytes > 1000 and name != "f":
             arrays["sim." + name] = a.nbytes
     for name, a in vars(sim.halo).items():
         if isinstance(a, np.ndarray) and a.nbytes > 1000:

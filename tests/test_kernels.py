@@ -323,9 +323,11 @@ def test_contact_grid_survives_debris_far_away():
     gid = np.arange(4, dtype=np.int64)
     nbr = np.full((4, 12), -1, dtype=np.int32)
     state = np.zeros((4, 12), dtype=np.int8)
-    rows, start, cand = kernels.contact_candidates(x, gid, 4, 1e-3, nbr, state)
-    pairs = {(int(r), int(c)) for k, r in enumerate(rows) for c in cand[start[k] : start[k + 1]]}
-    assert pairs == {(0, 1), (1, 0), (2, 3), (3, 2)}
+    for scratch in (np.zeros((0, 3)), np.full((9, 3), np.nan)):  # its own copy, or given
+        rows, start, cand = kernels.contact_candidates(x, gid, 4, 1e-3, nbr, state, scratch)
+        lists = [cand[start[k] : start[k + 1]] for k in range(len(rows))]
+        pairs = {(int(r), int(c)) for r, cs in zip(rows, lists, strict=True) for c in cs}
+        assert pairs == {(0, 1), (1, 0), (2, 3), (3, 2)}
 
 
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])

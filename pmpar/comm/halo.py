@@ -176,24 +176,23 @@ def _map_partners(key, order, n_owned, dkey, state, nbr):
     missing = 0
     m = order.shape[0]
     z = dkey.shape[0]
-    ks = np.empty(m, np.int64)  # the keys in sorted order (no indirection in the walk)
-    for t in range(m):
-        ks[t] = key[order[t]]
+    # (the keys are read through order: rows are almost in key order already,
+    # and a sorted copy of the keys would add 8 B/particle to a rebuild's peak)
     ptr = np.zeros(z, np.int64)
     for t in range(m):
         i = order[t]
         if i >= n_owned:
             continue  # ghosts have no partner slots
         for s in range(z):
-            q = ks[t] + dkey[s]
+            q = key[i] + dkey[s]
             p = ptr[s]
-            while p < m and ks[p] < q:
+            while p < m and key[order[p]] < q:
                 p += 1
             ptr[s] = p
             nbr[i, s] = -1
             if state[i, s] == 0:  # NO_BOND: no site there
                 continue
-            if p < m and ks[p] == q:
+            if p < m and key[order[p]] == q:
                 nbr[i, s] = order[p]
             elif state[i, s] == 1:  # INTACT
                 missing += 1
