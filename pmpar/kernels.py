@@ -175,8 +175,10 @@ def _make_run_kernels(D):
     Module-level functions (not closures of the push kernel): a compiled
     function referenced from a closure cell would change numba's cache key in
     every process, and the push kernel would be recompiled at every start.
-    Inlined into the push kernel (numba IR): called per run, each call paid an
-    atomic NRT incref and decref for every array passed, 8 % of a step.
+    The two run loops are inlined into the push kernel (numba IR): called per
+    run, each call paid an atomic NRT incref and decref for every array
+    passed, 8 % of a step. ``advance_rows`` (the row-by-row fused leapfrog of
+    a run with held, boundary or mixed-material rows) is an ordinary call.
     """
     Z = 6 if D == 2 else 12
     ZH = Z // 2
@@ -202,8 +204,10 @@ def _make_run_kernels(D):
         # "stride == 1", which never holds, and the vector loop never runs)
         for t in range(ZH):
             s = np.uint64(fwd[t])
-            o = offs[b, t]  # (the run's rows of offs and span are not sliced: a view
-            k0 = span[b, t, 0]  # costs an atomic incref and decref)
+            # (offs and span are indexed with b, not sliced: a view costs an atomic
+            # incref and decref)
+            o = offs[b, t]
+            k0 = span[b, t, 0]
             if k0 >= 0:  # the intact rows known: no state reads, no selects
                 k1 = span[b, t, 1]
                 for q in range(d * k0):
@@ -706,7 +710,9 @@ def bond_forces_push(
     runs : tuple or None
         :func:`bond_runs` of these rows (built here if None). With one linear
         law and no energy wanted, the regular runs are computed by vectorised
-        loops, bitwise what the scalar rows give.
+        loops, bitwise what the scalar rows give. Valid between rebuilds: the
+        kernel updates their ``span`` when a bond breaks (in place); any other
+        change of the bond states needs new runs.
     fused : tuple or None
         ``(v, mass_of_mat, dt, bc, bc_vel, x_ref, x_org, hold, everyone, exact)``: also
         advance every row with ``hold[i] == 0`` by leapfrog (as :func:`leapfrog`,
@@ -777,10 +783,12 @@ def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, fill):
     """Cut ``lo..hi-1`` into runs (see :func:`bond_runs`); count them, or also fill the arrays."""
     zh = fwd.shape[0]
     cur = np.full(zh, -1, np.int64)  # partner offset per slot in the open run (-1: none yet)
-    # per slot in the open run: first and last+1 intact row (one range), how many
+    # per slot in the open run: first and last+1 intact row, how many, and whether
+    # a NO_BOND row came after the last intact one
     first = np.zeros(zh, np.int64)
     last = np.zeros(zh, np.int64)
     count = np.zeros(zh, np.int64)
+    nobond = np.zeros(zh, np.bool_)
     nr = 0
     a = lo
     regular = True  # the open run [a, i) is regular
@@ -801,7 +809,12 @@ def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, fill):
                     continue
                 if state[i, s] == INTACT:
                     join = join and nbr[i, s] - i == cur[t]
-                    join = join and last[t] == i  # the slot's intact rows stay one range
+                    # a lattice line ends where a slot had no bond at all (NO_BOND rows
+                    # since its last intact row): the run ends there too, so that the
+                    # intact rows of a pristine line are one range; broken bonds in
+                    # between do not cut it (damaged material keeps long runs, with
+                    # the states read)
+                    join = join and not (last[t] < i and nobond[t])
                 else:  # the zero term still loads and stores row i + cur[t]
                     join = join and i + cur[t] < hi
         if not join:
@@ -811,14 +824,17 @@ def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, fill):
                     vec[nr] = regular and i - a >= RUN_MIN
                     for t in range(zh):
                         offs[nr, t] = max(cur[t], 0)  # offset 0: the row itself, zero terms
-                        # the slot's intact rows (one range, or none)
-                        span[nr, t, 0] = first[t] - a if count[t] > 0 else 0
-                        span[nr, t, 1] = last[t] - a if count[t] > 0 else 0
+                        # the slot's intact rows when they are one range (or none), else -1
+                        k0 = first[t] - a if count[t] > 0 else 0
+                        k1 = last[t] - a if count[t] > 0 else 0
+                        span[nr, t, 0] = k0 if count[t] == k1 - k0 else -1
+                        span[nr, t, 1] = k1
                 nr += 1
             a = i
             regular = ok_row
             cur[:] = -1
             count[:] = 0
+            nobond[:] = False
         if i < hi and regular:
             for t in range(zh):
                 if cur[t] < 0 and state[i, fwd[t]] == INTACT:
@@ -828,6 +844,9 @@ def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, fill):
                         first[t] = i
                     last[t] = i + 1
                     count[t] += 1
+                    nobond[t] = False
+                elif state[i, fwd[t]] == NO_BOND and count[t] > 0:
+                    nobond[t] = True
     if fill:
         starts[nr] = hi
     return nr
@@ -852,14 +871,15 @@ def _decreasing(offs):
 def bond_runs(nbr, state, fwd, lo, hi):
     """Cut the push rows ``lo..hi-1`` into runs for the vectorised bond kernel.
 
-    In a run of consecutive rows, the partner in forward slot ``fwd[t]`` is
-    always the row ``off[t]`` further on (a line of the lattice: its partners
+    In a run ``b`` of consecutive rows, the partner in forward slot ``fwd[t]``
+    is always the row ``offs[b, t]`` further on (a line of the lattice: its partners
     are the same line in the next plane or layer); slots that are not intact
-    may point anywhere inside ``0..hi-1`` (their terms are zero). In each slot
-    the intact rows of a run are one range (a run ends where a lattice line
-    does), so the kernel knows them without reading the states. Rows with an
-    intact bond to a row ``>= hi`` form scalar runs. Bonds only ever break, so
-    the runs stay valid until the next rebuild.
+    may point anywhere inside ``0..hi-1`` (their terms are zero). A run ends
+    where a lattice line does (a slot with no bond at all), so that in a
+    pristine line the intact rows of each slot are one range, which the kernel
+    knows without reading the states. Rows with an intact bond to a row
+    ``>= hi`` form scalar runs. Bonds only ever break, so the runs stay valid
+    until the next rebuild.
 
     Returns
     -------
@@ -872,11 +892,12 @@ def bond_runs(nbr, state, fwd, lo, hi):
     vec : (n_runs,) bool
         The run is computed vectorised (regular and at least RUN_MIN rows).
     span : (n_runs, z_f, 2) int64
-        The slot is intact exactly in rows ``span[b, t, 0]..span[b, t, 1]-1``
-        of the run (counted from its start). The push kernel sets
-        ``span[b, :, 0] = -1`` (not known: read the states) when a bond of run
-        ``b`` breaks; anything else that changes bond states must build the
-        runs anew.
+        For a vectorised run with ``span[b, t, 0] >= 0``: the slot is intact
+        exactly in rows ``span[b, t, 0]..span[b, t, 1]-1`` of the run (counted
+        from its start); -1: the intact rows are not one range (broken bonds),
+        the kernel reads the states. The push kernel changes it in place: it
+        sets ``span[b, :, 0] = -1`` when a bond of run ``b`` breaks. Anything
+        else that changes bond states must build the runs anew.
     """
     e = np.zeros(0, np.int64)
     e2 = e.reshape(0, 0)

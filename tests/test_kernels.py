@@ -122,15 +122,17 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind):
         assert c[2] == pytest.approx(ref[2][2], rel=1e-12), split
 
 
+@pytest.mark.parametrize("want_energy", [False, True])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
-def test_run_flags_follow_breaking_bonds(kind):
+def test_run_flags_follow_breaking_bonds(kind, want_energy):
     """Runs are built once per rebuild; a bond that breaks voids its run's intact-row spans.
 
     The push kernel is called twice with the same runs, as between two
     rebuilds: the first call breaks bonds inside vectorised runs whose slots
     had known intact rows, the second must then leave the broken bonds out, bitwise
     as pulling every bond with the new states. With the stale spans put back
-    the forces differ (the check can fail).
+    the forces differ (the check can fail). The breaking call is made with and
+    without energies (with them, every run takes the scalar rows).
     """
     sim = _sim(kind, "one")
     sim.rebuild()
@@ -146,11 +148,13 @@ def test_run_flags_follow_breaking_bonds(kind):
     args = (st.nbr, state, sim.pair_law, sim.law_table)
     tail = (none, sim.backward, sim.forward_slots, sim.opposite)
     x1 = st.x + rng.normal(scale=0.005 * r0, size=st.x.shape)
-    kernels.bond_forces_push(x1, st.mat, 0, n, *args, np.zeros_like(x1), False, *tail, runs=runs)
+    f1 = np.zeros_like(x1)
+    kernels.bond_forces_push(x1, st.mat, 0, n, *args, f1, want_energy, *tail, runs=runs)
     broke_rows = np.any(state[:, sim.forward_slots] == kernels.BROKEN_NOW, axis=1)
     state[state == kernels.BROKEN_NOW] = kernels.BROKEN  # as the simulation logs them
     broke = np.add.reduceat(broke_rows, starts[:-1]) > 0
-    hit = broke & vec & np.any(span0[:, :, 0] >= 0, axis=1)
+    hit = broke & vec
+    assert np.all(span0[vec, :, 0] >= 0)  # a pristine block: every span known
     assert hit.sum() > 2 and (vec & ~broke).sum() > 2
     assert np.all(span[hit, :, 0] == -1) and np.array_equal(span[~broke], span0[~broke])
     # second call: gentle positions, no new break
@@ -173,6 +177,8 @@ def test_bond_runs_partner_offsets():
     sim.rebuild()
     st = sim.store
     n = st.n_owned
+    hi0 = n - n // 4
+    pristine = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, 0, hi0)
     st.state[np.random.default_rng(3).random(st.state.shape) < 0.05] = kernels.BROKEN
     hi = n - n // 4  # rows below hi with partners at or above it: scalar runs
     starts, offs, order, vec, span = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, 0, hi)
@@ -187,9 +193,13 @@ def test_bond_runs_partner_offsets():
         assert kernels.RUN_MIN <= len(rows) <= kernels.RUN_MAX
         assert np.all(offs[b] >= 0) and np.all(partner[intact] < hi)
         k = np.arange(len(rows))
-        for t in range(len(sim.forward_slots)):  # span: the intact rows, one range
+        for t in range(len(sim.forward_slots)):  # span: the intact rows, when one range
             k0, k1 = span[b, t]
-            assert np.array_equal(intact[:, t], (k >= k0) & (k < k1)), (b, t)
+            if k0 >= 0:
+                assert np.array_equal(intact[:, t], (k >= k0) & (k < k1)), (b, t)
+            else:  # several blocks of intact rows
+                edges = np.count_nonzero(np.diff(intact[:, t].astype(int)))
+                assert edges > 2 - int(intact[0, t]), (b, t)
         assert np.all(intact[:, offs[b] == 0] == 0)  # offset 0: a slot never intact here
         for t in range(len(sim.forward_slots)):
             ok = intact[:, t]
@@ -201,6 +211,10 @@ def test_bond_runs_partner_offsets():
                      & (st.nbr[:hi][:, sim.forward_slots] >= hi), axis=1)  # fmt: skip
     in_vec = np.repeat(vec, np.diff(starts))
     assert leaving.any() and not np.any(leaving & in_vec)
+    # broken bonds do not cut lattice lines into shorter runs; their states are read
+    assert (span[vec, :, 0] < 0).any()
+    length0 = np.diff(pristine[0])[pristine[3]].mean()
+    assert np.diff(starts)[vec].mean() > 0.9 * length0
 
 
 @pytest.mark.parametrize("law", ["linear", "lj"])
@@ -314,6 +328,43 @@ def test_vectorised_fused_update_is_bitwise_the_plain_step(kind):
     assert np.array_equal(x0.view(np.int64), x1.view(np.int64))
     assert np.array_equal(v0.view(np.int64), v1.view(np.int64))
     assert np.array_equal(s0, s1) and r0 == r1
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, monkeypatch):
+    """Many steps between rebuilds while bonds break inside vectorised runs.
+
+    The same trajectory, bit for bit, as a run whose push goes through the
+    scalar rows only (runs built with ``vec`` all False): spans voided by a
+    break keep the broken bonds out on all later steps, fused and plain.
+    """
+    out = []
+    for vectorised in (True, False):
+        if not vectorised:
+            real = kernels.bond_runs
+
+            def scalar_runs(*a, real=real):
+                starts, offs, order, vec, span = real(*a)
+                return starts, offs, order, np.zeros_like(vec), span
+
+            monkeypatch.setattr(kernels, "bond_runs", scalar_runs)
+        sim = _sim(kind, "one")
+        sim.rebuild()
+        st = sim.store
+        st.v[:] = np.random.default_rng(4).normal(scale=12.0, size=st.v.shape)
+        voided = 0
+        for k in range(80):
+            sim.step(want_energy=k % 7 == 0, advance=True)
+            vec, span = sim.runs[3], sim.runs[4]
+            voided += np.any(span[vec, :, 0] < 0)
+        out.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), sim.broken_local,
+                    voided, sim.runs[3].any()))  # fmt: skip
+    (x0, v0, s0, b0, vd0, any0), (x1, v1, s1, b1, _, any1) = out
+    assert any0 and not any1 and vd0 > 10  # vectorised runs lost bonds and went on
+    assert b0 > 0 and b0 == b1
+    assert np.array_equal(x0.view(np.int64), x1.view(np.int64))
+    assert np.array_equal(v0.view(np.int64), v1.view(np.int64))
+    assert np.array_equal(s0, s1)
 
 
 def test_contact_grid_survives_debris_far_away():
