@@ -300,11 +300,12 @@ def step_bytes(kind: str) -> list[dict]:
     rows = [
         # bond_forces_push over runs of rows (pmpar.kernels.bond_runs), vectorised:
         # per forward slot read x[i] and x[i + off] (partner rows are a line, a
-        # layer or a plane ahead: cached once read), state[i] (masks); the terms
-        # go to a 12-36 kB buffer in L1; f[i + off] -= terms, then f[i] += own terms
+        # layer or a plane ahead: cached once read); the states only in runs with
+        # broken bonds (the intact rows of a pristine line are known: span); the
+        # terms go to a 12-36 kB buffer in L1; f[i + off] -= terms, then f[i] += own
         ("force", "x", "float64", "r", pos, 0, pos, "x_i; partner rows cached (once)"),
         ("force", "nbr", "int32", "r", 0, 0, 0, "not read by vectorised runs (scalar rows only)"),
-        ("force", "state", "int8", "r", z, 0, z, f"{z} slots, row read whole (masks)"),
+        ("force", "state", "int8", "r", 0, 0, 0, f"only runs with broken bonds ({z} B then)"),
         ("force", "mat, bc, hold", "mixed", "r", 7, 0, 7, "run check before the fused update"),
         (
             "force",
