@@ -445,6 +445,7 @@ def _make_bond_kernels(D):
         # the vector path: one linear law, no energies (the scalar rows sum pe in row order)
         vector = linear1 and not want_energy
         # flat views for it, made once (a reshape per run costs a C call)
+        D2i = D2.view(np.int64)
         xf = x.reshape(-1)
         sf = state.reshape(-1)
         ff = f.reshape(-1)
@@ -517,7 +518,21 @@ def _make_bond_kernels(D):
                                     vf[g] = vn
                                     xf[g] = xn
                                     D2[q] = vn * vn
-                            for k in range(m):
+                            # in bound mode first a vectorised look at the bit patterns
+                            # (non-negative doubles order like int64): no entry above
+                            # the running max and no NaN with the sign bit, then no row
+                            # can raise it, and the row-by-row pass below is skipped
+                            look = not exact
+                            if look:
+                                D2[d * m] = max_disp2
+                                top = D2i[d * m]
+                                hi_b = np.int64(0)
+                                lo_b = np.int64(0)
+                                for q in range(d * m):
+                                    hi_b = max(hi_b, D2i[q])
+                                    lo_b = min(lo_b, D2i[q])
+                                look = lo_b >= 0 and hi_b <= top
+                            for k in range(0 if look else m):
                                 q = d * k
                                 if exact:  # = 0 + dd0^2 + dd1^2 (+ dd2^2), as row by row
                                     disp2 = D2[q] + D2[q + 1]
@@ -633,7 +648,7 @@ _NOT_FUSED = {
 
 #: term buffer of the vectorised push, one per dimension (pmpar runs one thread per rank)
 _TERMS = {d: np.zeros((3 if d == 2 else 6, d * RUN_MAX)) for d in (2, 3)}
-_SCRATCH = {d: (np.zeros(d * RUN_MAX), np.zeros(d * RUN_MAX)) for d in (2, 3)}
+_SCRATCH = {d: (np.zeros(d * RUN_MAX), np.zeros(d * RUN_MAX + 1)) for d in (2, 3)}
 
 
 def _check_slots(x, nbr):

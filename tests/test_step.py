@@ -151,3 +151,35 @@ def test_drift_bound_diagonal_translation_at_the_limit():
                 at[bound].append(sim.step_index)
     assert len(at[False]) > 3
     assert at[True] == at[False]
+
+
+def test_drift_bound_sees_one_fast_particle_inside_a_vectorised_run():
+    """A body at rest but for one interior particle (a row of a vectorised run): the
+    bound must take its velocity from the vectorised fused update, or the exact
+    check's rebuilds would be missed."""
+    import numpy as np
+
+    from pmpar import kernels
+
+    deck = QUIET.replace("random_velocity = 0.01", "random_velocity = 0.0")
+    region = "min = [0.14, 0.07]\nmax = [0.16, 0.08]"  # a particle or two
+    deck = deck.replace("min = [0.0, 0.0]\nmax = [0.05, 0.15]", region)
+    deck = deck.replace("velocity = [0.0, 0.0]", "velocity = [3.0, 2.0]")
+    deck = deck.replace("skin = 0.5", "skin = 0.002")
+    at = {}
+    for bound in (False, True):
+        sim = Simulation(deckmod.loads(deck), MPI.COMM_SELF, log=None)
+        sim.drift_bound = bound
+        at[bound] = []
+        fast = 0
+        for _ in range(300):
+            n = sim.n_rebuilds
+            kernels._SCRATCH[2][1][:] = np.nan  # written only by the vectorised update
+            sim.step()
+            fast += np.isfinite(kernels._SCRATCH[2][1]).any()
+            if sim.n_rebuilds > n:
+                at[bound].append(sim.step_index)
+        moving = np.flatnonzero(np.abs(sim.store.v[: sim.store.n_owned]).max(axis=1) > 0)
+        assert fast > 200 and 0 < len(moving)
+    assert len(at[False]) > 3
+    assert at[True] == at[False]
