@@ -485,7 +485,7 @@ def _make_bond_kernels(D):
                             )  # fmt: skip
                         else:
                             # flat loops over the row-interleaved components (vectorised);
-                            # X_ORG is x_org tiled RUN_MAX times, D2 scratch
+                            # X_ORG is x_org tiled RUN_MAX times, D2 scratch (one spare slot)
                             mass = mass_of_mat[m0]
                             base = d * a
                             if exact:
@@ -520,8 +520,9 @@ def _make_bond_kernels(D):
                                     D2[q] = vn * vn
                             # in bound mode first a vectorised look at the bit patterns
                             # (non-negative doubles order like int64): no entry above
-                            # the running max and no NaN with the sign bit, then no row
-                            # can raise it, and the row-by-row pass below is skipped
+                            # the running max and none negative as int64 (so no NaN,
+                            # no -0.0), then no row can raise it, and the row-by-row
+                            # pass below is skipped
                             look = not exact
                             if look:
                                 D2[d * m] = max_disp2
@@ -648,6 +649,9 @@ _NOT_FUSED = {
 
 #: term buffer of the vectorised push, one per dimension (pmpar runs one thread per rank)
 _TERMS = {d: np.zeros((3 if d == 2 else 6, d * RUN_MAX)) for d in (2, 3)}
+#: scratch of the fused vectorised leapfrog: x_org tiled RUN_MAX times, and the
+#: per-component displacement measures of a run plus one slot (D2[d * m] holds
+#: max_disp2 for the bit-pattern comparison)
 _SCRATCH = {d: (np.zeros(d * RUN_MAX), np.zeros(d * RUN_MAX + 1)) for d in (2, 3)}
 
 
@@ -1185,9 +1189,10 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
     global id, so the contact forces summed over it do not depend on which
     rank holds which particle (or on when the lists were built: pairs beyond
     the contact distance contribute nothing). The positions are copied in cell
-    order into ``scratch`` (float64, at least as many rows as ``x``; a new
-    array if it is smaller), in a Simulation the force array's memory, which
-    is free during a rebuild: that copy was the largest temporary of a run.
+    order into ``scratch`` (float64, ``d`` columns, at least as many rows as
+    ``x``, not sharing memory with it; a new array if it is smaller), in a
+    Simulation the force array's buffer, which is free during a rebuild: that
+    copy was the largest temporary of a run.
 
     Returns
     -------
@@ -1240,7 +1245,7 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
     head = head[1:]  # cell k: head[k]..head[k+1]-1
     head[ncell] = n
     # positions in cell order: a cell's members are contiguous in memory
-    xs = scratch[:n] if scratch.shape[0] >= n else np.empty((n, d))
+    xs = scratch[:n] if scratch.shape[0] >= n and scratch.shape[1] == d else np.empty((n, d))
     for p in range(n):
         for c in range(d):
             xs[p, c] = x[order[p], c]

@@ -202,7 +202,9 @@ class Simulation:
             )
         n = st.n_owned
         # f is a view of the first n rows of a buffer with room for the ghost rows
-        # too: between force calls it is free, and the contact search uses it
+        # too. From the end of integrate() until the next force call zeroes it, f
+        # holds nothing; rebuild() runs in that window (only compute_forces calls
+        # it), so the contact search uses the buffer for its copy of positions
         rows = st.x.shape[0]
         if self._f_buf.shape[0] < rows:
             self.f = self._f_buf = None  # free the old one first (peak memory)
