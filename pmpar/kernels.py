@@ -235,6 +235,9 @@ def _make_run_kernels(D):
                 for q in range(d * k1, d * m):
                     T[t, q] = 0.0
                 continue
+            # the intact rows not one range: the same arithmetic with the states read
+            # (written out twice on purpose, so that each loop vectorises on its own;
+            # the scalar rows' copies are explained above _fail_energy)
             for k in range(m):
                 i = np.uint64(a + k)
                 pi = np.uint64(d) * i
