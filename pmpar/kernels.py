@@ -387,8 +387,8 @@ def _make_bond_kernels(D):
     @njit(cache=True, error_model="numpy")
     def push(
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
-        opposite, starts, offs, order, vec, span, T, X_ORG, D2, fuse, v, mass_of_mat, dt, bc,
-        bc_vel, x_ref, x_org, hold, everyone, exact,
+        opposite, starts, offs, order, vec, span, run_law, T, X_ORG, D2, fuse, v, mass_of_mat, dt,
+        bc, bc_vel, x_ref, x_org, hold, everyone, exact,
     ):  # fmt: skip
         d = D
         max_disp2 = 0.0
@@ -445,8 +445,10 @@ def _make_bond_kernels(D):
             f[i, 1] = fi1
             if d == 3:
                 f[i, 2] = fi2
-        # the vector path: one linear law, no energies (the scalar rows sum pe in row order)
-        vector = linear1 and not want_energy
+        # the vector path: runs of one linear law (one material, partners included:
+        # run_law, found at the rebuild), no energies (the scalar rows sum pe in row
+        # order)
+        vector = not want_energy
         # flat views for it, made once (a reshape per run costs a C call)
         D2i = D2.view(np.int64)
         xf = x.reshape(-1)
@@ -457,12 +459,14 @@ def _make_bond_kernels(D):
         for b in range(starts.shape[0] - 1):
             a = starts[b]
             e = starts[b + 1]
-            if vector and vec[b]:
+            if vector and vec[b] and run_law[b] >= 0:
                 m = e - a
+                lw = run_law[b]  # its constants, as _force and the scalar rows read them
+                S0b, r0b, rtb, rcb = laws[lw, _S0], laws[lw, _R0], laws[lw, _RT], laws[lw, _RC]
                 if D == 3:  # a constant: numba prunes the other branch
-                    whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S01, r01, rt1, rc1, T)
+                    whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb, T)
                 else:
-                    whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S01, r01, rt1, rc1, T)
+                    whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb, T)
                 if whole:
                     if D == 3:
                         _run_sum3(ff, a, m, offs, order, b, T)
@@ -756,7 +760,7 @@ def bond_forces_push(
     _check_slots(x, nbr)
     d = x.shape[1]
     if runs is None:
-        runs = bond_runs(nbr, state, fwd, lo, hi)
+        runs = bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws)
     if runs[0][0] != lo or runs[0][-1] != hi:  # the kernel trusts them: no bounds checks
         raise ValueError(f"runs cover rows {runs[0][0]}..{runs[0][-1]}, not {lo}..{hi}")
     fuse = fused is not None
@@ -801,7 +805,7 @@ def bond_plan(nbr, state, n_owned, backward):
 
 
 @njit(cache=True)
-def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, fill):
+def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
     """Cut ``lo..hi-1`` into runs (see :func:`bond_runs`); count them, or also fill the arrays."""
     zh = fwd.shape[0]
     cur = np.full(zh, -1, np.int64)  # partner offset per slot in the open run (-1: none yet)
@@ -816,15 +820,20 @@ def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, fill):
     regular = True  # the open run [a, i) is regular
     for i in range(lo, hi + 1):
         # can row i be in a regular run at all (no intact bond leaving lo..hi-1)?
+        # (and no intact bond to another material: a material interface is
+        # computed by the scalar rows, which look the pair's law up per bond)
         ok_row = i < hi
         for t in range(zh if i < hi else 0):
             s = fwd[t]
             if state[i, s] == INTACT and not i < nbr[i, s] < hi:
                 ok_row = False
+            elif state[i, s] == INTACT and mat[nbr[i, s]] != mat[i]:
+                ok_row = False
         # can it join the open run?
         join = i < hi and ok_row == regular
         if join and regular:
-            join = i - a < RUN_MAX
+            # a run is of one material (its law goes into the vectorised loops)
+            join = i - a < RUN_MAX and mat[i] == mat[a]
             for t in range(zh):
                 s = fwd[t]
                 if cur[t] < 0:
@@ -875,6 +884,26 @@ def _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, fill):
 
 
 @njit(cache=True)
+def _run_laws(starts, nbr, state, fwd, mat, pair_law, laws):
+    """Per run: the law of its bonds if one material and a linear law, else -1."""
+    nr = starts.shape[0] - 1
+    out = np.full(nr, -1, np.int32)
+    for b in range(nr):
+        m0 = mat[starts[b]]
+        one = True
+        for i in range(starts[b], starts[b + 1]):
+            one = one and mat[i] == m0
+            for t in range(fwd.shape[0]):
+                s = fwd[t]
+                if state[i, s] == INTACT:
+                    one = one and mat[nbr[i, s]] == m0
+        law = pair_law[m0, m0]
+        if one and laws[law, _KIND] == 0.0:
+            out[b] = law
+    return out
+
+
+@njit(cache=True)
 def _decreasing(offs):
     """Per run, the slots ordered by decreasing offset."""
     nr, zh = offs.shape
@@ -890,7 +919,7 @@ def _decreasing(offs):
     return order
 
 
-def bond_runs(nbr, state, fwd, lo, hi):
+def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws):
     """Cut the push rows ``lo..hi-1`` into runs for the vectorised bond kernel.
 
     In a run ``b`` of consecutive rows, the partner in forward slot ``fwd[t]``
@@ -899,9 +928,9 @@ def bond_runs(nbr, state, fwd, lo, hi):
     may point anywhere inside ``0..hi-1`` (their terms are zero). A run ends
     where a lattice line does (a slot with no bond at all), so that in a
     pristine line the intact rows of each slot are one range, which the kernel
-    knows without reading the states. Rows with an intact bond to a row
-    ``>= hi`` form scalar runs. Bonds only ever break, so the runs stay valid
-    until the next rebuild.
+    knows without reading the states, and where the material changes. Rows
+    with an intact bond to a row ``>= hi`` form scalar runs. Bonds only ever
+    break, so the runs stay valid until the next rebuild.
 
     Returns
     -------
@@ -920,19 +949,25 @@ def bond_runs(nbr, state, fwd, lo, hi):
         the kernel reads the states. The push kernel changes it in place: it
         sets ``span[b, :, 0] = -1`` when a bond of run ``b`` breaks. Anything
         else that changes bond states must build the runs anew.
+    law : (n_runs,) int32
+        The linear law (Eq. 15) of every intact bond of the run, when its rows
+        and their intact partners are all of one material with a linear law
+        (the vectorised loops take its constants); -1 otherwise (the scalar
+        rows, which also take every other law).
     """
     e = np.zeros(0, np.int64)
     e2 = e.reshape(0, 0)
-    nr = _scan_runs(nbr, state, fwd, lo, hi, e, e2, np.zeros(0, np.bool_), e.reshape(0, 0, 2),
-                    False)  # fmt: skip
+    nr = _scan_runs(nbr, state, fwd, lo, hi, mat, e, e2, np.zeros(0, np.bool_),
+                    e.reshape(0, 0, 2), False)  # fmt: skip
     starts = np.empty(nr + 1, np.int64)
     offs = np.empty((nr, len(fwd)), np.int64)
     vec = np.empty(nr, np.bool_)
     span = np.empty((nr, len(fwd), 2), np.int64)
-    _scan_runs(nbr, state, fwd, lo, hi, starts, offs, vec, span, True)
+    _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, True)
     if nr == 0:
         starts[0] = hi
-    return starts, offs, _decreasing(offs), vec, span
+    law = _run_laws(starts, nbr, state, fwd, mat, pair_law, laws)
+    return starts, offs, _decreasing(offs), vec, span, law
 
 
 @njit(cache=True, inline="always")

@@ -225,8 +225,9 @@ class Simulation:
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
         self.runs = None  # free the old runs first
         self.runs = kernels.bond_runs(
-            st.nbr, st.state, self.forward_slots, self.plan[0], self.plan[1]
-        )
+            st.nbr, st.state, self.forward_slots, self.plan[0], self.plan[1], st.mat,
+            self.pair_law, self.law_table,
+        )  # fmt: skip
         if self.hold.shape[0] != n:
             self.hold = np.zeros(n, dtype=np.uint8)
         c_rows = self.c_rows if self.contact.enabled else np.zeros(0, dtype=np.int32)

@@ -50,12 +50,19 @@ CASES = {
 
 
 def _sim(kind, law):
-    """Two materials (``law``: material a's law), or one linear material (``law="one"``)."""
+    """Two materials (``law``: material a's law), one linear material (``law="one"``), or
+    two linear materials in a body three times as large (``law="two"``)."""
     c = CASES[kind]
     if law == "one":  # the vectorised push: one linear law
         one = DECK.split('[[material]]\nname = "b"')[0] + "[run]\nsteps = 10\n"
         size = [3 * v for v in c["size"]]  # lines long enough for runs
         return make_sim(one.format(kind=kind, law='law = "linear"', size=size))
+    if law == "two":  # two layers: vectorised runs of either material's law
+        size = [3 * v for v in c["size"]]
+        lo0 = [0.0] * len(size)
+        hi = [size[0] / 2] + size[1:]
+        deck = DECK.format(kind=kind, law='law = "linear"', lo0=lo0, size=size, lo=lo0, hi=hi)
+        return make_sim(deck)
     law = 'law = "lj"\np = 3\nq = 5' if law == "lj" else 'law = "linear"'
     return make_sim(DECK.format(kind=kind, law=law, lo0=[0.0] * len(c["size"]), **c))
 
@@ -104,9 +111,10 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind):
     ref = _forces(sim, x, None, f_ext, want_energy=False)
     breaks = np.any(ref[1][:, sim.forward_slots] == kernels.BROKEN_NOW, axis=1)
     for split in [(0, n), (n // 3, 2 * n // 3), (5, n - 7)]:
-        starts, offs, order, vec, span = kernels.bond_runs(
-            st.nbr, st.state, sim.forward_slots, *split
+        starts, offs, order, vec, span, law = kernels.bond_runs(
+            st.nbr, st.state, sim.forward_slots, *split, st.mat, sim.pair_law, sim.law_table
         )
+        assert np.all(law[vec] == 0)  # one linear material
         assert np.array_equal(np.diff(starts) > 0, np.ones(len(vec), bool))  # no empty runs
         assert starts[0] == split[0] and starts[-1] == split[1]
         # most rows are in vectorised runs; some of those runs break a bond (and
@@ -141,7 +149,8 @@ def test_run_flags_follow_breaking_bonds(kind, want_energy):
     r0 = sim.lattice.r0
     rng = np.random.default_rng(11)
     state = st.state.copy()
-    runs = kernels.bond_runs(st.nbr, state, sim.forward_slots, 0, n)
+    mats = (st.mat, sim.pair_law, sim.law_table)
+    runs = kernels.bond_runs(st.nbr, state, sim.forward_slots, 0, n, *mats)
     starts, vec, span = runs[0], runs[3], runs[4]
     span0 = span.copy()
     none = np.zeros(0, np.int64)
@@ -178,10 +187,13 @@ def test_bond_runs_partner_offsets():
     st = sim.store
     n = st.n_owned
     hi0 = n - n // 4
-    pristine = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, 0, hi0)
+    mats = (st.mat, sim.pair_law, sim.law_table)
+    pristine = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, 0, hi0, *mats)
     st.state[np.random.default_rng(3).random(st.state.shape) < 0.05] = kernels.BROKEN
     hi = n - n // 4  # rows below hi with partners at or above it: scalar runs
-    starts, offs, order, vec, span = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, 0, hi)
+    starts, offs, order, vec, span, law = kernels.bond_runs(
+        st.nbr, st.state, sim.forward_slots, 0, hi, *mats
+    )
     assert vec.any() and not vec.all()
     assert starts[0] == 0 and starts[-1] == hi and np.all(np.diff(starts) > 0)
     for b in range(len(vec)):
@@ -330,13 +342,16 @@ def test_vectorised_fused_update_is_bitwise_the_plain_step(kind):
     assert np.array_equal(s0, s1) and r0 == r1
 
 
+@pytest.mark.parametrize("law", ["one", "two"])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
-def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, monkeypatch):
+def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, law, monkeypatch):
     """Many steps between rebuilds while bonds break inside vectorised runs.
 
     The same trajectory, bit for bit, as a run whose push goes through the
     scalar rows only (runs built with ``vec`` all False): spans voided by a
-    break keep the broken bonds out on all later steps, fused and plain.
+    break keep the broken bonds out on all later steps, fused and plain. With
+    two linear materials the runs inside either one are vectorised with its
+    own law, the runs across the interface take the scalar rows.
     """
     out = []
     for vectorised in (True, False):
@@ -344,14 +359,18 @@ def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, monkeypatch):
             real = kernels.bond_runs
 
             def scalar_runs(*a, real=real):
-                starts, offs, order, vec, span = real(*a)
-                return starts, offs, order, np.zeros_like(vec), span
+                starts, offs, order, vec, span, law = real(*a)
+                return starts, offs, order, np.zeros_like(vec), span, law
 
             monkeypatch.setattr(kernels, "bond_runs", scalar_runs)
-        sim = _sim(kind, "one")
+        sim = _sim(kind, law)
         sim.rebuild()
         st = sim.store
         st.v[:] = np.random.default_rng(4).normal(scale=12.0, size=st.v.shape)
+        if vectorised and law == "two":  # runs of each material's own law; the interface
+            vec, run_law = sim.runs[3], sim.runs[5]  # rows (a bond to the other one) scalar
+            assert set(run_law[vec].tolist()) == {int(sim.pair_law[0, 0]), int(sim.pair_law[1, 1])}
+            assert (~vec).any()
         voided = 0
         for k in range(80):
             sim.step(want_energy=k % 7 == 0, advance=True)
