@@ -884,21 +884,19 @@ def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
 
 
 @njit(cache=True)
-def _run_laws(starts, nbr, state, fwd, mat, pair_law, laws):
-    """Per run: the law of its bonds if one material and a linear law, else -1."""
+def _run_laws(starts, vec, mat, pair_law, laws):
+    """Per vectorised run: the law of its bonds if linear, else -1.
+
+    A vectorised run is of one material and none of its intact forward bonds
+    leaves that material (:func:`_scan_runs` ends runs there), so the law is
+    the material's own.
+    """
     nr = starts.shape[0] - 1
     out = np.full(nr, -1, np.int32)
     for b in range(nr):
         m0 = mat[starts[b]]
-        one = True
-        for i in range(starts[b], starts[b + 1]):
-            one = one and mat[i] == m0
-            for t in range(fwd.shape[0]):
-                s = fwd[t]
-                if state[i, s] == INTACT:
-                    one = one and mat[nbr[i, s]] == m0
         law = pair_law[m0, m0]
-        if one and laws[law, _KIND] == 0.0:
+        if vec[b] and laws[law, _KIND] == 0.0:
             out[b] = law
     return out
 
@@ -950,10 +948,9 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws):
         sets ``span[b, :, 0] = -1`` when a bond of run ``b`` breaks. Anything
         else that changes bond states must build the runs anew.
     law : (n_runs,) int32
-        The linear law (Eq. 15) of every intact bond of the run, when its rows
-        and their intact partners are all of one material with a linear law
-        (the vectorised loops take its constants); -1 otherwise (the scalar
-        rows, which also take every other law).
+        For a vectorised run (one material, no intact bond to another): its
+        material's law if linear (Eq. 15; the vectorised loops take its
+        constants); -1 otherwise (the scalar rows, which take every law).
     """
     e = np.zeros(0, np.int64)
     e2 = e.reshape(0, 0)
@@ -966,7 +963,7 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws):
     _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, True)
     if nr == 0:
         starts[0] = hi
-    law = _run_laws(starts, nbr, state, fwd, mat, pair_law, laws)
+    law = _run_laws(starts, vec, mat, pair_law, laws)
     return starts, offs, _decreasing(offs), vec, span, law
 
 

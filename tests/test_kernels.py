@@ -371,6 +371,12 @@ def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, law, monkeypatch):
             vec, run_law = sim.runs[3], sim.runs[5]  # rows (a bond to the other one) scalar
             assert set(run_law[vec].tolist()) == {int(sim.pair_law[0, 0]), int(sim.pair_law[1, 1])}
             assert (~vec).any()
+            starts, fwd = sim.runs[0], sim.forward_slots
+            for b in np.flatnonzero(vec):  # one material, partners included
+                rows = np.arange(starts[b], starts[b + 1])
+                ok = st.state[rows][:, fwd] == kernels.INTACT
+                mats = np.concatenate([st.mat[rows], st.mat[st.nbr[rows][:, fwd][ok]]])
+                assert np.all(mats == mats[0]) and run_law[b] == sim.pair_law[mats[0], mats[0]]
         voided = 0
         for k in range(80):
             sim.step(want_energy=k % 7 == 0, advance=True)
