@@ -56,11 +56,13 @@ def assign_materials(deck, x: np.ndarray) -> np.ndarray:
 
 
 def initial_velocity(deck, gid: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``[initial]`` velocity, region overrides, then the seeded random field.
+    """``[initial]`` velocity, region overrides, the seeded random field, then held velocities.
 
     The random field draws each component uniformly in ``[-A, A]`` from a
     counter-based generator keyed by (seed, global id, component), so it is the
-    same on any number of ranks.
+    same on any number of ranks. A particle of a ``[[boundary]]`` starts at its
+    held velocity: ``v_0`` is the state the run begins in (the energy ledger's
+    ``E0``), not a jump its support would have to supply at the first step.
     """
     it = deck.initial
     v = np.empty_like(x)
@@ -71,6 +73,9 @@ def initial_velocity(deck, gid: np.ndarray, x: np.ndarray) -> np.ndarray:
         for c in range(x.shape[1]):
             u = uniform(it.seed, RNG_VELOCITY, gid, c)
             v[:, c] += it.random_velocity * (2.0 * u - 1.0)
+    bc, bc_vel = boundary_index(deck, x)
+    held = bc >= 0
+    v[held] = bc_vel[bc[held]]
     return v
 
 

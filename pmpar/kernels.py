@@ -41,7 +41,7 @@ RUN_MAX = 256
 RUN_MIN = 8
 
 # law table columns (see pmpar.materials.base.COLUMNS)
-_KIND, _R0, _S0, _G, _H, _P, _Q, _RT, _RC, _PHI0 = range(10)
+_KIND, _R0, _S0, _G, _H, _P, _Q, _RT, _RC, _PHI0, _EBT, _EBC = range(12)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -124,8 +124,14 @@ def _phi(law, r, laws):
 
 @njit(cache=True, inline="always")
 def _fail_energy(law, r, laws):
-    """Energy a bond held at its failure length (it never carried force beyond it) [J]."""
-    return _phi(law, laws[law, _RT] if r > laws[law, _RT] else laws[law, _RC], laws)
+    """Energy a bond breaking at length ``r`` takes out of the system [J].
+
+    The jump of the pair potential at the failure length it crossed (``r_t`` or
+    ``r_c``: the bond never carried force beyond it), from the bond's to the
+    contact's that takes the pair over in the same step
+    (:meth:`pmpar.materials.BondLaw.break_energy`).
+    """
+    return laws[law, _EBT] if r > laws[law, _RT] else laws[law, _EBC]
 
 
 @njit(cache=True, inline="always", error_model="numpy")

@@ -58,6 +58,86 @@ def stability(lat, laws, mass_of_mat) -> tuple[float, float, float]:
     return 2.0 / omega_max, math.sqrt(k_max / m_min), c
 
 
+class Ledger:
+    """The energy ledger of a run.
+
+    Every mechanism either keeps its energy in the system (kinetic, bond and
+    contact potential), takes it out (``broken_energy``: the jump of the pair
+    potential when a bond breaks, see :meth:`pmpar.materials.BondLaw.break_energy`)
+    or brings it in (``external_work``: supports, blast, rigid bodies). So
+
+        balance = total + broken_energy - external_work - E0
+
+    stays zero up to the leapfrog error, on any number of ranks (tested for
+    every mechanism in tests/test_ledger.py). It is reported relative to the
+    larger of ``|E0|`` and the largest ``|external_work|`` reached so far (and
+    at least a millionth of the energy it takes to break every bond in
+    tension, so that the round-off of a body at rest is not a percentage). When
+    that stays beyond :attr:`WARN` for two thermo rows, rank 0 prints one
+    warning naming the step and the term that changed most (besides the
+    kinetic energy) since the previous thermo row: a hint at the mechanism,
+    not a verdict.
+    """
+
+    WARN = 0.05
+    #: share of ``Simulation.e_bonds`` below which the scale never falls: a body
+    #: at rest holds round-off energies, which are no percentage of anything
+    FLOOR = 1e-6
+
+    def __init__(self, sim):
+        self.sim = sim
+        self.peak_work = 0.0  # largest |external_work| so far (kept by checkpoints)
+        self.warned = False
+        self._last = None
+
+    def close(self, row: dict) -> None:
+        """Add ``balance`` [J] and ``balance_rel`` to a thermo row."""
+        e0 = self.sim.e0
+        w = row["external_work"]
+        self.peak_work = max(self.peak_work, abs(w))
+        bal = row["total"] + row["broken_energy"] - w - e0
+        scale = max(abs(e0), self.peak_work, self.FLOOR * self.sim.e_bonds)
+        row["balance"] = bal
+        row["balance_rel"] = bal / scale if scale > 0 else 0.0
+
+    def check(self, row: dict) -> str | None:
+        """The warning line when the balance first stays beyond :attr:`WARN`, else None.
+
+        Two thermo rows in a row must be beyond it: when contact or loading
+        just begins, the work done so far is tiny and the leapfrog error of
+        its first step alone can be a large share of it for one row.
+        """
+        last, self._last = self._last, row
+        if self.warned or last is None:
+            return None
+        if not (abs(row["balance_rel"]) > self.WARN and abs(last["balance_rel"]) > self.WARN):
+            return None
+        self.warned = True
+        before = _ledger_terms(last)
+        change = {k: v - before.get(k, 0.0) for k, v in _ledger_terms(row).items()}
+        name = max(change, key=lambda k: abs(change[k]))
+        return (
+            f"warning: energy balance {100 * row['balance_rel']:+.1f} % of the work done at "
+            f"step {row['step']} (t = {row['time']:.4g} s): {row['balance']:+.4g} J, "
+            f"{row['balance'] - last['balance']:+.3g} J since step {last['step']}; the largest "
+            f"change there besides the kinetic energy: {name} {change[name]:+.3g} J "
+            "(see docs/output.md, 'The energy ledger')"
+        )
+
+
+def _ledger_terms(row: dict) -> dict:
+    """The ledger's terms besides the kinetic energy, by mechanism [J]."""
+    terms = {
+        "bond potential": row["potential"] - row["contact_energy"],
+        "contact energy": row["contact_energy"],
+        "broken_energy": row["broken_energy"],
+    }
+    for k, v in row.items():
+        if k.endswith("_work") and k != "external_work":
+            terms[k.replace("_", " ")] = v
+    return terms
+
+
 class Simulation:
     """A PM run on the ranks of ``comm``.
 
@@ -78,12 +158,14 @@ class Simulation:
         self.comm = comm if comm is not None else MPI.COMM_WORLD
         self.rank, self.size = self.comm.Get_rank(), self.comm.Get_size()
         self.log = log if self.rank == 0 else None
+        #: where rank 0 writes warnings: the log, or stderr under --quiet
+        self.warn = (log or _stderr) if self.rank == 0 else (lambda text: None)
         self.timers = dict.fromkeys(PHASES, 0.0)
         t0 = time.perf_counter()
 
         self.lattice = lat = body.make_lattice(deck)
         r0 = lat.r0
-        self.laws, self.law_table, self.pair_law = materials.build(deck.materials, r0)
+        self.laws, self.law_table, self.pair_law = materials.build(deck.materials, r0, deck.contact)
         self.mass_of_mat = np.array([m.density * lat.site_volume for m in deck.materials])
         self.skin = deck.decomposition.skin * r0
         self.contact = deck.contact
@@ -102,12 +184,21 @@ class Simulation:
             deck, lat, self.comm, self.axis, self.halo_width
         )
         # only materials that are really in the body constrain the time step
-        local = np.zeros(len(self.laws), dtype=np.int64)
+        nl = len(self.laws)
+        local = np.zeros(2 * nl)  # particles and bond ends per material
         for a in range(0, len(self.store.mat), 1 << 20):  # chunks: no 8 B/particle copy
-            local += np.bincount(self.store.mat[a : a + (1 << 20)], minlength=len(self.laws))
-        present = np.empty_like(local)
-        self.comm.Allreduce(local, present, op=MPI.SUM)
-        used = [i for i in range(len(self.laws)) if present[i] > 0]
+            mats = self.store.mat[a : a + (1 << 20)]
+            local[:nl] += np.bincount(mats, minlength=nl)
+            local[nl:] += np.bincount(mats, self.store.n_bonds0[a : a + (1 << 20)], minlength=nl)
+        census = np.empty_like(local)
+        self.comm.Allreduce(local, census, op=MPI.SUM)
+        present = census[:nl]
+        used = [i for i in range(nl) if present[i] > 0]
+        #: energy it takes to break every bond of the body in tension [J] (about:
+        #: each end with its own material's law): the ledger's scale of last resort
+        self.e_bonds = 0.5 * sum(
+            census[nl + i] * float(self.laws[i].phi(self.laws[i].r_t)) for i in range(nl)
+        )
         self.dt_limit, self.omega_eq19, self.omega_factor = stability(
             lat, [self.laws[i] for i in used], self.mass_of_mat[used]
         )
@@ -143,8 +234,16 @@ class Simulation:
         self.time = 0.0
         self.broken_local = 0  # bonds broken, counted at their smaller-id endpoint
         self.e_broken_local = 0.0
-        self.w_ext_local = 0.0  # work done by supports (held boundary particles)
-        self._w_before = 0.0
+        self.w_bc_local = 0.0  # work done by supports (held boundary particles)
+        #: the loads that do work on the body (blast, rigid bodies; not probes)
+        self.forcing = [ld for ld in self.loads if hasattr(ld, "work_local")]
+        #: work done on the body up to the whole step k, per mechanism: supports,
+        #: then each of self.forcing (taken when the loads have acted at x_k)
+        self._w_before = np.zeros(1 + len(self.forcing))
+        self.pe_contact_local = 0.0  # contact energy at the last force call with energies
+        #: total energy at step 0 (set by the first thermo row, or by a checkpoint)
+        self.e0: float | None = None
+        self._ledger = Ledger(self)
         self.n_rebuilds = 0
         self.n_rebalances = 0
         self.n_migrated = 0
@@ -163,7 +262,6 @@ class Simulation:
         self.x_ref = np.zeros((0, lat.dim), dtype=np.float32)
         self.x_org = np.asarray(lat.origin, dtype=np.float64)
         self.hold = np.zeros(0, dtype=np.uint8)
-        self._hold_next: list[np.ndarray] = []
         self._fused = None
         self._broke_now = False
         self._rebuild_run = 0  # consecutive steps that ended with a rebuild request
@@ -217,8 +315,7 @@ class Simulation:
                 st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
                 self._f_buf,
             )  # fmt: skip
-            # pairs whose bond breaks before the next build join the contact search
-            self._hold_next = []  # rows of the old numbering; the new lists hold them
+            # pairs whose bond breaks before the next build join the contact lists
             self.c_ex_row = np.zeros(0, dtype=np.int64)
             self.c_ex_j = np.zeros(0, dtype=np.int64)
         self._set_reference(st.x[:n])
@@ -307,7 +404,6 @@ class Simulation:
         """
         st = self.store
         tm = self.timers
-        self._w_before = self.w_ext_local  # work done up to this whole step
         t = time.perf_counter()
         pending = None
         if self._need_rebuild:
@@ -318,14 +414,16 @@ class Simulation:
             pending = self.halo.start(st.x)
             t2 = time.perf_counter()
             tm["halo"] += t2 - t
-        for rows in self._hold_next:
-            self.hold[rows] = 1
-        self._hold_next = []
         if not self._f_zero:  # integrate() leaves it zero: no pass over the array
             self.f.fill(0.0)
         self._f_zero = False
         for ld in self.loads:  # loads act on owned rows at x_k: no ghost needed
             ld.apply(self)
+        # work done up to this whole step (a load's includes its half-step at x_k;
+        # the supports' half-step is added by integrate(), which knows their impulse)
+        self._w_before[0] = self.w_bc_local
+        for i, ld in enumerate(self.forcing):
+            self._w_before[1 + i] = ld.work_local + ld.work_pending
         # rows that need no ghost: each bond once, while ghost positions travel
         lo, hi, pull_rows = self.plan
         common = (st.nbr, st.state, self.pair_law, self.law_table, self.f, want_energy)
@@ -356,31 +454,38 @@ class Simulation:
                 nb += nb2
                 eb += eb2
                 nslots += ns2
-        if self.contact.enabled and (len(self.c_cand) or len(self.c_ex_row)):
-            pe += kernels.contact_forces(
-                st.x, st.gid, st.mat, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
-                self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
-                self.contact.stiffness, self.f, want_energy,
-            )  # fmt: skip
         if nslots:
             self.broken_local += nb
             self.e_broken_local += eb
             rows, slots = kernels.take_broken_now(st.state)
             if self.on_break is not None:
                 self.on_break(self, (rows, slots))
-            if self.contact.enabled:  # from the next step on
+            if self.contact.enabled:  # in this very step: the bond hands over to contact
                 self._add_contact_pairs(rows, st.nbr[rows, slots])
+        self.pe_contact_local = 0.0
+        if self.contact.enabled and (len(self.c_cand) or len(self.c_ex_row)):
+            self.pe_contact_local = kernels.contact_forces(
+                st.x, st.gid, st.mat, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
+                self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
+                self.contact.stiffness, self.f, want_energy,
+            )  # fmt: skip
+            pe += self.pe_contact_local
         tm["force"] += time.perf_counter() - t2
         return pe
 
     def _add_contact_pairs(self, rows: np.ndarray, partners: np.ndarray) -> None:
-        """Add pairs (owned row, partner row) whose bond just broke to the contact search.
+        """Add pairs (owned row, partner row) whose bond just broke to the contact lists.
 
-        Their rows are held from fused updates from the next step on (contact
-        forces are added after the bond kernel; this step's fused rows are
-        already advanced, and :meth:`integrate` must not advance them again).
+        Called after the bond kernels and before the contact kernel of the step
+        in which the bond broke, so that the contact force takes over from the
+        bond at the same ``x_k`` (a step with neither force would let a crushed
+        pair close without resistance and create energy; see docs/deck.md).
+        The rows are not advanced by this step's fused push (a row whose bond
+        breaks is held for the break log, and rows bonded across the push
+        range are always held) and are held from fused updates from now on,
+        since contact forces are added after the bond kernel.
         """
-        self._hold_next.append(rows)
+        self.hold[rows] = 1
         r = np.concatenate([self.c_ex_row, rows])
         j = np.concatenate([self.c_ex_j, partners.astype(np.int64)])
         o = np.lexsort((self.store.gid[j], r))
@@ -405,13 +510,21 @@ class Simulation:
                 self._fused = None
                 if self._broke_now:
                     self.hold[self.hold == 2] = 0  # rows kept at x_k for the break log
-            self.w_ext_local += w
+            # the supports' work up to the whole step k includes half of this step's
+            # impulse (the trapezoid rule leapfrog conserves energy with, see
+            # pmpar.loads.blast.work_half; at step 0 the starter's impulse is half already)
+            self._w_before[0] = self.w_bc_local + (w if self.step_index == 0 else 0.5 * w)
+            self.w_bc_local += w
             for ld in self.loads:
                 ld.after_integrate(self)
         else:
             if self._fused is not None:
                 raise RuntimeError("a fused compute_forces must be followed by integrate(True)")
             vk = self.whole_step_velocity()
+            held = st.bc[: st.n_owned] >= 0
+            if self.step_index > 0 and np.any(held):  # half of the impulse a step would take
+                w = -self.dt * np.sum(self.f[held] * self.bc_vel[st.bc[: st.n_owned][held]])
+                self._w_before[0] = self.w_bc_local + 0.5 * float(w)
             m = self.mass_of_mat[st.mat[: st.n_owned]]
             ke = float(0.5 * np.sum(m[:, None] * vk * vk))
             md2 = 0.0
@@ -419,8 +532,8 @@ class Simulation:
         if advance:
             self._need_rebuild = self._rebuild_check(md2)
             self._rebuild_run = self._rebuild_run + 1 if self._need_rebuild else 0
-            if self._rebuild_run == 20 and self.log:
-                self.log(
+            if self._rebuild_run == 20:
+                self.warn(
                     f"warning: rebuilds at each of the last 20 steps (step {self.step_index}): "
                     f"particles move more than skin/2 = {0.5 * self.skin:.3g} m per step; "
                     "bonds stay correct, but contacts between bodies closing faster than "
@@ -477,20 +590,36 @@ class Simulation:
 
     # ------------------------------------------------------------------
     def totals(self, ke: float, pe: float) -> dict:
-        """Global energies and broken bonds (one ``Allreduce``)."""
-        loc = np.array([ke, pe, self.e_broken_local, float(self.broken_local), self._w_before])
+        """Global energies, work and broken bonds at step k (one ``Allreduce``).
+
+        The row holds the energy ledger (see :class:`Ledger`): ``balance`` =
+        ``total + broken_energy - external_work - E0`` [J] and
+        ``balance_rel``, that over the larger of ``|E0|`` and the largest
+        ``|external_work|`` so far.
+        """
+        head = [ke, pe, self.pe_contact_local, self.e_broken_local, float(self.broken_local)]
+        loc = np.concatenate([head, self._w_before])
         glob = np.empty_like(loc)
         self.comm.Allreduce(loc, glob, op=MPI.SUM)
-        return {
+        work = glob[5:]
+        row = {
             "step": self.step_index,
             "time": self.step_index * self.dt,
             "kinetic": glob[0],
             "potential": glob[1],
+            "contact_energy": glob[2],
             "total": glob[0] + glob[1],
-            "broken_energy": glob[2],
-            "broken_bonds": int(round(glob[3])),
-            "external_work": glob[4],
+            "broken_energy": glob[3],
+            "broken_bonds": int(round(glob[4])),
+            "external_work": float(np.sum(work)),
+            "boundary_work": work[0],
         }
+        for i, ld in enumerate(self.forcing):
+            row[f"{ld.name}_work"] = work[1 + i]
+        if self.e0 is None:
+            self.e0 = row["total"]
+        self._ledger.close(row)
+        return row
 
     def header(self) -> None:
         if not self.log:
@@ -515,19 +644,25 @@ class Simulation:
         )
         self.log(
             f"{'step':>9} {'time[s]':>11} {'kinetic[J]':>12} {'potential[J]':>12} "
-            f"{'total[J]':>12} {'E_broken[J]':>12} {'broken':>8} {'p-steps/s':>10} {'ETA':>8}"
+            f"{'total[J]':>12} {'E_broken[J]':>12} {'W_ext[J]':>12} {'balance':>8} {'broken':>8} "
+            f"{'p-steps/s':>10} {'ETA':>8}"
         )
 
     def thermo(self, row: dict, rate: float, eta: float) -> None:
+        """Record a thermo row; rank 0 prints it (``balance`` in % of the work done)."""
         self.thermo_rows.append(row)
         if self.on_thermo is not None:
             self.on_thermo(row)
+        warning = self._ledger.check(row)
         if self.log:
             self.log(
                 f"{row['step']:>9d} {row['time']:>11.4e} {row['kinetic']:>12.5e} "
                 f"{row['potential']:>12.5e} {row['total']:>12.5e} {row['broken_energy']:>12.5e} "
+                f"{row['external_work']:>12.5e} {100 * row['balance_rel']:>7.2f}% "
                 f"{row['broken_bonds']:>8d} {rate:>10.3g} {_hms(eta):>8}"
             )
+        if warning:
+            self.warn(warning)
 
     def run(self, writer=None, checkpoint_path=None) -> dict:
         """Run from the current step to the last; returns the last thermo row.
@@ -673,6 +808,10 @@ def _release_freed_memory() -> None:
     """Give the rebuild's freed temporaries back to the OS (glibc keeps them otherwise)."""
     if _MALLOC_TRIM is not None:
         _MALLOC_TRIM(0)
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
 
 
 def _hms(seconds: float) -> str:

@@ -98,7 +98,12 @@ def test_initial_velocity_field_is_keyed_by_global_id():
     st = sim.store
     base = np.where((st.x0[:, 0] >= 0.3)[:, None], [0.0, -3.0], [1.0, 0.0])
     rnd = np.stack([0.25 * (2 * uniform(7, 1, st.gid, c) - 1) for c in range(2)], axis=1)
-    np.testing.assert_array_equal(st.v, base + rnd)
+    want = base + rnd
+    # last, boundary particles start at their held velocity (docs/deck.md, [initial])
+    want[st.x0[:, 1] <= 0.001] = 0.0
+    want[st.x0[:, 1] >= 0.299] = [0.0, 2.0]
+    assert np.count_nonzero(st.bc >= 0) > 0
+    np.testing.assert_array_equal(st.v, want)
     assert np.abs(rnd).max() <= 0.25 and np.abs(rnd).max() > 0.2
 
 

@@ -335,7 +335,7 @@ def test_vectorised_fused_update_is_bitwise_the_plain_step(kind):
         if fuse:
             assert fast > 30  # the vectorised update ran on most steps
         out.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), rebuilds,
-                    sim.broken_local, sim.w_ext_local))  # fmt: skip
+                    sim.broken_local, sim.w_bc_local))  # fmt: skip
     (x0, v0, s0, *r0), (x1, v1, s1, *r1) = out
     assert np.array_equal(x0.view(np.int64), x1.view(np.int64))
     assert np.array_equal(v0.view(np.int64), v1.view(np.int64))

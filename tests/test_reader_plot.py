@@ -131,16 +131,27 @@ def test_fracture_density_is_a_fraction_that_grows(run):
     np.testing.assert_array_equal(run.fracture_density_from_log(-1), f)
 
 
-def test_series_have_the_standard_six_with_increasing_times(run):
-    assert run.series_names[:6] == list(STANDARD_SERIES)
+def test_series_have_the_standard_ones_and_the_ledger_closes(run):
+    """The standard series in order, and the written ledger is that of the series.
+
+    The fixture breaks about 1 200 bonds in tension at 30 m/s, with contact:
+    ``balance = total + broken_energy - external_work - E0`` as read back must
+    be what the series give, and stay within 5 % of E0 at the default dt
+    (2.8 % here: a bond's failure stretch is crossed in a few steps, see
+    docs/output.md; tests/test_ledger.py checks that this is the leapfrog error).
+    """
+    assert run.series_names[: len(STANDARD_SERIES)] == list(STANDARD_SERIES)
     for name in STANDARD_SERIES:
         t, v = run.series(name)
         assert len(t) == len(v) >= 3
         assert np.all(np.diff(t) > 0)
-    _, k = run.series("kinetic")
-    _, p = run.series("potential")
-    _, tot = run.series("total")
-    np.testing.assert_allclose(tot, k + p, rtol=1e-12)
+    tot, br, w, bal = (
+        run.series(n)[1] for n in ("total", "broken_energy", "external_work", "balance")
+    )
+    np.testing.assert_allclose(bal, tot + br - w - tot[0], rtol=0, atol=1e-12 * tot[0])
+    assert run.series("broken_bonds")[1][-1] > 500 and br[-1] > 0
+    assert np.max(run.series("contact_energy")[1]) > 0
+    assert np.max(np.abs(bal)) < 0.05 * tot[0]
     assert run.series_unit("kinetic") == "J"
     with pytest.raises(RunError, match="no series 'probe'"):
         run.series("probe")

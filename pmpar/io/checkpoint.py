@@ -33,9 +33,13 @@ from ..errors import OutputError, RestartError
 from .parallel import write_rows
 
 FORMAT = "pmpar-checkpoint"
-FORMAT_VERSION = 2  # 2: lattice keys instead of partner ids and reference positions
+#: 2: lattice keys instead of partner ids and reference positions; 3: the energy
+#: ledger (E0, the largest work so far, the work of every mechanism)
+FORMAT_VERSION = 3
 #: deck sections that must be the same to continue a run (run and output may change)
-PHYSICS = ("lattice", "material", "region", "boundary", "initial", "decomposition", "load")
+PHYSICS = (
+    "lattice", "material", "region", "boundary", "initial", "decomposition", "load", "contact",
+)  # fmt: skip
 
 
 def _sections(deck) -> dict:
@@ -49,7 +53,8 @@ def write(sim, path: Path, resume_point: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     st = sim.store
     n = st.n_owned
-    tot = np.array([float(sim.broken_local), sim.e_broken_local, sim.w_ext_local])
+    works = [ld.work_local for ld in sim.forcing]
+    tot = np.array([float(sim.broken_local), sim.e_broken_local, sim.w_bc_local] + works)
     glob = np.empty_like(tot)
     comm.Allreduce(tot, glob, op=MPI.SUM)
     err = None
@@ -66,7 +71,10 @@ def write(sim, path: Path, resume_point: dict) -> None:
             a["ranks"] = np.int32(sim.size)
             a["broken_bonds"] = np.int64(round(glob[0]))
             a["broken_energy"] = glob[1]
-            a["external_work"] = glob[2]
+            a["boundary_work"] = glob[2]
+            a["load_work"] = glob[3:]  # per [[load]] that does work, in deck order
+            a["initial_energy"] = sim.e0 if sim.e0 is not None else np.nan
+            a["peak_work"] = sim._ledger.peak_work
             for k, v in resume_point.items():
                 a[f"output_{k}"] = np.int64(v)
             for k, v in _sections(sim.deck).items():
@@ -125,7 +133,12 @@ def read(sim, path: Path) -> dict:
     root = r == 0
     sim.broken_local = int(a["broken_bonds"]) if root else 0
     sim.e_broken_local = float(a["broken_energy"]) if root else 0.0
-    sim.w_ext_local = float(a["external_work"]) if root else 0.0
+    sim.w_bc_local = float(a["boundary_work"]) if root else 0.0
+    for ld, w in zip(sim.forcing, np.atleast_1d(a["load_work"]), strict=True):
+        ld.work_local = float(w) if root else 0.0
+    e0 = float(a["initial_energy"])
+    sim.e0 = None if np.isnan(e0) else e0
+    sim._ledger.peak_work = float(a["peak_work"])
     sim._need_rebuild = True
     return {
         "frames": int(a["output_frames"]),

@@ -28,16 +28,10 @@ import h5py
 import numpy as np
 
 from ..errors import RunError
+from .series import OBSERVABLES
 
 #: the thermo series every run writes, in the order the writer creates them
-STANDARD_SERIES = (
-    "kinetic",
-    "potential",
-    "total",
-    "broken_energy",
-    "external_work",
-    "broken_bonds",
-)
+STANDARD_SERIES = OBSERVABLES
 
 FILENAME = "particles.h5"
 
@@ -126,7 +120,7 @@ class Run:
         ``E`` [Pa], ``r0`` [m], ``S0`` [N/m], ``r_t``, ``r_c``, ``r_d`` (bond
         lengths [m]), ``mass`` [kg], ``law``, ...
     series_names : list of str
-        Names of the time series in ``/observables``: the standard six
+        Names of the time series in ``/observables``: the standard ones
         first (see :data:`STANDARD_SERIES`), then any others sorted.
     """
 

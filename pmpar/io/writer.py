@@ -32,6 +32,7 @@ from .. import __version__
 from ..comm import fragments
 from ..errors import OutputError, RunError
 from .parallel import append_table, write_rows
+from .series import OBSERVABLES, UNITS
 from .xdmf import write_text_atomic, xdmf_text
 
 
@@ -55,22 +56,6 @@ FRAGMENT_SERIES = (
     ("largest_fragment_mass", (), "kg"),
     ("fragment_masses", (32,), "1"),
 )
-OBSERVABLES = (
-    "kinetic",
-    "potential",
-    "total",
-    "broken_energy",
-    "external_work",
-    "broken_bonds",
-)
-UNITS = {
-    "kinetic": "J",
-    "potential": "J",
-    "total": "J",
-    "broken_energy": "J",
-    "external_work": "J",
-    "broken_bonds": "1",
-}
 
 
 def check_outdir(comm, outdir: Path, overwrite: bool, append: bool) -> Path:

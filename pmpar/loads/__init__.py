@@ -13,6 +13,12 @@ Every item has the same hooks, called by :class:`pmpar.sim.Simulation`:
 ``state()`` / ``set_state(a)``
     what a checkpoint must keep (rigid-body position and velocity).
 
+Items that push on the body (blast, indenters, supports) also keep the
+energy ledger's account of their work (:class:`pmpar.sim.Ledger`):
+``work_local``, this rank's work up to the last completed step, and
+``work_pending``, the half step before ``t_k`` (see
+:func:`pmpar.loads.blast.work_half`); the series ``NAME_work``.
+
 All reductions are rank-count independent: forces on a rigid body are summed
 in global-id order after an ``Allgatherv``; counts are integers.
 """

@@ -67,7 +67,8 @@ class Blast:
         n_face = sim.comm.allreduce(int(np.count_nonzero(face)), op=MPI.SUM)
         self.loaded_area = n_face * self.area_per_line
         self._cache = (-1, None)
-        self.impulse_given = 0.0
+        self.work_local = 0.0  # this rank's work of the pressure up to step k (see apply)
+        self.work_pending = 0.0
 
     def _exposed(self, sim) -> np.ndarray:
         """Owned particles nearest the face along their lattice line (collective)."""
@@ -98,7 +99,11 @@ class Blast:
         return gv[np.minimum(pos, len(gk) - 1)] == val
 
     def observables(self):
-        return [(f"{self.name}_pressure", (), "Pa"), (f"{self.name}_force", (), "N")]
+        return [
+            (f"{self.name}_pressure", (), "Pa"),
+            (f"{self.name}_force", (), "N"),
+            (f"{self.name}_work", (), "J"),
+        ]
 
     def _rows(self, sim):
         if self._cache[0] != sim.n_rebuilds:
@@ -117,11 +122,12 @@ class Blast:
         self.rows_now = rows[attached]
         self.f_now = self.sign * self.p_now * st.area[self.rows_now, self.col]
         sim.f[self.rows_now, self.axis] += self.f_now
+        self.work_pending = work_half(sim, self.f_now, st.v[self.rows_now, self.axis])
 
     def after_integrate(self, sim) -> None:
-        # work of the pressure over the step: F_k . v_{k+1/2} dt
-        v = sim.store.v[self.rows_now, self.axis]
-        sim.w_ext_local += float(np.dot(self.f_now, v)) * sim.dt
+        v = sim.store.v[self.rows_now, self.axis]  # v_{k+1/2}
+        self.work_local += self.work_pending + 0.5 * sim.dt * float(np.dot(self.f_now, v))
+        self.work_pending = 0.0
 
     def measure(self, sim) -> dict:
         force = sim.comm.allreduce(float(np.sum(self.f_now)) * self.sign, op=MPI.SUM)
@@ -132,3 +138,19 @@ class Blast:
 
     def set_state(self, a) -> None:
         pass
+
+
+def work_half(sim, force, v_before) -> float:
+    """This rank's work of a load in the half step before ``t_k``, ``(dt/2) F_k . v_{k-1/2}`` [J].
+
+    The work leapfrog is exact for: the kinetic energy at whole steps
+    (``v_k = v_{k-1/2} + dt/2 a_k``) changes from step ``k-1`` to ``k`` by
+    ``(dt/2) (F_{k-1} + F_k) . v_{k-1/2}`` (up to a telescoping term), so a
+    load adds ``(dt/2) F_k . (v_{k-1/2} + v_{k+1/2})`` per step, the first half
+    at ``t_k`` (``work_pending``), the second after the update. At step 0 there
+    is no ``v_{-1/2}`` (Eq. 16 starts from ``v_0``). ``F_k . v_{k+1/2} dt``
+    would be first order in dt wherever the force follows the motion.
+    """
+    if sim.step_index == 0:
+        return 0.0
+    return 0.5 * sim.dt * float(np.sum(force * v_before))

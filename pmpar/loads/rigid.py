@@ -27,6 +27,8 @@ from __future__ import annotations
 import numpy as np
 from mpi4py import MPI
 
+from .blast import work_half
+
 
 class Rigid:
     def __init__(self, sim, deck):
@@ -51,16 +53,19 @@ class Rigid:
         self.Vk = self.V.copy()
         self._gid = np.zeros(0, dtype=np.int64)
         self._f = np.zeros((0, d))
+        self.work_local = 0.0  # this rank's work of the contact forces on the body
+        self.work_pending = 0.0
 
     def observables(self):
+        work = [(f"{self.name}_work", (), "J")]
         if self.moving:
             return [
                 (f"{self.name}_load", (), "N"),
                 (f"{self.name}_displacement", (), "m"),
                 (f"{self.name}_velocity", (), "m s-1"),
                 (f"{self.name}_energy", (), "J"),
-            ]
-        return [(f"{self.name}_force", (len(self.X),), "N")]
+            ] + work
+        return [(f"{self.name}_force", (len(self.X),), "N")] + work
 
     def apply(self, sim) -> None:
         st = sim.store
@@ -75,6 +80,7 @@ class Rigid:
             fv = (self.K * delta * delta / np.where(r > 0, r, 1.0))[:, None] * d[rows]
         sim.f[rows] += fv
         self.rows, self.fv = rows, fv
+        self.work_pending = work_half(sim, fv, st.v[rows])
         # the reaction on the rigid body: an ordered sum over all ranks' contacts
         comm = sim.comm
         gid = st.gid[rows]
@@ -96,8 +102,9 @@ class Rigid:
                 self.Vk = self.V + (0.5 * sim.dt / self.M) * self.F
 
     def after_integrate(self, sim) -> None:
-        v = sim.store.v[self.rows]
-        sim.w_ext_local += float(np.sum(self.fv * v)) * sim.dt
+        v = sim.store.v[self.rows]  # v_{k+1/2}
+        self.work_local += self.work_pending + 0.5 * sim.dt * float(np.sum(self.fv * v))
+        self.work_pending = 0.0
         if self.moving:
             h = 0.5 * sim.dt if sim.step_index == 0 else sim.dt  # Eq. 16 on the first step
             self.V = self.V + (h / self.M) * self.F

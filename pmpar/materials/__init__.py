@@ -42,8 +42,13 @@ def law_from_deck(material, index: int, r0: float) -> BondLaw:
     return _REGISTRY[material.law](material, index, r0)
 
 
-def build(materials, r0: float) -> tuple[list[BondLaw], np.ndarray, np.ndarray]:
+def build(materials, r0: float, contact=None) -> tuple[list[BondLaw], np.ndarray, np.ndarray]:
     """Laws of all materials, the kernel law table and the pair-law table.
+
+    ``contact`` (a :class:`pmpar.deck.ContactDeck` or None) sets the energy a
+    breaking bond takes out of the system (columns ``e_break_t``,
+    ``e_break_c``, see :meth:`BondLaw.break_energy`): the bond's potential at
+    its failure length less that of the contact that takes the pair over.
 
     Returns
     -------
@@ -55,6 +60,12 @@ def build(materials, r0: float) -> tuple[list[BondLaw], np.ndarray, np.ndarray]:
     """
     laws = [law_from_deck(m, i, r0) for i, m in enumerate(materials)]
     table = np.array([law.row() for law in laws], dtype=np.float64)
+    if contact is not None and contact.enabled:
+        d_c, k = contact.distance * r0, contact.stiffness
+        for i, law in enumerate(laws):
+            table[i, COLUMNS.index("e_break_t")] = law.break_energy(law.r_t, d_c, k)
+            if law.r_c > 0:
+                table[i, COLUMNS.index("e_break_c")] = law.break_energy(law.r_c, d_c, k)
     n = len(laws)
     pair = np.zeros((n, n), dtype=np.int32)
     strength = [law.failure_force for law in laws]

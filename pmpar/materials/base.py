@@ -12,7 +12,7 @@ LAW_LINEAR = 0
 LAW_LJ = 1
 
 #: Columns of the kernel law table, in order.
-COLUMNS = ("kind", "r0", "S0", "G", "H", "p", "q", "r_t", "r_c", "phi_r0")
+COLUMNS = ("kind", "r0", "S0", "G", "H", "p", "q", "r_t", "r_c", "phi_r0", "e_break_t", "e_break_c")
 
 
 @dataclass(frozen=True)
@@ -113,4 +113,20 @@ class BondLaw:
             0.0
             if self.kind == LAW_LINEAR
             else float(lj_potential(self.r0, self.p, self.q, self.G, self.H)),
+            self.break_energy(self.r_t),
+            self.break_energy(self.r_c) if self.r_c > 0 else 0.0,
         ]
+
+    def break_energy(self, r: float, contact_distance: float = 0.0, contact_factor: float = 0.0):
+        """Energy that leaves the system when the bond breaks at length ``r`` [J].
+
+        The pair's potential jumps there from the bond's ``phi(r)`` to that of
+        the contact that takes the pair over, ``k (d_c - r)^2 / 2`` for
+        ``r < d_c`` with ``k = contact_factor * S0`` (0 without contact):
+        the difference is what the breaking takes out. A crushed linear bond
+        handed to a contact with ``d_c = r0`` and ``k = S0`` loses nothing:
+        its spring lives on as the contact (see docs/output.md). Negative if
+        the contact holds more energy than the bond did at ``r``.
+        """
+        over = max(contact_distance - r, 0.0)
+        return float(self.phi(r)) - 0.5 * contact_factor * self.S0 * over * over
