@@ -265,6 +265,29 @@ def run_sizes(run) -> dict:
     }
 
 
+def ledger(run) -> dict:
+    """The energy ledger of a run: balance at the end and its largest magnitude [% of the work].
+
+    ``balance = total + broken_energy - external_work - E0`` (docs/output.md, "The energy
+    ledger"), over the larger of ``|E0|`` and the largest ``|external_work|`` of the run.
+    """
+    _, tot = run.series("total")
+    _, brk = run.series("broken_energy")
+    _, wext = run.series("external_work")
+    bal = np.asarray(tot) + np.asarray(brk) - np.asarray(wext) - float(tot[0])
+    scale = max(abs(float(tot[0])), float(np.max(np.abs(wext))), 1e-300)
+    return {
+        "end": 100.0 * float(bal[-1]) / scale,
+        "worst": 100.0 * float(bal[np.argmax(np.abs(bal))]) / scale,
+        "scale": scale,
+    }
+
+
+def fmt_ledger(r: dict) -> str:
+    """``end (worst)`` in % of the work done."""
+    return f"{r['ledger']['end']:+.3f} ({r['ledger']['worst']:+.3f})"
+
+
 def probe_gid(run, point) -> int:
     """The particle a ``[[probe]]`` follows: nearest to ``point`` at t = 0, ties smaller id."""
     x0 = run.position(0)
@@ -351,8 +374,6 @@ def analyse_wall(run) -> dict:
         np.count_nonzero(np.isin(cc[:, 0] * n_p + cc[:, 1], bonds["id_i"] * n_p + bonds["id_j"]))
     )
     fd_end = run.fracture_density(-1)
-    _, tot = run.series("total")
-    _, brk = run.series("broken_energy")
     _, kin = run.series("kinetic")
     _, wext = run.series("external_work")
     _, nbroken = run.series("broken_bonds")
@@ -432,10 +453,7 @@ def analyse_wall(run) -> dict:
         "fd_fast": (
             (float(fd_end[fast].min()), float(fd_end[fast].max())) if fast.any() else (0.0, 0.0)
         ),
-        "balance": float(
-            np.max(np.abs(np.asarray(tot) + np.asarray(brk) - np.asarray(wext)))
-            / max(float(np.max(np.abs(wext))), 1e-300)
-        ),
+        "ledger": ledger(run),
         "v_max": float(v_end.max()),
         "n_particles_total": run.n_particles,
     }
@@ -505,6 +523,7 @@ def analyse_indenter(run, name: str) -> dict:
         "h": h,
         "stress": 3.0 * float(smooth[i_s]) * span / (2.0 * PLATE_WIDTH * h**2),
         "strength": float(mat.get("tensile_strength", float("nan"))),
+        "ledger": ledger(run),
         "support_end": float(
             sum(np.linalg.norm(np.asarray(run.series(f"{ld['name']}_force")[1])[-1]) for ld in sup)
         ),
@@ -577,6 +596,7 @@ def analyse_epoxy(run) -> dict:
         "broken_mid": int(np.count_nonzero(bonds["step"] <= run.steps[k_mid])),
         "pieces": fragments(run, -1),
         "grip_bonds": int(np.count_nonzero((bonds["y"] < 0.014) | (bonds["y"] > 0.3162))),
+        "ledger": ledger(run),
     }
 
 
@@ -1098,6 +1118,10 @@ def write_page(args, info, res, figs) -> None:
         lambda r: f"{r['n_fast']} ({r['ke_fast_share'] * 100:.0f} %)",
     )
     row("fastest particle at the end [m/s]", lambda r: f"{r['v_max']:.0f}")
+    row(
+        "energy balance at the end (largest) [% of the work done]",
+        fmt_ledger,
+    )
     slice_ = h["sizes"]["thickness"]
     w(
         f"\nMasses are per slice of thickness lattice.thickness = r0 = {slice_ * 1e3:g} mm "
@@ -1320,6 +1344,7 @@ def write_page(args, info, res, figs) -> None:
     )
     mrow("last contact at", lambda r: f3(r["lost_contact"] and r["lost_contact"] * 1e3, " ms"))
     mrow("broken bonds", lambda r: f"{r['broken']}")
+    mrow("energy balance at the end (largest) [% of the work done]", fmt_ledger)
     mrow(
         "beam estimate: k = 48 E_lat I / L^3, E_lat = (2/sqrt 3) E",
         lambda r: f"{r['k_beam'] / 1e3:.0f} kN/m",
@@ -1422,7 +1447,8 @@ def write_page(args, info, res, figs) -> None:
         "given, so the two patterns can only be compared in character, not crack by crack. "
         f"{e['grip_bonds']} of the broken bonds lie within 1 cm of the ends, next to the rows "
         "held at the grip velocity: cracks along the rigid grips, an artefact of the "
-        "loading (the experiment's grips are not modelled).\n"
+        "loading (the experiment's grips are not modelled). Energy balance at the end "
+        f"(largest over the run): {fmt_ledger(e)} % of the work done by the grips.\n"
     )
 
     # ---------------------------------------------------------------- discussion

@@ -152,6 +152,8 @@ def summarize(sim, wall: float, last: dict, case: Case) -> dict:
         for q in ("mass", "count", "fragments"):
             row[f"{m.name}_{q}"] = float(last.get(f"{m.name}_{q}", 0.0))
     row["broken_bonds"] = int(last["broken_bonds"])
+    # the energy ledger at the end, in % of the work done (docs/output.md)
+    row["balance_percent"] = round(100.0 * float(last["balance_rel"]), 4)
     row["wall_seconds"] = round(wall, 3)
     return row
 
