@@ -110,8 +110,8 @@ class Ledger:
         last, self._last = self._last, row
         if self.warned or last is None:
             return None
-        if not (abs(row["balance_rel"]) > self.WARN and abs(last["balance_rel"]) > self.WARN):
-            return None
+        if abs(row["balance_rel"]) <= self.WARN or abs(last["balance_rel"]) <= self.WARN:
+            return None  # (NaN, from a run that blew up, is beyond it)
         self.warned = True
         before = _ledger_terms(last)
         change = {k: v - before.get(k, 0.0) for k, v in _ledger_terms(row).items()}

@@ -10,7 +10,8 @@ from pmpar.sim import Simulation
 
 def make_sim(text: str, sets=(), comm=None, **kw) -> Simulation:
     d = deckmod.loads(text, list(sets))
-    return Simulation(d, comm if comm is not None else MPI.COMM_SELF, log=None, **kw)
+    kw.setdefault("log", None)
+    return Simulation(d, comm if comm is not None else MPI.COMM_SELF, **kw)
 
 
 TRI_LJ = """

@@ -155,3 +155,30 @@ def test_booked_energy_of_a_crushed_bond_is_the_jump_to_contact(distance, stiffn
     assert booked == pytest.approx(phi - contact, rel=1e-12, abs=1e-18)
     if enabled and distance == 1.0 and stiffness == 1.0:
         assert abs(booked) < 1e-12 * phi  # the spring lives on as the contact: nothing leaves
+
+
+def test_a_run_that_creates_energy_gets_one_warning_naming_the_step():
+    """Leapfrog above its stability limit creates energy: the thermo line says so, once."""
+    from helpers import make_sim
+
+    text = deck_text("crush", SAFETIES[0])
+    probe = make_sim(text)
+    lines = []
+    sim = make_sim(
+        text,
+        sets=[f"run.dt={1.05 * probe.dt_limit!r}", "run.steps=400"],
+        unsafe_dt=True,
+        log=lines.append,
+    )
+    sim.run()
+    warnings = [ln for ln in lines if ln.startswith("warning: energy balance")]
+    assert len(warnings) == 1, lines[-5:]
+    bal = [r["balance_rel"] for r in sim.thermo_rows]
+    first = next(k for k in range(1, len(bal)) if abs(bal[k]) > 0.05 and abs(bal[k - 1]) > 0.05)
+    assert f"at step {sim.thermo_rows[first]['step']} " in warnings[0]
+    assert "the largest change there besides the kinetic energy:" in warnings[0]
+    # and the runs of the ledger cases at a stable dt print none
+    quiet = []
+    ok = make_sim(text, log=quiet.append)
+    ok.run()
+    assert not [ln for ln in quiet if ln.startswith("warning")]
