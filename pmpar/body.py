@@ -239,7 +239,6 @@ def build(deck, lat: Lattice, comm, axis: int, halo_width: float):
         state=state,
         n_bonds0=n_bonds0,
         bc=bc,
-        area=np.zeros((n, sum(ld.kind == "blast" for ld in deck.loads))),
         n_owned=n,
         lattice=lat,
     )

@@ -272,6 +272,7 @@ class BlastDeck:
     negative_phase: bool  # keep Eq. 21's negative pressure after td
     shape: Shape  # limits the loaded part of the face (initial positions)
     name: str
+    depth: float = 0.0  # spread a line's force over particles this deep behind its front [r0]
 
 
 @dataclass(frozen=True)
@@ -355,7 +356,9 @@ def _name(t, where, default):
 def _load(t: dict, where: str, dim: int, i: int):
     kind = _str(t, where, "kind", required=True, choices=LOADS)
     if kind == "blast":
-        _check_keys(t, where, _SHAPE_KEYS | {"kind", "face", "P0", "td", "negative_phase", "name"})
+        _check_keys(
+            t, where, _SHAPE_KEYS | {"kind", "face", "P0", "td", "negative_phase", "name", "depth"}
+        )
         face = _str(t, where, "face", required=True, choices=FACES[: 2 * dim])
         neg = t.get("negative_phase", True)
         if not isinstance(neg, bool):
@@ -364,7 +367,7 @@ def _load(t: dict, where: str, dim: int, i: int):
             kind, face, _float(t, where, "P0", required=True),
             _float(t, where, "td", required=True, gt=0.0), neg,
             _shape({k: v for k, v in t.items() if k in _SHAPE_KEYS}, where, dim, set()),
-            _name(t, where, f"blast{i}"),
+            _name(t, where, f"blast{i}"), _float(t, where, "depth", 0.0, ge=0.0),
         )  # fmt: skip
     keys = {"kind", "shape", "radius", "position", "stiffness", "axis", "name"}
     if kind == "indenter":

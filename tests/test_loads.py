@@ -6,8 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import run_pmpar
 from helpers import make_sim
 
+from pmpar.io import open_run
 from pmpar.loads.blast import impulse, pressure
 
 PLATE = """
@@ -82,7 +84,9 @@ max = [0.05, 0.2]
 """ + BLAST.format(neg="true")
     sim = make_sim(PLATE.format(extra=hole))
     st = sim.store
-    face = st.area[:, 0] > 0
+    sim.step()  # the blast finds the face at x_0
+    face = np.zeros(st.n_owned, dtype=bool)
+    face[sim.loads[0].rows_now] = True
     # one face particle per row; rows crossing the notch start at x > 0.05
     y = np.round(st.x0[face, 1], 9)
     assert len(np.unique(y)) == face.sum() == int(sim.lattice.n_planes[1])
@@ -136,3 +140,56 @@ velocity = [0.0, -1.0]
     # the plate came down, was stopped and pushed back by the support
     assert sim.store.v[:, 1].mean() > -0.5
     assert np.min(sim.store.x[: sim.store.n_owned, 1]) > -0.003
+
+
+PULVERISE = """
+[lattice]
+kind = "triangular"
+spacing = 0.01
+size = [0.3, 0.1]
+[[material]]
+name = "weak"
+density = 2000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.0005          # 0.05 % stretch: tensile strength 0.5 MPa
+r_c = 0.999           # 0.1 % crush
+[[load]]
+kind = "blast"
+name = "blast"
+face = "xmin"
+P0 = 2.0e7            # 40 times the strength
+td = 2.0e-4
+[run]
+t_end = 2.0e-4
+thermo_every = 10
+[output]
+every = 0
+"""
+
+
+def test_a_pulverised_face_still_takes_the_whole_impulse_on_1_2_3_ranks(tmp_path):
+    """Rubble keeps being pushed: momentum at td = P0 td / e x loaded area (1 %), bitwise 1/2/3."""
+    deck = tmp_path / "pulverise.toml"
+    deck.write_text(PULVERISE)
+    x = {}
+    for n in (1, 2, 3):
+        run_pmpar(n, deck, tmp_path / f"r{n}")
+        with open_run(tmp_path / f"r{n}") as r:
+            x[n] = r.position(-1)
+            v = r.velocity(-1)
+            m = r.mass
+            t_end = r.times[-1]
+            fd0 = r.fracture_density(-1)[r.position(0)[:, 0] < 0.001]
+            _, area = r.series("blast_loaded_area")
+            _, jp = r.series("blast_impulse_positive")
+            _, bal = r.series("balance")
+            _, work = r.series("blast_work")
+        p = float(np.sum(m * v[:, 0]))
+        want = area[0] * impulse(t_end, 2.0e7, 2.0e-4)
+        assert p == pytest.approx(want, rel=0.01), (n, p, want)
+        assert jp[-1] == pytest.approx(want, rel=1e-3)
+        assert np.all(area == area[0]) and area[0] > 0  # every line keeps a front
+        assert np.mean(fd0 >= 0.5) > 0.9  # the face has pulverised
+        assert np.max(np.abs(bal)) < 0.01 * work[-1]
+    assert np.array_equal(x[1], x[2]) and np.array_equal(x[1], x[3])

@@ -105,7 +105,7 @@ DECKS = {
     "block_tri": block_deck("triangular", 3000, 1),
     "punch": (ROOT / "jobs" / "punch.toml").read_text(),
 }
-FIELDS = ("gid", "key", "x", "v", "mat", "state", "n_bonds0", "bc", "area")
+FIELDS = ("gid", "key", "x", "v", "mat", "state", "n_bonds0", "bc")
 
 
 # --------------------------------------------------------------------------
@@ -159,7 +159,6 @@ def reference_build(deck, lat: Lattice, comm, axis: int, halo_width: float):
         state=state,
         n_bonds0=np.count_nonzero(state == INTACT, axis=1).astype(np.int8),
         bc=body.boundary_index(deck, x_own)[0],
-        area=np.zeros((len(io), sum(ld.kind == "blast" for ld in deck.loads))),
     )
     srt = np.argsort(out["gid"], kind="stable")
     return decomp, {k: a[srt] for k, a in out.items()}, int(counts.sum())

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 #: per-particle arrays that travel with a migrating particle
-TRAVEL = ("gid", "key", "x", "v", "mat", "state", "n_bonds0", "bc", "area")
+TRAVEL = ("gid", "key", "x", "v", "mat", "state", "n_bonds0", "bc")
 #: per-particle arrays copied to ghosts
 GHOST = ("gid", "key", "x", "mat")
 
@@ -34,7 +34,6 @@ class Store:
     state: np.ndarray  # (n_owned, z) int8, see pmpar.kernels
     n_bonds0: np.ndarray  # (n_owned,) int8, bonds at the start (Eq. 20 denominator)
     bc: np.ndarray  # (n_owned,) int16, boundary-condition index or -1
-    area: np.ndarray  # (n_owned, n_blast) float64, tributary area per pressure load [m^2]
     n_owned: int
     lattice: object = None  # pmpar.lattice.Lattice: reference positions from keys
     nbr: np.ndarray | None = None  # (n_owned, z) int32 local row of partner, -1 none

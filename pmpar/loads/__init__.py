@@ -32,14 +32,7 @@ from .rigid import Rigid
 
 def build(sim) -> list:
     """The loads, probes and monitors of ``sim.deck``, set up on ``sim``'s body."""
-    items = []
-    col = 0
-    for ld in sim.deck.loads:
-        if ld.kind == "blast":
-            items.append(Blast(sim, ld, col))
-            col += 1
-        else:
-            items.append(Rigid(sim, ld))
+    items = [Blast(sim, ld) if ld.kind == "blast" else Rigid(sim, ld) for ld in sim.deck.loads]
     items += [Probe(sim, p) for p in sim.deck.probes]
     items += [Debris(sim, m) for m in sim.deck.monitors]
     return items

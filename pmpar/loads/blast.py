@@ -1,21 +1,33 @@
-"""Blast pressure on an exposed face, Eq. 21: ``P(t) = P0 (1 - t/td) exp(-t/td)``.
+"""Blast pressure on the exposed surface as it evolves, Eq. 21: ``P(t) = P0 (1 - t/td) exp(-t/td)``.
 
-The *exposed face* is found once, at t = 0: along every lattice line normal to
-the face, the body particle nearest the face (holes behind the face do not
-count; the lines are reduced over all ranks). A ``shape`` limits which of
-those particles are loaded. Each carries its tributary area, the face area
-per lattice line: ``site volume / spacing of sites along the line`` (2D: row
-height times ``lattice.thickness``), so a solid rectangular face receives
-exactly ``P(t)`` times its area.
+The face is divided into the *lattice lines* normal to it (rows of sites
+along the face's axis; their spacing along the line is
+:func:`line_spacing`), each standing for the face area ``A = site volume /
+line spacing`` (2D: times ``lattice.thickness``). A line is *loaded* if, at
+t = 0, its site nearest the charge lies within ``shape``; so a solid face
+receives ``P(t)`` times its area (holes behind the face do not count).
 
-The force ``P(t) A`` acts along the initial inward normal on those particles
-as long as they keep at least one intact bond: a face particle that has been
-torn off completely is debris and no longer loaded (the pressure does not
-follow the crack into the body).
+Every step, along every loaded line, the particle nearest the charge —
+bonded or loose, on whichever rank, found by its *current* position (snapped
+to the nearest lattice line, :func:`line_index`) — carries the line's force
+``P(t) A`` along the inward normal (LS-DYNA's ``*LOAD_ERODING_PART_SET`` on a
+lattice). With ``depth > 0`` the force is shared, in proportion to mass, by
+the particles of the line within ``depth`` (in r0) behind its front. So the
+total force is always ``P(t)`` times the loaded area while anything stands in
+a line, and the whole impulse of the pulse is delivered, through rubble, to
+what is behind it. The front of a line is the smallest normal coordinate
+(ties: the smaller global id), reduced over all ranks, so the loading is
+bitwise the same on any number of ranks.
 
-Eq. 21 is negative after ``td`` (the suction phase); ``negative_phase = false``
-sets ``P = 0`` for ``t > td`` instead. The impulse per unit area up to
-``td`` is ``P0 td / e``; with the negative phase, the impulse over all time is 0.
+Eq. 21 is negative after ``td`` (the suction phase, which then pulls the
+front outwards); ``negative_phase = false`` sets ``P = 0`` for ``t > td``.
+The impulse per unit area up to ``td`` is ``P0 td / e``; with the negative
+phase, the impulse over all time is 0.
+
+Series: ``NAME_pressure`` [Pa], ``NAME_force`` [N, inward], ``NAME_loaded_area``
+[m^2] (lines that have a front), ``NAME_impulse`` and ``NAME_impulse_positive``
+[N s] (the impulse delivered so far, as leapfrog's kicks add it up, and its
+part while ``P > 0``) and ``NAME_work`` [J].
 """
 
 from __future__ import annotations
@@ -24,8 +36,9 @@ import math
 
 import numpy as np
 from mpi4py import MPI
+from numba import njit
 
-from ..kernels import INTACT
+_BIG = np.iinfo(np.int64).max
 
 
 def pressure(t, P0: float, td: float, negative_phase: bool = True):
@@ -51,93 +64,204 @@ def line_spacing(lattice, axis: int) -> float:
     return (lattice.r0, 2.0 * h, 3.0 * lattice.r0 * math.sqrt(2.0 / 3.0))[axis]
 
 
+@njit(cache=True)
+def line_index(x, n, axis, origin, unit, imax, out):
+    """Dense index of the lattice line along ``axis`` nearest each of rows ``0..n-1``.
+
+    The transverse integer coordinates of a site (pmpar.lattice) are rounded
+    from the position and snapped to the nearest values a line along
+    ``axis`` has: in the triangular lattice every value; in FCC, along x the
+    row ``Y`` must match the layer (``Y = Z mod 3``), along y every pair
+    ``(X, Z)``, along z ``X`` must have the parity of its row. Index ``T`` (2D)
+    or ``T1 (imax[a2] + 1) + T2`` (3D, ``a1 < a2`` the transverse axes);
+    ``-1`` outside the box's range of lines.
+    """
+    d = x.shape[1]
+    for i in range(n):
+        if d == 2:
+            t = 1 - axis
+            T = int(np.rint((x[i, t] - origin[t]) / unit[t]))
+            out[i] = T if 0 <= T <= imax[t] else -1
+            continue
+        u0 = (x[i, 0] - origin[0]) / unit[0]
+        u1 = (x[i, 1] - origin[1]) / unit[1]
+        u2 = (x[i, 2] - origin[2]) / unit[2]
+        if axis == 0:
+            a1, a2 = 1, 2
+            T2 = int(np.rint(u2))
+            s = T2 % 3
+            T1 = 3 * int(np.rint((u1 - s) / 3.0)) + s
+        elif axis == 1:
+            a1, a2 = 0, 2
+            T1 = int(np.rint(u0))
+            T2 = int(np.rint(u2))
+        else:
+            a1, a2 = 0, 1
+            T2 = int(np.rint(u1))
+            s = T2 % 3
+            j = (T2 - s) // 3
+            p = ((j & 1) + (1 if s == 1 else 0)) & 1
+            T1 = 2 * int(np.rint((u0 - p) / 2.0)) + p
+        if 0 <= T1 <= imax[a1] and 0 <= T2 <= imax[a2]:
+            out[i] = T1 * (imax[a2] + 1) + T2
+        else:
+            out[i] = -1
+
+
+@njit(cache=True)
+def local_fronts(x, gid, n, axis, sign, line, loaded, best, best_gid):
+    """This rank's front of every loaded line: smallest ``sign * x[axis]``, then smallest id."""
+    for i in range(n):
+        k = line[i]
+        if k < 0 or not loaded[k]:
+            continue
+        v = sign * x[i, axis]
+        if v < best[k] or (v == best[k] and gid[i] < best_gid[k]):
+            best[k] = v
+            best_gid[k] = gid[i]
+
+
+@njit(cache=True)
+def depth_counts(x, mat, n, axis, sign, line, front, depth, counts):
+    """Particles per (line, material) within ``depth`` behind the line's front."""
+    for i in range(n):
+        k = line[i]
+        if k < 0 or not np.isfinite(front[k]):
+            continue
+        if sign * x[i, axis] <= front[k] + depth:
+            counts[k, mat[i]] += 1
+
+
 class Blast:
-    def __init__(self, sim, deck, column: int):
+    def __init__(self, sim, deck):
         self.deck = deck
         self.name = deck.name
-        self.col = column
         self.axis = "xyz".index(deck.face[0])
         self.sign = 1.0 if deck.face.endswith("min") else -1.0  # inward normal
         lat = sim.lattice
         self.area_per_line = lat.site_volume / line_spacing(lat, self.axis)
+        self.depth = deck.depth * lat.r0
+        self._origin = np.asarray(lat.origin, dtype=np.float64)
+        self._unit = lat.unit
+        self._imax = lat.imax
+        ax = [a for a in range(lat.dim) if a != self.axis]
+        self.n_lines = int(np.prod([self._imax[a] + 1 for a in ax]))
+        # the lines loaded: those whose front at t = 0 lies within the shape
         st = sim.store
-        face = self._exposed(sim)
-        face &= deck.shape.contains(st.x0)
-        st.area[:, column] = np.where(face, self.area_per_line, 0.0)
-        n_face = sim.comm.allreduce(int(np.count_nonzero(face)), op=MPI.SUM)
-        self.loaded_area = n_face * self.area_per_line
-        self._cache = (-1, None)
+        n = st.n_owned
+        x0 = st.x0
+        self.loaded = np.ones(self.n_lines, dtype=np.bool_)
+        _, fgid = self._fronts(sim, x0, n)
+        rows = np.nonzero(np.isin(st.gid[:n], fgid[fgid != _BIG]))[0]
+        rows = rows[deck.shape.contains(x0[rows])]
+        inside = np.zeros(self.n_lines, dtype=np.int8)
+        inside[self._line[rows]] = 1
+        sim.comm.Allreduce(MPI.IN_PLACE, inside, op=MPI.MAX)
+        self.loaded = inside.astype(np.bool_)
+        self.n_loaded = int(np.count_nonzero(self.loaded))
+        self.loaded_area = self.n_loaded * self.area_per_line
         self.work_local = 0.0  # this rank's work of the pressure up to step k (see apply)
         self.work_pending = 0.0
+        self.impulse_given = 0.0  # up to the last completed step (the same on every rank)
+        self.impulse_positive = 0.0
+        self._force_now = 0.0
+        self.n_front = 0
+        self.rows_now = np.zeros(0, dtype=np.int64)
+        self.f_now = np.zeros(0)
 
-    def _exposed(self, sim) -> np.ndarray:
-        """Owned particles nearest the face along their lattice line (collective)."""
-        lat = sim.lattice
-        st = sim.store
-        a = self.axis
-        ic = np.rint((st.x0 - np.asarray(lat.origin)) / lat.unit).astype(np.int64)
-        c = ic[:, a].copy()
-        ic[:, a] = 0
-        line = lat.key(ic)
-        val = c if self.sign > 0 else -c
-        # local extreme per line, then the global one
-        order = np.lexsort((val, line))
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = line[order][1:] != line[order][:-1]
-        keys, best = line[order][first], val[order][first]
-        counts = np.array(sim.comm.allgather(len(keys)), dtype=np.int64)
-        all_k = np.empty(counts.sum(), dtype=np.int64)
-        all_v = np.empty(counts.sum(), dtype=np.int64)
-        displ = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        sim.comm.Allgatherv(keys, [all_k, (counts, displ), MPI.INT64_T])
-        sim.comm.Allgatherv(best, [all_v, (counts, displ), MPI.INT64_T])
-        o = np.lexsort((all_v, all_k))
-        f = np.ones(len(o), dtype=bool)
-        f[1:] = all_k[o][1:] != all_k[o][:-1]
-        gk, gv = all_k[o][f], all_v[o][f]
-        pos = np.searchsorted(gk, line)
-        return gv[np.minimum(pos, len(gk) - 1)] == val
+    # ------------------------------------------------------------------
+    def _lines(self, x, n) -> np.ndarray:
+        out = np.empty(n, dtype=np.int64)
+        line_index(x, n, self.axis, self._origin, self._unit, self._imax, out)
+        return out
+
+    def _fronts(self, sim, x, n):
+        """The front (``sign * x[axis]``) and its id along every loaded line (collective)."""
+        line = self._lines(x, n)
+        best = np.full(self.n_lines, np.inf)
+        best_gid = np.full(self.n_lines, _BIG, dtype=np.int64)
+        local_fronts(x, sim.store.gid, n, self.axis, self.sign, line, self.loaded, best, best_gid)
+        front = np.empty_like(best)
+        sim.comm.Allreduce(best, front, op=MPI.MIN)
+        cand = np.where(best == front, best_gid, _BIG)
+        fgid = np.empty_like(cand)
+        sim.comm.Allreduce(cand, fgid, op=MPI.MIN)
+        self._line = line
+        return front, fgid
 
     def observables(self):
         return [
             (f"{self.name}_pressure", (), "Pa"),
             (f"{self.name}_force", (), "N"),
+            (f"{self.name}_loaded_area", (), "m2"),
+            (f"{self.name}_impulse", (), "N s"),
+            (f"{self.name}_impulse_positive", (), "N s"),
             (f"{self.name}_work", (), "J"),
         ]
-
-    def _rows(self, sim):
-        if self._cache[0] != sim.n_rebuilds:
-            st = sim.store
-            rows = np.nonzero(st.area[:, self.col] > 0)[0]
-            self._cache = (sim.n_rebuilds, rows)
-        return self._cache[1]
 
     def apply(self, sim) -> None:
         t = sim.step_index * sim.dt
         d = self.deck
         self.p_now = float(pressure(t, d.P0, d.td, d.negative_phase))
-        rows = self._rows(sim)
         st = sim.store
-        attached = np.any(st.state[rows] == INTACT, axis=1)
-        self.rows_now = rows[attached]
-        self.f_now = self.sign * self.p_now * st.area[self.rows_now, self.col]
+        n = st.n_owned
+        front, fgid = self._fronts(sim, st.x, n)
+        has = fgid != _BIG
+        self.n_front = int(np.count_nonzero(has))
+        f_line = self.sign * self.p_now * self.area_per_line
+        if self.depth > 0.0:
+            counts = np.zeros((self.n_lines, len(sim.mass_of_mat)), dtype=np.int64)
+            depth_counts(st.x, st.mat, n, self.axis, self.sign, self._line, front, self.depth,
+                         counts)  # fmt: skip
+            sim.comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
+            line_mass = counts @ sim.mass_of_mat  # integer counts: the same on every rank
+            k = self._line
+            ok = k >= 0
+            rows = np.nonzero(ok)[0]
+            kk = k[rows]
+            near = has[kk] & (self.sign * st.x[rows, self.axis] <= front[kk] + self.depth)
+            rows, kk = rows[near], kk[near]
+            share = sim.mass_of_mat[st.mat[rows]] / line_mass[kk]
+            self.rows_now = rows
+            self.f_now = f_line * share
+        else:
+            self.rows_now = np.nonzero(np.isin(st.gid[:n], fgid[has]))[0]
+            self.f_now = np.full(len(self.rows_now), f_line)
         sim.f[self.rows_now, self.axis] += self.f_now
         self.work_pending = work_half(sim, self.f_now, st.v[self.rows_now, self.axis])
+        # the total force, the same on every rank: P A times the lines that have a front
+        force = self.p_now * self.area_per_line * self.n_front
+        if sim.step_index > 0:  # the kick's half before t_k (Eq. 17); Eq. 16 has none
+            self._add_impulse(0.5 * sim.dt * force)
+        self._force_now = force
+
+    def _add_impulse(self, j: float) -> None:
+        self.impulse_given += j
+        if self.p_now > 0.0:
+            self.impulse_positive += j
 
     def after_integrate(self, sim) -> None:
         v = sim.store.v[self.rows_now, self.axis]  # v_{k+1/2}
         self.work_local += self.work_pending + 0.5 * sim.dt * float(np.dot(self.f_now, v))
         self.work_pending = 0.0
+        self._add_impulse(0.5 * sim.dt * self._force_now)  # the half after t_k
 
     def measure(self, sim) -> dict:
-        force = sim.comm.allreduce(float(np.sum(self.f_now)) * self.sign, op=MPI.SUM)
-        return {f"{self.name}_pressure": self.p_now, f"{self.name}_force": force}
+        return {
+            f"{self.name}_pressure": self.p_now,
+            f"{self.name}_force": self._force_now,
+            f"{self.name}_loaded_area": self.n_front * self.area_per_line,
+            f"{self.name}_impulse": self.impulse_given,
+            f"{self.name}_impulse_positive": self.impulse_positive,
+        }
 
     def state(self):
-        return np.zeros(0)
+        return np.array([self.impulse_given, self.impulse_positive])
 
     def set_state(self, a) -> None:
-        pass
+        a = np.asarray(a, dtype=np.float64)
+        if len(a) == 2:
+            self.impulse_given, self.impulse_positive = float(a[0]), float(a[1])
 
 
 def work_half(sim, force, v_before) -> float:
