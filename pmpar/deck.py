@@ -294,6 +294,7 @@ class RigidDeck:
 class ProbeDeck:
     name: str
     point: tuple  # [m]; the particle nearest to it at t = 0 is followed
+    radius: float | None = None  # [m]: the mean of the structure's particles within it instead
 
 
 @dataclass(frozen=True)
@@ -301,7 +302,7 @@ class MonitorDeck:
     kind: str  # "debris"
     name: str
     axis: str  # normal of the plane
-    position: float  # plane coordinate [m]
+    position: float | None  # plane coordinate [m]; None: behind the structure's surface
     side: str  # "above" (coordinate > position) | "below"
     materials: tuple = ()  # count only these materials (empty: all)
 
@@ -606,8 +607,13 @@ def parse(raw: dict, source: str = "") -> Deck:
     probes = []
     for i, t in enumerate(_tables(raw, "", "probe")):
         w = f"probe[{i}]"
-        _check_keys(t, w, {"name", "point"})
-        probes.append(ProbeDeck(_name(t, w, f"probe{i}"), _vec(t, w, "point", dim, required=True)))
+        _check_keys(t, w, {"name", "point", "radius"})
+        probes.append(
+            ProbeDeck(
+                _name(t, w, f"probe{i}"), _vec(t, w, "point", dim, required=True),
+                _float(t, w, "radius", None, gt=0.0),
+            )
+        )  # fmt: skip
     monitors = []
     for i, t in enumerate(_tables(raw, "", "monitor")):
         w = f"monitor[{i}]"
@@ -623,7 +629,7 @@ def parse(raw: dict, source: str = "") -> Deck:
             MonitorDeck(
                 "debris", _name(t, w, f"debris{i}"),
                 _str(t, w, "axis", required=True, choices=("x", "y", "z")[:dim]),
-                _float(t, w, "position", required=True),
+                _float(t, w, "position", None),
                 _str(t, w, "side", "above", choices=("above", "below")),
                 tuple(mats),
             )

@@ -105,3 +105,50 @@ def count_distinct(comm, values: np.ndarray) -> int:
     rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
     comm.Alltoallv([v[order], (sc, sd), MPI.INT64_T], [recv, (rc, rd), MPI.INT64_T])
     return int(comm.allreduce(len(np.unique(recv)), op=MPI.SUM))
+
+
+def structure(sim) -> np.ndarray:
+    """Which owned particles still belong to the structure (collective; cached per step).
+
+    The structure is every fragment that holds a ``[[boundary]]`` particle
+    (what is still connected to the supports); a body without boundaries is
+    its largest fragment by particle count (ties: the smaller label). Labels
+    are global ids, so the answer is the same on any number of ranks.
+    """
+    cached = getattr(sim, "_structure", None)
+    if cached is not None and cached[0] == (sim.step_index, sim.n_rebuilds):
+        return cached[1]
+    comm = sim.comm
+    st = sim.store
+    n = st.n_owned
+    lab = labels(sim)
+    held = st.bc[:n] >= 0
+    mine = np.unique(lab[held])
+    keep = np.unique(np.concatenate(comm.allgather(mine)))
+    if len(keep) == 0 and not comm.allreduce(bool(np.any(held)), op=MPI.LOR):
+        p = comm.Get_size()
+        dest = (lab % p).astype(np.int64)
+        order = np.argsort(dest, kind="stable")
+        sc = np.bincount(dest, minlength=p).astype(np.int64)
+        rc = np.empty(p, dtype=np.int64)
+        comm.Alltoall(sc, rc)
+        recv = np.empty(int(rc.sum()), dtype=np.int64)
+        sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
+        rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
+        comm.Alltoallv([lab[order], (sc, sd), MPI.INT64_T], [recv, (rc, rd), MPI.INT64_T])
+        u, c = np.unique(recv, return_counts=True)
+        best = (int(c.max()), -int(u[np.argmax(c)])) if len(u) else (0, 0)
+        best = max(comm.allgather(best))
+        keep = np.array([-best[1]], dtype=np.int64) if best[0] > 0 else keep
+    out = np.isin(lab, keep)
+    sim._structure = ((sim.step_index, sim.n_rebuilds), out)
+    return out
+
+
+def gather_sorted(comm, gid: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All ranks' ``(gid, values)`` rows on every rank, sorted by global id (small sets only)."""
+    parts = comm.allgather((np.asarray(gid), np.asarray(values)))
+    g = np.concatenate([p[0] for p in parts])
+    v = np.concatenate([p[1] for p in parts])
+    o = np.argsort(g, kind="stable")
+    return g[o], v[o]
