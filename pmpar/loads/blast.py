@@ -109,7 +109,7 @@ def line_index(x, n, axis, origin, unit, imax, out):
 
 
 @njit(cache=True)
-def local_fronts(x, gid, n, axis, sign, line, loaded, best, best_gid):
+def local_fronts(x, gid, n, axis, sign, line, loaded, best, best_gid, best_row):
     """This rank's front of every loaded line: smallest ``sign * x[axis]``, then smallest id."""
     for i in range(n):
         k = line[i]
@@ -119,6 +119,7 @@ def local_fronts(x, gid, n, axis, sign, line, loaded, best, best_gid):
         if v < best[k] or (v == best[k] and gid[i] < best_gid[k]):
             best[k] = v
             best_gid[k] = gid[i]
+            best_row[k] = i
 
 
 @njit(cache=True)
@@ -151,8 +152,7 @@ class Blast:
         n = st.n_owned
         x0 = st.x0
         self.loaded = np.ones(self.n_lines, dtype=np.bool_)
-        _, fgid = self._fronts(sim, x0, n)
-        rows = np.nonzero(np.isin(st.gid[:n], fgid[fgid != _BIG]))[0]
+        _, _, rows = self._fronts(sim, x0, n)
         rows = rows[deck.shape.contains(x0[rows])]
         inside = np.zeros(self.n_lines, dtype=np.int8)
         inside[self._line[rows]] = 1
@@ -176,18 +176,25 @@ class Blast:
         return out
 
     def _fronts(self, sim, x, n):
-        """The front (``sign * x[axis]``) and its id along every loaded line (collective)."""
+        """Front (``sign * x[axis]``), its id and the owned front rows per loaded line (collective).
+
+        Returns ``front`` (``inf`` where a line is empty), ``fgid`` (``_BIG``
+        there) and the owned rows that are the front of their line.
+        """
         line = self._lines(x, n)
         best = np.full(self.n_lines, np.inf)
         best_gid = np.full(self.n_lines, _BIG, dtype=np.int64)
-        local_fronts(x, sim.store.gid, n, self.axis, self.sign, line, self.loaded, best, best_gid)
+        best_row = np.full(self.n_lines, -1, dtype=np.int64)
+        local_fronts(x, sim.store.gid, n, self.axis, self.sign, line, self.loaded, best, best_gid,
+                     best_row)  # fmt: skip
         front = np.empty_like(best)
         sim.comm.Allreduce(best, front, op=MPI.MIN)
         cand = np.where(best == front, best_gid, _BIG)
         fgid = np.empty_like(cand)
         sim.comm.Allreduce(cand, fgid, op=MPI.MIN)
         self._line = line
-        return front, fgid
+        mine = (best_gid == fgid) & (fgid != _BIG)
+        return front, fgid, np.sort(best_row[mine])
 
     def observables(self):
         return [
@@ -205,7 +212,7 @@ class Blast:
         self.p_now = float(pressure(t, d.P0, d.td, d.negative_phase))
         st = sim.store
         n = st.n_owned
-        front, fgid = self._fronts(sim, st.x, n)
+        front, fgid, front_rows = self._fronts(sim, st.x, n)
         has = fgid != _BIG
         self.n_front = int(np.count_nonzero(has))
         f_line = self.sign * self.p_now * self.area_per_line
@@ -225,7 +232,7 @@ class Blast:
             self.rows_now = rows
             self.f_now = f_line * share
         else:
-            self.rows_now = np.nonzero(np.isin(st.gid[:n], fgid[has]))[0]
+            self.rows_now = front_rows
             self.f_now = np.full(len(self.rows_now), f_line)
         sim.f[self.rows_now, self.axis] += self.f_now
         self.work_pending = work_half(sim, self.f_now, st.v[self.rows_now, self.axis])
