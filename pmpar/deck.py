@@ -347,10 +347,20 @@ _TOP = {
 _NAMED = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 
 
+#: names whose series would collide with the standard ones (pmpar.io.series)
+_RESERVED = {
+    "kinetic", "potential", "contact", "contact_energy", "total", "broken", "broken_energy",
+    "external", "external_work", "boundary", "boundary_work", "balance", "broken_bonds",
+    "fragments", "largest_fragment_mass", "fragment_masses",
+}  # fmt: skip
+
+
 def _name(t, where, default):
     n = _str(t, where, "name", default)
     if not _NAMED.fullmatch(n):
         raise DeckError(_join(where, "name"), f"must be letters, digits and '_', got {n!r}")
+    if n in _RESERVED:
+        raise DeckError(_join(where, "name"), f"{n!r} is the name of a standard series")
     return n
 
 

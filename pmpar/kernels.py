@@ -690,7 +690,7 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
         Bond states, updated in place (INTACT -> BROKEN_NOW).
     pair_law : (n_mat, n_mat) int32
         Law index of a bond between two materials.
-    laws : (n_laws, 10) float64
+    laws : (n_laws, 12) float64
         Law table (pmpar.materials.base.COLUMNS).
     f : (n_owned, d) float64
         Forces [N], rows ``lo..hi-1`` overwritten.
@@ -708,7 +708,7 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
     n_broken : int
         Bonds that broke now, counted at their smaller-id end.
     e_broken : float
-        Energy those bonds held at their failure length [J].
+        Energy those bonds took out of the system (the jump to contact, :func:`_fail_energy`) [J].
     n_slots : int
         Slots of these rows that broke now.
     """

@@ -26,7 +26,8 @@ from mpi4py import MPI
 from . import body, kernels, materials
 from .comm.halo import Halo, map_partners
 from .comm.migrate import migrate
-from .errors import RunError, StabilityError
+from .errors import DeckError, RunError, StabilityError
+from .io.series import OBSERVABLES
 
 PHASES = ("force", "integrate", "halo", "rebuild", "output")
 
@@ -113,8 +114,9 @@ class Ledger:
         if abs(row["balance_rel"]) <= self.WARN or abs(last["balance_rel"]) <= self.WARN:
             return None  # (NaN, from a run that blew up, is beyond it)
         self.warned = True
-        before = _ledger_terms(last)
-        change = {k: v - before.get(k, 0.0) for k, v in _ledger_terms(row).items()}
+        works = ["boundary_work"] + [f"{ld.name}_work" for ld in self.sim.forcing]
+        before = _ledger_terms(last, works)
+        change = {k: v - before[k] for k, v in _ledger_terms(row, works).items()}
         name = max(change, key=lambda k: abs(change[k]))
         return (
             f"warning: energy balance {100 * row['balance_rel']:+.1f} % of the work done at "
@@ -125,16 +127,15 @@ class Ledger:
         )
 
 
-def _ledger_terms(row: dict) -> dict:
+def _ledger_terms(row: dict, works) -> dict:
     """The ledger's terms besides the kinetic energy, by mechanism [J]."""
     terms = {
         "bond potential": row["potential"] - row["contact_energy"],
         "contact energy": row["contact_energy"],
         "broken_energy": row["broken_energy"],
     }
-    for k, v in row.items():
-        if k.endswith("_work") and k != "external_work":
-            terms[k.replace("_", " ")] = v
+    for k in works:
+        terms[k.replace("_", " ")] = row[k]
     return terms
 
 
@@ -229,6 +230,15 @@ class Simulation:
         self.loads = loads.build(self)
         #: (name, shape, unit) of the time series loads, probes and monitors add
         self.extra_observables = [o for ld in self.loads for o in ld.observables()]
+        taken = set(OBSERVABLES)
+        keys = [f"load[{i}].name" for i in range(len(deck.loads))]
+        keys += [f"probe[{i}].name" for i in range(len(deck.probes))]
+        keys += [f"monitor[{i}].name" for i in range(len(deck.monitors))]
+        for key, ld in zip(keys, self.loads, strict=True):
+            for name, _, _ in ld.observables():
+                if name in taken:
+                    raise DeckError(key, f"its series {name!r} has the name of another series")
+                taken.add(name)
         self.halo = Halo(self.comm, self.decomp, self.halo_width)
         self.step_index = 0
         self.time = 0.0
@@ -512,8 +522,9 @@ class Simulation:
                     self.hold[self.hold == 2] = 0  # rows kept at x_k for the break log
             # the supports' work up to the whole step k includes half of this step's
             # impulse (the trapezoid rule leapfrog conserves energy with, see
-            # pmpar.loads.blast.work_half; at step 0 the starter's impulse is half already)
-            self._w_before[0] = self.w_bc_local + (w if self.step_index == 0 else 0.5 * w)
+            # pmpar.loads.blast.work_half)
+            # (at step 0 the starter's impulse acts over [t_0, t_1/2]: none of it is before t_0)
+            self._w_before[0] = self.w_bc_local + (0.0 if self.step_index == 0 else 0.5 * w)
             self.w_bc_local += w
             for ld in self.loads:
                 ld.after_integrate(self)

@@ -85,7 +85,7 @@ def write(sim, path: Path, resume_point: dict) -> None:
             for name in TRAVEL:
                 arr = getattr(st, name)[:n]
                 ds = f.create_dataset(name, (sim.n_total,) + arr.shape[1:], dtype=arr.dtype)
-                if int(np.prod(arr.shape[1:])) > 0:  # (N, 0) arrays (no blast) hold nothing
+                if int(np.prod(arr.shape[1:])) > 0:  # an (N, 0) array holds nothing
                     write_rows(ds, gid, arr)
     except (OSError, RuntimeError) as e:  # h5py raises either on a full disk
         err = f"checkpoint: cannot write {tmp}: {str(e).splitlines()[0] if str(e) else e!r}"

@@ -64,55 +64,63 @@ def line_spacing(lattice, axis: int) -> float:
     return (lattice.r0, 2.0 * h, 3.0 * lattice.r0 * math.sqrt(2.0 / 3.0))[axis]
 
 
-@njit(cache=True)
-def line_index(x, n, axis, origin, unit, imax, out):
-    """Dense index of the lattice line along ``axis`` nearest each of rows ``0..n-1``.
+@njit(cache=True, inline="always")
+def _line_of(x, i, axis, origin, unit, imax):
+    """Dense index of the lattice line along ``axis`` nearest row ``i`` (-1: outside).
 
     The transverse integer coordinates of a site (pmpar.lattice) are rounded
     from the position and snapped to the nearest values a line along
     ``axis`` has: in the triangular lattice every value; in FCC, along x the
     row ``Y`` must match the layer (``Y = Z mod 3``), along y every pair
     ``(X, Z)``, along z ``X`` must have the parity of its row. Index ``T`` (2D)
-    or ``T1 (imax[a2] + 1) + T2`` (3D, ``a1 < a2`` the transverse axes);
-    ``-1`` outside the box's range of lines.
+    or ``T1 (imax[a2] + 1) + T2`` (3D, ``a1 < a2`` the transverse axes).
     """
-    d = x.shape[1]
-    for i in range(n):
-        if d == 2:
-            t = 1 - axis
-            T = int(np.rint((x[i, t] - origin[t]) / unit[t]))
-            out[i] = T if 0 <= T <= imax[t] else -1
-            continue
-        u0 = (x[i, 0] - origin[0]) / unit[0]
-        u1 = (x[i, 1] - origin[1]) / unit[1]
-        u2 = (x[i, 2] - origin[2]) / unit[2]
-        if axis == 0:
-            a1, a2 = 1, 2
-            T2 = int(np.rint(u2))
-            s = T2 % 3
-            T1 = 3 * int(np.rint((u1 - s) / 3.0)) + s
-        elif axis == 1:
-            a1, a2 = 0, 2
-            T1 = int(np.rint(u0))
-            T2 = int(np.rint(u2))
-        else:
-            a1, a2 = 0, 1
-            T2 = int(np.rint(u1))
-            s = T2 % 3
-            j = (T2 - s) // 3
-            p = ((j & 1) + (1 if s == 1 else 0)) & 1
-            T1 = 2 * int(np.rint((u0 - p) / 2.0)) + p
-        if 0 <= T1 <= imax[a1] and 0 <= T2 <= imax[a2]:
-            out[i] = T1 * (imax[a2] + 1) + T2
-        else:
-            out[i] = -1
+    if x.shape[1] == 2:
+        t = 1 - axis
+        T = int(np.rint((x[i, t] - origin[t]) / unit[t]))
+        return T if 0 <= T <= imax[t] else -1
+    u0 = (x[i, 0] - origin[0]) / unit[0]
+    u1 = (x[i, 1] - origin[1]) / unit[1]
+    u2 = (x[i, 2] - origin[2]) / unit[2]
+    if axis == 0:
+        a1, a2 = 1, 2
+        T2 = int(np.rint(u2))
+        s = T2 % 3
+        T1 = 3 * int(np.rint((u1 - s) / 3.0)) + s
+    elif axis == 1:
+        a1, a2 = 0, 2
+        T1 = int(np.rint(u0))
+        T2 = int(np.rint(u2))
+    else:
+        a1, a2 = 0, 1
+        T2 = int(np.rint(u1))
+        s = T2 % 3
+        j = (T2 - s) // 3
+        p = ((j & 1) + (1 if s == 1 else 0)) & 1
+        T1 = 2 * int(np.rint((u0 - p) / 2.0)) + p
+    if 0 <= T1 <= imax[a1] and 0 <= T2 <= imax[a2]:
+        return T1 * (imax[a2] + 1) + T2
+    return -1
 
 
 @njit(cache=True)
-def local_fronts(x, gid, n, axis, sign, line, loaded, best, best_gid, best_row):
-    """This rank's front of every loaded line: smallest ``sign * x[axis]``, then smallest id."""
+def line_index(x, n, axis, origin, unit, imax, out):
+    """:func:`_line_of` for rows ``0..n-1`` into ``out``."""
     for i in range(n):
-        k = line[i]
+        out[i] = _line_of(x, i, axis, origin, unit, imax)
+
+
+@njit(cache=True)
+def local_fronts(x, gid, n, axis, sign, origin, unit, imax, loaded, best, best_gid, best_row):
+    """This rank's front of every loaded line: smallest ``sign * x[axis]``, then smallest id.
+
+    ``best``, ``best_gid``, ``best_row`` (one entry per line) are reset here.
+    """
+    best[:] = np.inf
+    best_gid[:] = np.iinfo(np.int64).max
+    best_row[:] = -1
+    for i in range(n):
+        k = _line_of(x, i, axis, origin, unit, imax)
         if k < 0 or not loaded[k]:
             continue
         v = sign * x[i, axis]
@@ -123,14 +131,24 @@ def local_fronts(x, gid, n, axis, sign, line, loaded, best, best_gid, best_row):
 
 
 @njit(cache=True)
-def depth_counts(x, mat, n, axis, sign, line, front, depth, counts):
-    """Particles per (line, material) within ``depth`` behind the line's front."""
+def depth_rows(x, mat, n, axis, sign, origin, unit, imax, front, depth, counts, rows, lines):
+    """Rows within ``depth`` behind their line's front; counts per (line, material).
+
+    Returns how many rows were written to ``rows`` and ``lines``; ``counts`` is
+    reset here.
+    """
+    counts[:, :] = 0
+    m = 0
     for i in range(n):
-        k = line[i]
+        k = _line_of(x, i, axis, origin, unit, imax)
         if k < 0 or not np.isfinite(front[k]):
             continue
         if sign * x[i, axis] <= front[k] + depth:
             counts[k, mat[i]] += 1
+            rows[m] = i
+            lines[m] = k
+            m += 1
+    return m
 
 
 class Blast:
@@ -151,11 +169,17 @@ class Blast:
         st = sim.store
         n = st.n_owned
         x0 = st.x0
-        self.loaded = np.ones(self.n_lines, dtype=np.bool_)
+        nl = self.n_lines
+        self._buf = {
+            "best": np.empty(nl), "front": np.empty(nl), "gid": np.empty(nl, dtype=np.int64),
+            "cand": np.empty(nl, dtype=np.int64), "fgid": np.empty(nl, dtype=np.int64),
+            "row": np.empty(nl, dtype=np.int64),
+        }  # fmt: skip
+        self.loaded = np.ones(nl, dtype=np.bool_)
         _, _, rows = self._fronts(sim, x0, n)
         rows = rows[deck.shape.contains(x0[rows])]
-        inside = np.zeros(self.n_lines, dtype=np.int8)
-        inside[self._line[rows]] = 1
+        inside = np.zeros(nl, dtype=np.int8)
+        inside[self._lines(x0[rows], len(rows))] = 1
         sim.comm.Allreduce(MPI.IN_PLACE, inside, op=MPI.MAX)
         self.loaded = inside.astype(np.bool_)
         self.n_loaded = int(np.count_nonzero(self.loaded))
@@ -181,20 +205,14 @@ class Blast:
         Returns ``front`` (``inf`` where a line is empty), ``fgid`` (``_BIG``
         there) and the owned rows that are the front of their line.
         """
-        line = self._lines(x, n)
-        best = np.full(self.n_lines, np.inf)
-        best_gid = np.full(self.n_lines, _BIG, dtype=np.int64)
-        best_row = np.full(self.n_lines, -1, dtype=np.int64)
-        local_fronts(x, sim.store.gid, n, self.axis, self.sign, line, self.loaded, best, best_gid,
-                     best_row)  # fmt: skip
-        front = np.empty_like(best)
-        sim.comm.Allreduce(best, front, op=MPI.MIN)
-        cand = np.where(best == front, best_gid, _BIG)
-        fgid = np.empty_like(cand)
-        sim.comm.Allreduce(cand, fgid, op=MPI.MIN)
-        self._line = line
-        mine = (best_gid == fgid) & (fgid != _BIG)
-        return front, fgid, np.sort(best_row[mine])
+        b = self._buf
+        local_fronts(x, sim.store.gid, n, self.axis, self.sign, self._origin, self._unit,
+                     self._imax, self.loaded, b["best"], b["gid"], b["row"])  # fmt: skip
+        sim.comm.Allreduce(b["best"], b["front"], op=MPI.MIN)
+        np.copyto(b["cand"], np.where(b["best"] == b["front"], b["gid"], _BIG))
+        sim.comm.Allreduce(b["cand"], b["fgid"], op=MPI.MIN)
+        mine = (b["gid"] == b["fgid"]) & (b["fgid"] != _BIG)
+        return b["front"], b["fgid"], np.sort(b["row"][mine])
 
     def observables(self):
         return [
@@ -212,25 +230,29 @@ class Blast:
         self.p_now = float(pressure(t, d.P0, d.td, d.negative_phase))
         st = sim.store
         n = st.n_owned
+        if self.p_now == 0.0:  # nothing to push with (after td without the negative phase)
+            self.rows_now = np.zeros(0, dtype=np.int64)
+            self.f_now = np.zeros(0)
+            self.work_pending = 0.0
+            self._force_now = 0.0
+            return
         front, fgid, front_rows = self._fronts(sim, st.x, n)
         has = fgid != _BIG
         self.n_front = int(np.count_nonzero(has))
         f_line = self.sign * self.p_now * self.area_per_line
         if self.depth > 0.0:
-            counts = np.zeros((self.n_lines, len(sim.mass_of_mat)), dtype=np.int64)
-            depth_counts(st.x, st.mat, n, self.axis, self.sign, self._line, front, self.depth,
-                         counts)  # fmt: skip
+            nmat = len(sim.mass_of_mat)
+            counts = np.empty((self.n_lines, nmat), dtype=np.int64)
+            rows = np.empty(n, dtype=np.int64)
+            lines = np.empty(n, dtype=np.int64)
+            m = depth_rows(st.x, st.mat, n, self.axis, self.sign, self._origin, self._unit,
+                           self._imax, front, self.depth, counts, rows, lines)  # fmt: skip
             sim.comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
-            line_mass = counts @ sim.mass_of_mat  # integer counts: the same on every rank
-            k = self._line
-            ok = k >= 0
-            rows = np.nonzero(ok)[0]
-            kk = k[rows]
-            near = has[kk] & (self.sign * st.x[rows, self.axis] <= front[kk] + self.depth)
-            rows, kk = rows[near], kk[near]
-            share = sim.mass_of_mat[st.mat[rows]] / line_mass[kk]
-            self.rows_now = rows
-            self.f_now = f_line * share
+            line_mass = np.zeros(self.n_lines)
+            for k in range(nmat):  # a fixed order over materials: the same on every rank
+                line_mass += counts[:, k] * sim.mass_of_mat[k]
+            self.rows_now = rows[:m]
+            self.f_now = f_line * sim.mass_of_mat[st.mat[self.rows_now]] / line_mass[lines[:m]]
         else:
             self.rows_now = front_rows
             self.f_now = np.full(len(self.rows_now), f_line)
