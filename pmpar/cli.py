@@ -141,6 +141,7 @@ def _run(args) -> int:
 
     from . import deck as deckmod
     from .comm.launch import check_world
+    from .runner import run_deck
     from .sim import excepthook_abort
 
     comm = MPI.COMM_WORLD
@@ -158,28 +159,3 @@ def _run(args) -> int:
     if comm.Get_rank() == 0:
         print(f"results: {path}  ({last['broken_bonds']} bonds broken)", flush=True)
     return 0
-
-
-def run_deck(d, outdir, comm, overwrite=False, restart=None, unsafe_dt=False, log=print):
-    """Run a validated deck into ``outdir`` on ``comm``; returns (sim, particles.h5, last row).
-
-    The one place where a run is put together: used by ``pmpar run`` and
-    ``pmpar sweep``.
-    """
-    from .comm.launch import warm_kernels
-    from .io import checkpoint
-    from .io.writer import H5MDWriter, check_outdir
-    from .sim import Simulation
-
-    outdir = Path(outdir)
-    # before the expensive set-up: refuse to clobber, or find the run to continue
-    check_outdir(comm, outdir, overwrite, append=bool(restart))
-    warm_kernels(comm)
-    sim = Simulation(d, comm, unsafe_dt=unsafe_dt, log=log)
-    resume = checkpoint.read(sim, Path(restart)) if restart else None
-    writer = H5MDWriter(sim, outdir, overwrite=overwrite, resume=resume)
-    # a full disk fails on some rank as an OutputError, printed by that rank; it
-    # exits with status 2 and mpirun ends the others
-    last = sim.run(writer, checkpoint_path=outdir / "checkpoint.h5")
-    writer.close()
-    return sim, writer.path, last

@@ -161,7 +161,7 @@ def summarize(sim, wall: float, last: dict, case: Case) -> dict:
 def run_case(sw: Sweep, case: Case, comm, log=print) -> dict:
     """Run one case (all ranks) unless its summary exists; returns the summary."""
     from . import deck as deckmod
-    from .cli import run_deck
+    from .runner import run_deck
 
     cdir = case_dir(sw, case)
     done = cdir / "summary.json"

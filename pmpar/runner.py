@@ -1,0 +1,103 @@
+"""Putting a run together: kernel warm-up, output directory, the step loop, the writer.
+
+The one place where a run is assembled, used by ``pmpar run``
+(:mod:`pmpar.cli`) and ``pmpar sweep`` (:mod:`pmpar.sweep`); both import it,
+neither imports the other. Communication (:mod:`pmpar.comm`) does not know
+the step loop: the warm-up that runs it lives here.
+
+numba compiles the kernels into an on-disk cache the first time; if every rank
+compiles at once, N processes write the same cache files (a storm on a shared
+file system). :func:`warm_kernels` lets rank 0 compile first; the others then
+load the cached machine code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def run_deck(d, outdir, comm, overwrite=False, restart=None, unsafe_dt=False, log=print):
+    """Run a validated deck into ``outdir`` on ``comm`` (collective).
+
+    Parameters
+    ----------
+    d : pmpar.deck.Deck
+        A loaded, checked deck.
+    outdir : str or os.PathLike
+        Output directory.
+    comm : mpi4py.MPI.Comm
+        The ranks that run it.
+    overwrite : bool, optional
+        Replace an existing ``particles.h5``.
+    restart : str or os.PathLike, optional
+        Checkpoint to continue from (appending to its run).
+    unsafe_dt : bool, optional
+        Accept an explicit ``run.dt`` above the stability limit.
+    log : callable or None, optional
+        Where thermo lines go (``None``: nowhere).
+
+    Returns
+    -------
+    sim : pmpar.sim.Simulation
+    path : pathlib.Path
+        The ``particles.h5`` written.
+    last : dict
+        The last thermo row.
+    """
+    from .io import checkpoint
+    from .io.writer import H5MDWriter, check_outdir
+    from .sim import Simulation
+
+    outdir = Path(outdir)
+    # before the expensive set-up: refuse to clobber, or find the run to continue
+    check_outdir(comm, outdir, overwrite, append=bool(restart))
+    warm_kernels(comm)
+    sim = Simulation(d, comm, unsafe_dt=unsafe_dt, log=log)
+    resume = checkpoint.read(sim, Path(restart)) if restart else None
+    writer = H5MDWriter(sim, outdir, overwrite=overwrite, resume=resume)
+    # a full disk fails on some rank as an OutputError, printed by that rank; it
+    # exits with status 2 and mpirun ends the others
+    last = sim.run(writer, checkpoint_path=outdir / "checkpoint.h5")
+    writer.close()
+    return sim, writer.path, last
+
+
+def warm_kernels(comm) -> None:
+    """Compile (or load) the numba kernels, rank 0 first (collective)."""
+    if comm.Get_rank() == 0:
+        _touch()
+    comm.Barrier()
+    if comm.Get_rank() != 0:
+        _touch()
+
+
+_TINY = """
+[lattice]
+kind = "{kind}"
+spacing = 1.0
+size = {size}
+[[material]]
+name = "m"
+density = 1.0
+law = "linear"
+E = 1.0
+r_t = 1.1
+[initial]
+random_velocity = 0.1
+[run]
+steps = 2
+"""
+
+
+def _touch() -> None:
+    """Run two steps of a tiny 2D and 3D body on this rank alone: every kernel, with
+    the signatures the step loop really uses, is compiled or loaded from the cache."""
+    from mpi4py import MPI
+
+    from .deck import loads
+    from .sim import Simulation
+
+    for kind, size in (("triangular", "[3.0, 3.0]"), ("fcc", "[2.0, 2.0, 2.0]")):
+        sim = Simulation(loads(_TINY.format(kind=kind, size=size)), MPI.COMM_SELF, log=None)
+        sim.step(want_energy=True)
+        sim.step()
