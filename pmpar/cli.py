@@ -1,4 +1,4 @@
-"""``pmpar run | info | calibrate``.
+"""``pmpar run | info | calibrate | plot | export | sweep``.
 
 User errors (:class:`pmpar.errors.PmparError`) print one line on rank 0 and
 exit with status 2 on every rank; they are raised identically on all ranks
@@ -56,6 +56,11 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("calibrate", help="PM force-law calibration (Eqs. 2-14)", add_help=False)
     sub.add_parser("plot", help="PNG pictures of a run (pmpar plot OUTDIR --help)", add_help=False)
     sub.add_parser(
+        "export",
+        help="a run as GSD or extended XYZ for OVITO (pmpar export OUTDIR --help)",
+        add_help=False,
+    )
+    sub.add_parser(
         "sweep", help="run a parameter sweep (pmpar sweep SWEEP.toml --help)", add_help=False
     )
     return ap
@@ -73,6 +78,10 @@ def main(argv: list[str] | None = None) -> int:
         from .io import plot
 
         return _guard(lambda: plot.main(argv[1:]))
+    if argv and argv[0] == "export":
+        from .io import export
+
+        return _guard(lambda: export.main(argv[1:]))
     try:
         args = _parser().parse_args(argv)
     except PmparError as e:

@@ -122,6 +122,10 @@ class Run:
     series_names : list of str
         Names of the time series in ``/observables``: the standard ones
         first (see :data:`STANDARD_SERIES`), then any others sorted.
+    locked : bool
+        The file is held open for writing (a run still going): it was opened
+        without HDF5 file locking, and only the frames flushed so far are
+        seen. ``pmpar export`` and ``pmpar animate`` refuse such a run.
     """
 
     def __init__(self, outdir):
@@ -142,6 +146,7 @@ class Run:
         self.outdir = path.parent
         self._f = None
         self._nbonds = None
+        self.locked = False
         self._f = self._open(path)
         try:
             self._load()
@@ -150,8 +155,7 @@ class Run:
             raise
 
     # ------------------------------------------------------------------
-    @staticmethod
-    def _open(path: Path) -> h5py.File:
+    def _open(self, path: Path) -> h5py.File:
         try:
             return h5py.File(path, "r")
         except OSError as e:
@@ -160,7 +164,9 @@ class Run:
                 # a run still writing the file holds an HDF5 lock; reading what has been
                 # flushed so far is allowed (the writer flushes after every frame)
                 try:
-                    return h5py.File(path, "r", locking=False)
+                    f = h5py.File(path, "r", locking=False)
+                    self.locked = True
+                    return f
                 except (OSError, TypeError, ValueError):
                     pass
             if not h5py.is_hdf5(path):
