@@ -1,4 +1,4 @@
-"""``pmpar run | info | calibrate | plot | export | sweep``.
+"""``pmpar run | info | calibrate | plot | export | animate | sweep``.
 
 User errors (:class:`pmpar.errors.PmparError`) print one line on rank 0 and
 exit with status 2 on every rank; they are raised identically on all ranks
@@ -61,6 +61,11 @@ def _parser() -> argparse.ArgumentParser:
         add_help=False,
     )
     sub.add_parser(
+        "animate",
+        help="a GIF or MP4 of a run (pmpar animate OUTDIR --help)",
+        add_help=False,
+    )
+    sub.add_parser(
         "sweep", help="run a parameter sweep (pmpar sweep SWEEP.toml --help)", add_help=False
     )
     return ap
@@ -82,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
         from .io import export
 
         return _guard(lambda: export.main(argv[1:]))
+    if argv and argv[0] == "animate":
+        from .io import animate
+
+        return _guard(lambda: animate.main(argv[1:]))
     try:
         args = _parser().parse_args(argv)
     except PmparError as e:

@@ -8,9 +8,17 @@ Writes, by default into ``OUTDIR/plots/``:
     for the chosen frames (default: first, middle and last). Each particle is
     drawn as the hexagonal Voronoi cell of the triangular lattice (side to side
     one lattice spacing), so the intact body looks solid and an opening crack
-    shows as a gap. A 3D body is shown as a slice: the one fcc layer (a
-    triangular lattice in x-y) nearest mid z, chosen at t = 0 so the same
-    particles are followed. The title gives the time [ms] and the number of
+    shows as a gap. A 3D body is shown, by default, as a slice: the one fcc
+    layer (a triangular lattice in x-y) nearest mid z, chosen at t = 0 so the
+    same particles are followed. ``--section z=0.025`` (or ``x=...``,
+    ``y=...``, with ``mm`` allowed) picks the lattice layer nearest another
+    plane instead; ``--face z+`` (``x-``, ...) draws every particle seen from
+    outside that face, far ones first, so the face and whatever has come off
+    it show. ``--color`` colours by ``speed`` (``|v|``, on a scale from 0),
+    ``fragment`` (the largest fragment grey, the others by label),
+    ``material`` or any recorded scalar field; a non-default view or colour
+    adds a suffix to the file name (``body_<step>_z25mm_speed.png``). The title
+    gives the time [ms] and the number of
     bonds broken up to the frame (a frame at step ``k`` is written after the
     bond forces of step ``k``, so it includes the bonds they broke). Without a
     ``fracture_density`` field the fracture density is rebuilt from the
@@ -101,7 +109,46 @@ def _parser() -> argparse.ArgumentParser:
         "-o", "--pngdir", default=None, help="directory for the PNGs (default: OUTDIR/plots)"
     )
     ap.add_argument("--dpi", type=int, default=150, help="resolution [dots per inch] (150)")
+    add_view_arguments(ap)
     return ap
+
+
+def add_view_arguments(ap: argparse.ArgumentParser) -> None:
+    """``--color``, ``--section`` and ``--face`` (shared by ``pmpar plot`` and ``animate``)."""
+    ap.add_argument(
+        "--color",
+        default="fracture_density",
+        metavar="FIELD",
+        help="colour the particles by fracture_density (default), speed, fragment, material "
+        "or any other recorded scalar field",
+    )
+    ap.add_argument(
+        "--section",
+        default=None,
+        metavar="AXIS=VALUE",
+        help="3D runs: draw the lattice layer nearest this plane, e.g. z=0.025 or z=25mm "
+        "(default: the layer nearest mid z)",
+    )
+    ap.add_argument(
+        "--face",
+        default=None,
+        metavar="FACE",
+        help="3D runs: draw the body seen from outside this face: x+, x-, y+, y-, z+ or z-",
+    )
+
+
+def view_tag(section=None, face=None, color="fracture_density") -> str:
+    """File-name suffix for a non-default view or colour ("" for the default)."""
+    tag = ""
+    if section is not None:
+        a, v = parse_section(section)
+        tag += f"_{_AXES[a]}{v * 1e3:g}mm"
+    if face is not None:
+        a, sgn = parse_face(face)
+        tag += f"_face{_AXES[a]}{'+' if sgn > 0 else '-'}"
+    if color != "fracture_density":
+        tag += f"_{color}"
+    return tag
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -124,7 +171,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.dpi < 20 or args.dpi > 1200:
             raise PmparError(f"pmpar plot: --dpi must be in 20..1200, got {args.dpi}")
         with open_run(args.outdir) as run:
-            paths = plot_run(run, args.pngdir, frames=args.frames, times=args.times, dpi=args.dpi)
+            paths = plot_run(
+                run, args.pngdir, frames=args.frames, times=args.times, dpi=args.dpi,
+                section=args.section, face=args.face, color=args.color,
+            )  # fmt: skip
     except PmparError as e:
         print(f"pmpar: error: {e}", file=sys.stderr, flush=True)
         return e.exit_status
@@ -135,7 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def plot_run(run: Run, pngdir=None, frames=(), times=(), dpi: int = 150) -> list[Path]:
+def plot_run(
+    run: Run,
+    pngdir=None,
+    frames=(),
+    times=(),
+    dpi: int = 150,
+    section=None,
+    face=None,
+    color: str = "fracture_density",
+) -> list[Path]:
     """Write all pictures of a run.
 
     Parameters
@@ -150,6 +209,11 @@ def plot_run(run: Run, pngdir=None, frames=(), times=(), dpi: int = 150) -> list
         Times [s]; the body is drawn at the nearest frame of each.
     dpi : int, optional
         Resolution [dots per inch].
+    section, face : str, optional
+        3D runs: the plane (``"z=0.025"``) or face (``"z+"``) of the body
+        pictures (:func:`body_view`); default: the layer nearest mid z.
+    color : str, optional
+        Colour of the body pictures (:func:`colour_values`).
 
     Returns
     -------
@@ -167,15 +231,21 @@ def plot_run(run: Run, pngdir=None, frames=(), times=(), dpi: int = 150) -> list
         raise RunError(f"pmpar plot: cannot create {out}: {e.strerror}") from None
     written = []
     chosen = choose_frames(run, frames, times)
+    view = None
     if not run.frames or "position" not in run.fields:
         print(
             f"pmpar plot: {run.path} has no position frames (output.fields): no body pictures",
             file=sys.stderr,
         )
         chosen = []
+    else:
+        check_colour(run, color)  # a field the run did not record: before any picture
+        view = body_view(run, section=section, face=face)
+    tag = view_tag(section, face, color)
     bonds = run.broken_bonds()
     for k in chosen:
-        written.append(plot_body(run, k, out / f"body_{int(run.steps[k])}.png", dpi, bonds))
+        png = out / f"body_{int(run.steps[k])}{tag}.png"
+        written.append(plot_body(run, k, png, dpi, bonds, view=view, color=color))
     if any(n in run.series_names for n, *_ in _ENERGIES):
         written.append(plot_energy(run, out / "energy.png", dpi))
     if "broken_bonds" in run.series_names or len(bonds):
@@ -207,19 +277,184 @@ def choose_frames(run: Run, frames=(), times=()) -> list[int]:
 
 
 # ----------------------------------------------------------------------
-def _slice_3d(run: Run) -> tuple[np.ndarray, str]:
-    """Particles of the fcc layer nearest mid z at t = 0, and a caption."""
-    z0 = run.position(0)[:, 2]
-    layer = run.spacing * math.sqrt(2.0 / 3.0)  # distance between (111) layers [m]
-    mid = 0.5 * (z0.min() + z0.max()) if len(z0) else 0.0
-    if len(z0):
-        mid = z0[np.argmin(np.abs(z0 - mid))]
-    sel = np.nonzero(np.abs(z0 - mid) < 0.5 * layer)[0]
-    caption = (
-        f"3D body, slice: the lattice layer at z = {mid * 1e3:.3g} mm "
+# What of the body is drawn: views (2D whole body, 3D section or face) and colours
+
+_AXES = "xyz"
+#: colours a body picture can have besides any recorded scalar field
+COLORS = ("fracture_density", "speed", "fragment", "material")
+
+
+def parse_section(text: str) -> tuple[int, float]:
+    """``"z=0.025"`` (or ``"z=25mm"``) as ``(axis index, coordinate [m])``."""
+    m = re.fullmatch(r"\s*([xyz])\s*=\s*([-+0-9.eE]+)\s*(m|mm)?\s*", text or "")
+    try:
+        value = float(m.group(2)) if m else None
+    except ValueError:
+        value = None
+    if value is None:
+        raise PmparError(f"--section: not a plane: {text!r} (e.g. z=0.025 or z=25mm)")
+    return _AXES.index(m.group(1)), value * (1e-3 if m.group(3) == "mm" else 1.0)
+
+
+def parse_face(text: str) -> tuple[int, int]:
+    """``"z+"`` (the face at the largest z, seen from outside) as ``(axis, +1)``."""
+    m = re.fullmatch(r"\s*(?:([xyz])([+-])|([+-])([xyz]))\s*", text or "")
+    if not m:
+        raise PmparError(f"--face: not a face: {text!r} (x+, x-, y+, y-, z+ or z-)")
+    axis, sign = (m.group(1), m.group(2)) if m.group(1) else (m.group(4), m.group(3))
+    return _AXES.index(axis), 1 if sign == "+" else -1
+
+
+class View:
+    """Which particles a body picture shows, in which plane.
+
+    Attributes
+    ----------
+    sel : ndarray of int
+        Particle ids drawn (chosen at t = 0, so the same particles are followed).
+    axes : tuple of int
+        The two coordinate axes of the picture (horizontal, vertical).
+    depth : tuple of (int, int) or None
+        For a face view: (axis, sign); particles are drawn far to near along it.
+    caption : str
+        What the picture shows, for its title.
+    """
+
+    def __init__(self, sel, axes, caption, depth=None):
+        self.sel = np.asarray(sel, dtype=np.int64)
+        self.axes = tuple(axes)
+        self.caption = caption
+        self.depth = depth
+
+    def order(self, x: np.ndarray) -> np.ndarray:
+        """Drawing order of the selected rows of positions ``x`` (far first for a face)."""
+        if self.depth is None:
+            return np.arange(len(self.sel))
+        a, s = self.depth
+        return np.argsort(s * x[self.sel, a], kind="stable")
+
+
+def body_view(run: Run, section=None, face=None) -> View:
+    """The particles and plane of a body picture.
+
+    Parameters
+    ----------
+    run : Run
+    section : str or (int, float), optional
+        A plane, ``"z=0.025"``: the lattice layer nearest it (3D only).
+    face : str or (int, int), optional
+        A face, ``"z+"``: every particle, projected along the axis and drawn
+        far to near, so the face on that side is what shows (3D only).
+
+    Returns
+    -------
+    View
+        2D runs: the whole body. 3D without ``section`` or ``face``: the
+        lattice layer nearest mid z (the automatic choice).
+
+    Raises
+    ------
+    pmpar.errors.PmparError
+        ``section`` or ``face`` for a 2D run, both given, or a plane outside
+        the body.
+    """
+    if section is not None and face is not None:
+        raise PmparError("--section and --face: give one of them")
+    if run.dim == 2:
+        if section is not None or face is not None:
+            what = "--section" if section is not None else "--face"
+            raise PmparError(f"{what}: {run.path} is a 2D run; it is drawn whole")
+        return View(np.arange(run.n_particles), (0, 1), "2D body")
+    x0 = run.position(0)
+    if face is not None:
+        a, s = parse_face(face) if isinstance(face, str) else face
+        axes = tuple(i for i in range(3) if i != a)
+        side = "largest" if s > 0 else "smallest"
+        cap = f"3D body, face {_AXES[a]}{'+' if s > 0 else '-'}: seen from the {side} {_AXES[a]}"
+        return View(np.arange(run.n_particles), axes, cap, depth=(a, s))
+    if section is None:
+        a = 2
+        c = x0[:, a]
+        value = 0.5 * (c.min() + c.max()) if len(c) else 0.0
+        auto = True
+    else:
+        a, value = parse_section(section) if isinstance(section, str) else section
+        c = x0[:, a]
+        auto = False
+        lo, hi = (c.min(), c.max()) if len(c) else (0.0, 0.0)
+        if not lo - 0.5 * run.spacing <= value <= hi + 0.5 * run.spacing:
+            raise PmparError(
+                f"--section {_AXES[a]}={value:g}: the body spans {_AXES[a]} = "
+                f"{lo:.4g} .. {hi:.4g} m at t = 0"
+            )
+    plane = c[np.argmin(np.abs(c - value))] if len(c) else value
+    # half the distance between fcc (111) layers: one lattice layer in z, one row plane in x, y
+    half = 0.5 * run.spacing * math.sqrt(2.0 / 3.0)
+    sel = np.nonzero(np.abs(c - plane) < half)[0]
+    axes = tuple(i for i in range(3) if i != a)
+    how = "the layer nearest mid z" if auto else "the lattice layer nearest the plane"
+    cap = (
+        f"3D body, section {_AXES[a]} = {plane * 1e3:.4g} mm: {how} "
         f"({len(sel)} of {run.n_particles} particles, picked at t = 0)"
     )
-    return sel, caption
+    return View(sel, axes, cap)
+
+
+def colour_values(run: Run, frame: int, color: str, sel) -> tuple[np.ndarray | None, str]:
+    """Per-particle values of a colour for the selected particles, and what they are.
+
+    ``fracture_density`` falls back to the broken-bond log, then to
+    ``material`` (returned as ``None, "material"``); ``speed`` is ``|v|``
+    [m/s]; ``fragment`` the fragment label; any other recorded scalar field
+    its values.
+
+    Raises
+    ------
+    pmpar.errors.RunError
+        A colour the run did not record (e.g. ``speed`` without ``velocity``).
+    """
+    if color == "material":
+        return None, "material"
+    if color == "fracture_density":
+        if "fracture_density" in run.fields:
+            return run.fracture_density(frame)[sel], "fracture density"
+        try:
+            return (
+                run.fracture_density_from_log(frame)[sel],
+                "fracture density (from the broken-bond log)",
+            )
+        except (PmparError, ValueError, KeyError):
+            return None, "material (no fracture density)"
+    need = "velocity" if color == "speed" else color
+    if need not in run.fields or need == "position":
+        raise RunError(
+            f"--color {color}: {run.path} has no field {need!r} "
+            f"(recorded: {', '.join(run.fields) or 'none'}; see output.fields)"
+        )
+    v = run.field(need, frame)
+    if color == "speed":
+        return np.sqrt((v[sel] ** 2).sum(axis=1)), "speed |v| [m/s]"
+    if v.ndim != 1:
+        raise RunError(f"--color {color}: not a scalar field (shape {v.shape[1:]} per particle)")
+    return v[sel], color.replace("_", " ")
+
+
+def check_colour(run: Run, color: str) -> None:
+    """Raise the error :func:`colour_values` would, before any file is written."""
+    if run.frames:
+        colour_values(run, 0, color, np.zeros(0, dtype=np.int64))
+
+
+def _fragment_colours(labels: np.ndarray) -> np.ndarray:
+    """RGBA per particle: the largest fragment grey, the others by label (tab20)."""
+    import matplotlib.pyplot as plt
+
+    u, inv, cnt = np.unique(labels, return_inverse=True, return_counts=True)
+    base = plt.get_cmap("tab20")
+    # a colour per label that does not change between frames: the label (a particle id)
+    pal = np.array([base((int(v) * 7) % 20) for v in u])
+    pal[np.argmax(cnt)] = (0.75, 0.75, 0.75, 1.0)
+    return pal[inv]
 
 
 def _count_before(bonds: np.ndarray, step: int) -> int:
@@ -227,11 +462,12 @@ def _count_before(bonds: np.ndarray, step: int) -> int:
     return int(np.searchsorted(bonds["step"], step, side="right")) if len(bonds) else 0
 
 
-def _view(run: Run, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _view(run: Run, xy: np.ndarray, axes=(0, 1)) -> tuple[np.ndarray, np.ndarray]:
     """Limits [m] of the picture: the box and the particles, at most 50 % beyond the box."""
     r0 = run.spacing
-    o = run.origin[:2]
-    size = np.asarray(run.box[:2], dtype=float) if run.box is not None else np.ptp(xy, axis=0)
+    ax = list(axes)
+    o = run.origin[ax]
+    size = np.asarray(run.box, dtype=float)[ax] if run.box is not None else np.ptp(xy, axis=0)
     lo = np.minimum(o, xy.min(axis=0)) if len(xy) else o
     hi = np.maximum(o + size, xy.max(axis=0)) if len(xy) else o + size
     lo = np.maximum(lo, o - 0.5 * size) - r0
@@ -239,8 +475,150 @@ def _view(run: Run, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def plot_body(run: Run, frame: int, path: Path, dpi: int = 150, bonds=None) -> Path:
-    """Draw the particles of one frame coloured by fracture density.
+class BodyFigure:
+    """A figure for body pictures of one view: axes sized to the body, a colour bar.
+
+    Made once and updated per frame (:meth:`draw`), so an animation keeps its
+    limits and its colour scale.
+
+    Parameters
+    ----------
+    run : Run
+    view : View
+    color : str
+        One of :data:`COLORS` or a recorded scalar field.
+    dpi : int
+    frames : sequence of int, optional
+        Frames the figure will show: limits cover them all, and a ``speed``
+        or other field scale goes from 0 (or the least value) to the largest.
+    """
+
+    def __init__(self, run: Run, view: View, color: str, dpi: int, frames=(-1,)):
+        import matplotlib.pyplot as plt
+
+        self.run, self.view, self.color, self.dpi = run, view, color, dpi
+        frames = [run.frame_index(k) for k in frames]
+        a = list(view.axes)
+        lo = hi = None  # bounds of the drawn particles over the frames, one frame at a time
+        for k in frames:
+            p = run.position(k)[view.sel][:, a]
+            if len(p):
+                lo = p.min(axis=0) if lo is None else np.minimum(lo, p.min(axis=0))
+                hi = p.max(axis=0) if hi is None else np.maximum(hi, p.max(axis=0))
+        pts = np.zeros((0, 2)) if lo is None else np.stack([lo, hi])
+        self.lo, self.hi = _view(run, pts, a)
+        span = self.hi - self.lo
+        scale = BODY_INCHES / max(span)  # inches per metre
+        axw, axh = max(span[0] * scale, 2.5), max(span[1] * scale, 2.5)
+        left, right, bottom, top = 0.75, 1.45, 0.55, 1.0
+        fw, fh = left + axw + right, bottom + axh + top
+        # even pixel counts: video encoders want them
+        fw, fh = (math.ceil(v * dpi / 2) * 2 / dpi for v in (fw, fh))
+        self.fig = fig = plt.figure(figsize=(fw, fh), dpi=dpi)
+        self.ax = ax = fig.add_axes((left / fw, bottom / fh, axw / fw, axh / fh))
+        self.cax = fig.add_axes(((left + axw + 0.2) / fw, bottom / fh, 0.18 / fw, axh / fh))
+        ax.set_xlim(self.lo[0] * 1e3, self.hi[0] * 1e3)
+        ax.set_ylim(self.lo[1] * 1e3, self.hi[1] * 1e3)
+        ax.set_aspect("equal", adjustable="box")  # never crop the limits
+        ax.apply_aspect()
+        bbox = ax.get_window_extent()
+        px_per_mm = bbox.width / (ax.get_xlim()[1] - ax.get_xlim()[0])
+        # marker side to side: one lattice spacing (hexagon of the triangular layer), or
+        # for a section across the layers the mean distance between the drawn particles
+        d = run.spacing
+        if run.dim == 3 and view.depth is None and view.axes != (0, 1) and len(view.sel):
+            area = np.prod(np.ptp(run.position(0)[view.sel][:, a], axis=0))
+            d = max(d, math.sqrt(area / len(view.sel)))
+        size_pt = max(_HEX * 1.04 * d * 1e3 * px_per_mm, 1.2) * 72.0 / dpi
+        self.common = dict(s=size_pt**2, marker="h", linewidths=0, rasterized=True)
+        ax.set_xlabel(f"{_AXES[a[0]]} [mm]")
+        ax.set_ylabel(f"{_AXES[a[1]]} [mm]")
+        self.vrange = None
+        if color not in ("fracture_density", "fragment", "material"):
+            vmin, vmax = np.inf, -np.inf
+            for k in frames:
+                v = colour_values(run, k, color, view.sel)[0]
+                if len(v):
+                    vmin, vmax = min(vmin, float(v.min())), max(vmax, float(v.max()))
+            lo = 0.0 if color == "speed" or not np.isfinite(vmin) else vmin
+            self.vrange = (lo, max(vmax if np.isfinite(vmax) else 0.0, lo) + 1e-30)
+        self.sc = None
+
+    def draw(self, frame: int, bonds=None, title_extra: str = "") -> None:
+        """Draw frame ``frame`` (replacing what was drawn before)."""
+        import matplotlib.pyplot as plt
+        from matplotlib.colors import BoundaryNorm, ListedColormap
+
+        run, view, ax = self.run, self.view, self.ax
+        k = run.frame_index(frame)
+        step, t = int(run.steps[k]), float(run.times[k])
+        bonds = run.broken_bonds() if bonds is None else bonds
+        nb = _count_before(bonds, step)
+        x = run.position(k)
+        xy = x[view.sel][:, list(view.axes)]
+        order = view.order(x)
+        c, what = colour_values(run, k, self.color, view.sel)
+        outside = int(np.count_nonzero(np.any((xy < self.lo) | (xy > self.hi), axis=1)))
+        if self.sc is not None:
+            self.sc.remove()
+        self.cax.clear()
+        if self.color == "fragment":
+            rgba = _fragment_colours(c)
+            self.sc = ax.scatter(
+                xy[order, 0] * 1e3, xy[order, 1] * 1e3, c=rgba[order], **self.common
+            )
+            n = len(np.unique(c))
+            self.cax.set_axis_off()
+            what = f"fragment ({n} pieces; the largest grey)"
+        elif c is None:
+            names = list(run.species_names) or ["material"]
+            nm = len(names)
+            base = plt.get_cmap("tab10" if nm <= 10 else "tab20")
+            cmap = ListedColormap([base(i % base.N) for i in range(nm)])
+            norm = BoundaryNorm(np.arange(nm + 1) - 0.5, nm)
+            s = run.species[view.sel]
+            self.sc = ax.scatter(
+                xy[order, 0] * 1e3, xy[order, 1] * 1e3, c=s[order], cmap=cmap, norm=norm,
+                **self.common,
+            )  # fmt: skip
+            cb = self.fig.colorbar(self.sc, cax=self.cax, ticks=np.arange(nm))
+            cb.ax.set_yticklabels(names)
+            cb.set_label("material")
+        else:
+            if view.depth is None:
+                order = order[np.argsort(c[order], kind="stable")]  # damaged ones on top
+            lo, hi = (0.0, 1.0) if self.vrange is None else self.vrange
+            cmap = "viridis" if self.color == "fracture_density" else "magma"
+            self.sc = ax.scatter(
+                xy[order, 0] * 1e3, xy[order, 1] * 1e3, c=c[order], cmap=cmap, vmin=lo,
+                vmax=hi, **self.common,
+            )  # fmt: skip
+            cb = self.fig.colorbar(self.sc, cax=self.cax)
+            label = "fracture density (broken / original bonds)"
+            cb.set_label(label if self.color == "fracture_density" else what)
+        extra = f"; {outside} particles outside the view" if outside else ""
+        ax.set_title(
+            f"t = {t * 1e3:.4g} ms (step {step}): {nb} broken bonds{title_extra}\n"
+            f"{view.caption}\ncoloured by {what}{extra}",
+            fontsize=9,
+        )
+
+    def close(self) -> None:
+        import matplotlib.pyplot as plt
+
+        plt.close(self.fig)
+
+
+def plot_body(
+    run: Run,
+    frame: int,
+    path: Path,
+    dpi: int = 150,
+    bonds=None,
+    view: View | None = None,
+    color: str = "fracture_density",
+) -> Path:
+    """Draw the particles of one frame, coloured by fracture density (or ``color``).
 
     Parameters
     ----------
@@ -253,93 +631,24 @@ def plot_body(run: Run, frame: int, path: Path, dpi: int = 150, bonds=None) -> P
         Resolution [dots per inch].
     bonds : ndarray, optional
         ``run.broken_bonds()`` (read if not given).
+    view : View, optional
+        What to draw (default: :func:`body_view` ``(run)``, the automatic choice).
+    color : str, optional
+        ``fracture_density`` (default), ``speed``, ``fragment``, ``material``
+        or any recorded scalar field.
 
     Returns
     -------
     pathlib.Path
         ``path``.
     """
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import BoundaryNorm, ListedColormap
-
-    k = run.frame_index(frame)
-    step, t = int(run.steps[k]), float(run.times[k])
-    bonds = run.broken_bonds() if bonds is None else bonds
-    nb = _count_before(bonds, step)
-    x = run.position(k)
-    if run.dim == 3:
-        sel, caption = _slice_3d(run)
-    else:
-        sel, caption = np.arange(run.n_particles), "2D body"
-    xy = x[sel, :2]
-    lo, hi = _view(run, xy)
-    span = hi - lo
-    outside = int(np.count_nonzero(np.any((xy < lo) | (xy > hi), axis=1)))
-
-    # figure: the body as large as BODY_INCHES allows, colour bar on the right
-    scale = BODY_INCHES / max(span)  # inches per metre
-    axw, axh = max(span[0] * scale, 2.5), max(span[1] * scale, 2.5)
-    left, right, bottom, top = 0.75, 1.45, 0.55, 1.0
-    fw, fh = left + axw + right, bottom + axh + top
-    fig = plt.figure(figsize=(fw, fh), dpi=dpi)
-    ax = fig.add_axes((left / fw, bottom / fh, axw / fw, axh / fh))
-    cax = fig.add_axes(((left + axw + 0.2) / fw, bottom / fh, 0.18 / fw, axh / fh))
-    ax.set_xlim(lo[0] * 1e3, hi[0] * 1e3)
-    ax.set_ylim(lo[1] * 1e3, hi[1] * 1e3)
-    ax.set_aspect("equal", adjustable="box")  # never crop the limits
-    ax.apply_aspect()
-    bbox = ax.get_window_extent()
-    px_per_mm = bbox.width / (ax.get_xlim()[1] - ax.get_xlim()[0])
-    # hexagon flat-to-flat = one spacing (a little more, to close antialiasing seams); >= 1.2 px
-    size_pt = max(_HEX * 1.04 * run.spacing * 1e3 * px_per_mm, 1.2) * 72.0 / dpi
-    common = dict(s=size_pt**2, marker="h", linewidths=0, rasterized=True)
-
-    c, what = None, "fracture density"
-    if "fracture_density" in run.fields:
-        c = run.fracture_density(k)[sel]
-    else:
-        try:
-            c = run.fracture_density_from_log(k)[sel]
-            what = "fracture density (from the broken-bond log)"
-        except (PmparError, ValueError, KeyError):
-            c = None
-    if c is not None:
-        order = np.argsort(c, kind="stable")  # damaged particles drawn last, on top
-        sc = ax.scatter(
-            xy[order, 0] * 1e3,
-            xy[order, 1] * 1e3,
-            c=c[order],
-            cmap="viridis",
-            vmin=0,
-            vmax=1,
-            **common,
-        )
-        cb = fig.colorbar(sc, cax=cax)
-        cb.set_label("fracture density (broken / original bonds)")
-    else:
-        names = list(run.species_names) or ["material"]
-        nm = len(names)
-        base = plt.get_cmap("tab10" if nm <= 10 else "tab20")
-        cmap = ListedColormap([base(i % base.N) for i in range(nm)])
-        norm = BoundaryNorm(np.arange(nm + 1) - 0.5, nm)
-        sc = ax.scatter(
-            xy[:, 0] * 1e3, xy[:, 1] * 1e3, c=run.species[sel], cmap=cmap, norm=norm, **common
-        )
-        cb = fig.colorbar(sc, cax=cax, ticks=np.arange(nm))
-        cb.ax.set_yticklabels(names)
-        cb.set_label("material")
-        what = "material (no fracture density)"
-
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
-    extra = f"; {outside} particles outside the view" if outside else ""
-    ax.set_title(
-        f"t = {t * 1e3:.4g} ms (step {step}): {nb} broken bonds\n"
-        f"{caption}\ncoloured by {what}{extra}",
-        fontsize=9,
-    )
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
+    view = body_view(run) if view is None else view
+    bf = BodyFigure(run, view, color, dpi, frames=(frame,))
+    try:
+        bf.draw(frame, bonds)
+        bf.fig.savefig(path, dpi=dpi)
+    finally:
+        bf.close()
     return path
 
 
