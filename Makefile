@@ -21,11 +21,19 @@ MPIRUN  ?= mpirun
 env:
 	@bash tools/bootstrap.sh
 
+# The demo run, then what to look at: a GSD file for OVITO, an animation, and the
+# pictures (the body at the end coloured by fracture density, the energies with
+# the balance line, broken bonds, fragments), whose paths are printed last.
+DEMO := $(CURDIR)/demo-output
 demo: env
 	@rm -rf demo-output
 	$(MPIRUN) -n $(NP) $(PY) -m pmpar run jobs/punch.toml -o demo-output
 	@echo
-	@echo "demo results: $(CURDIR)/demo-output/particles.h5 (H5MD; open with h5py: particles/all/position/value)"
+	@echo "demo results: $(DEMO)/particles.h5 (H5MD, docs/output.md; in Python: pmpar.io.open_run)"
+	@printf "for OVITO:    "; $(PY) -m pmpar export $(DEMO)
+	@$(PY) -m pmpar animate $(DEMO) | sed 's/^/animation:    /'
+	@echo "pictures:"
+	@$(PY) -m pmpar plot $(DEMO) --frames -1
 
 test: env
 	@timeout $(TIMEOUT) $(PY) -m pytest -q -ra
