@@ -3,7 +3,8 @@
 #   1. Open MPI and parallel HDF5 from Debian packages (only if missing),
 #   2. a virtual environment .venv with numpy, numba, mpi4py, pytest,
 #   3. h5py built against the MPI HDF5, from a wheel cached outside the checkout,
-#   4. pmpar itself (editable),
+#   4. pmpar itself (editable) with the rest of its dependencies from pyproject.toml
+#      (matplotlib, gsd, imageio-ffmpeg; the test extra: pytest, ruff, meshio, vtk, ovito),
 #   5. a check that h5py really has MPI (fails loudly otherwise).
 #
 # Environment:

@@ -569,7 +569,7 @@ class BodyFigure:
             )
             n = len(np.unique(c))
             self.cax.set_axis_off()
-            what = f"fragment ({n} pieces; the largest grey)"
+            what = f"fragment ({n} piece{'' if n == 1 else 's'}; the largest grey)"
         elif c is None:
             names = list(run.species_names) or ["material"]
             nm = len(names)
