@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shlex
+import socket
 import subprocess
 import sys
 
@@ -19,7 +20,7 @@ import pytest
 from conftest import ROOT, mpi_env
 
 from pmpar.io import export
-from pmpar.io.reader import open_run
+from pmpar.io.reader import WRITING, open_run
 
 RUNS = {
     "2d": (
@@ -223,13 +224,33 @@ def test_bad_input_is_one_line_and_leaves_no_file(tmp_path):
 
 
 def test_a_run_still_being_written_is_refused(tmp_path):
-    make_run(tmp_path / "run", *RUNS["2d"])
-    with h5py.File(tmp_path / "run" / "particles.h5", "r+"):  # as the writer holds it
-        line = _one_error_line(pmpar("export", tmp_path / "run"))
+    """The writer marks the file with its host and pid until it closes it."""
+    run = make_run(tmp_path / "run", *RUNS["2d"])
+    h5 = run / "particles.h5"
+    with h5py.File(h5, "r") as f:
+        assert WRITING not in f.attrs  # a finished run: the mark is gone
+    with h5py.File(h5, "r+"):  # held open with an HDF5 lock
+        line = _one_error_line(pmpar("export", run))
     assert "still being written" in line
-    assert not list((tmp_path / "run").glob("*.gsd")) and not list(
-        (tmp_path / "run").glob(".*tmp*")
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True
     )
+    for mark, refused in (
+        (f"{socket.gethostname()}:{os.getpid()}", True),  # alive: this test
+        (f"{socket.gethostname()}:{int(dead.stdout)}", False),  # a run that died
+        ("elsewhere.example:123", True),  # another host: cannot tell
+    ):
+        with h5py.File(h5, "r+") as f:
+            f.attrs[WRITING] = mark
+        r = pmpar("export", run, "-o", tmp_path / "x.gsd")
+        if refused:
+            line = _one_error_line(r)
+            assert "still being written" in line and mark.split(":")[1] in line, line
+            assert "--force" in line and not (tmp_path / "x.gsd").exists()
+            r = pmpar("export", run, "-o", tmp_path / "x.gsd", "--force")
+        assert r.returncode == 0, r.stderr
+        (tmp_path / "x.gsd").unlink()
+    assert not list(run.glob("*.gsd")) and not list(run.glob(".*tmp*"))
 
 
 def test_an_error_while_writing_leaves_no_partial_file(tmp_path, monkeypatch):

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from ..errors import PmparError, RunError
-from .export import atomic_output, check_complete
+from .export import add_force_argument, atomic_output, check_complete
 from .plot import BodyFigure, _Parser, add_view_arguments, body_view, check_colour
 from .reader import Run, open_run
 
@@ -53,6 +53,7 @@ def _parser() -> argparse.ArgumentParser:
         help="only these frame numbers (negative: from the end; default: all)",
     )
     add_view_arguments(ap)
+    add_force_argument(ap)
     return ap
 
 
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         with open_run(args.outdir) as run:
             path = animate_run(
                 run, out, frames=args.frames, fps=args.fps, dpi=args.dpi,
-                color=args.color, section=args.section, face=args.face,
+                color=args.color, section=args.section, face=args.face, force=args.force,
             )  # fmt: skip
     except PmparError as e:
         print(f"pmpar: error: {e}", file=sys.stderr, flush=True)
@@ -159,6 +160,7 @@ def animate_run(
     section=None,
     face=None,
     progress=True,
+    force=False,
 ) -> Path:
     """Write an animation of a run.
 
@@ -179,6 +181,9 @@ def animate_run(
         :func:`pmpar.io.plot.colour_values`).
     progress : bool, optional
         Print the progress line on stderr.
+    force : bool, optional
+        Read a file that says it is still being written
+        (:func:`pmpar.io.export.check_complete`).
 
     Returns
     -------
@@ -195,7 +200,7 @@ def animate_run(
 
     matplotlib.use("Agg")
 
-    check_complete(run, "pmpar animate")
+    check_complete(run, "pmpar animate", force=force)
     check_colour(run, color)
     view = body_view(run, section=section, face=face)
     ks = [run.frame_index(k) for k in frames] if len(frames) else list(range(run.frames))

@@ -94,7 +94,17 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="file to write (default: OUTDIR/particles.gsd or OUTDIR/particles.xyz)",
     )
+    add_force_argument(ap)
     return ap
+
+
+def add_force_argument(ap: argparse.ArgumentParser) -> None:
+    """``--force`` (shared by ``pmpar export`` and ``animate``)."""
+    ap.add_argument(
+        "--force",
+        action="store_true",
+        help="read a particles.h5 that says it is being written (its run is known to be gone)",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
         fmt = choose_format(args.format, args.output)
         with open_run(args.outdir) as run:
-            check_complete(run, "pmpar export")
+            check_complete(run, "pmpar export", force=args.force)
             path = export_run(run, args.output, fmt, frames=args.frames, fields=args.fields)
     except PmparError as e:
         print(f"pmpar: error: {e}", file=sys.stderr, flush=True)
@@ -151,18 +161,29 @@ def choose_format(fmt: str | None, output) -> str:
     return fmt
 
 
-def check_complete(run: Run, who: str) -> None:
+def check_complete(run: Run, who: str, force: bool = False) -> None:
     """Refuse a run that a ``pmpar run`` is still writing, or one without frames.
+
+    Parameters
+    ----------
+    run : Run
+    who : str
+        Command name for the message.
+    force : bool, optional
+        Go on although the file says it is being written (``--force``: a run
+        on another host that is known to have died).
 
     Raises
     ------
     pmpar.errors.RunError
-        ``particles.h5`` is locked by a writer, or holds no position frame.
+        ``particles.h5`` is being written (:attr:`Run.writing`), or holds no
+        position frame.
     """
-    if run.locked:
+    writing = run.writing
+    if writing and not force:
         raise RunError(
-            f"{who}: {run.path} is still being written (a running 'pmpar run' holds it); "
-            "wait until the run has finished"
+            f"{who}: {run.path} is still being written (by {writing}); wait until "
+            "the run has finished, or give --force if that run is known to be gone"
         )
     if "position" not in run.fields or not run.frames:
         raise RunError(f"{who}: {run.path} has no position frames (output.fields)")

@@ -34,6 +34,8 @@ from .series import OBSERVABLES
 STANDARD_SERIES = OBSERVABLES
 
 FILENAME = "particles.h5"
+#: root attribute ``"host:pid"`` of the rank-0 process writing the file; removed at the end
+WRITING = "pmpar_writing"
 
 
 def _plain(value):
@@ -123,9 +125,12 @@ class Run:
         Names of the time series in ``/observables``: the standard ones
         first (see :data:`STANDARD_SERIES`), then any others sorted.
     locked : bool
-        The file is held open for writing (a run still going): it was opened
-        without HDF5 file locking, and only the frames flushed so far are
-        seen. ``pmpar export`` and ``pmpar animate`` refuse such a run.
+        The file is held open for writing with an HDF5 lock: it was opened
+        without file locking, and only the frames flushed so far are seen.
+    writer : str or None
+        ``"host:pid"`` of the rank-0 process of the ``pmpar run`` that has the
+        file open for writing (it is removed when the run closes the file),
+        or ``None``. A run that died leaves it behind; :attr:`writing` tells.
     """
 
     def __init__(self, outdir):
@@ -212,6 +217,7 @@ class Run:
             self.steps = np.zeros(0, dtype=np.int64)
             self.times = np.zeros(0)
 
+        self.writer = _plain(f.attrs.get(WRITING)) or None
         self.parameters = {k: _plain(v) for k, v in f["parameters"].attrs.items()}
         mats = f["parameters"].get("material")
         self.materials = {}
@@ -279,6 +285,31 @@ class Run:
     def lattice_kind(self) -> str:
         """``"triangular"`` (2D) or ``"fcc"`` (3D)."""
         return self.deck.get("lattice", {}).get("kind", "triangular" if self.dim == 2 else "fcc")
+
+    @property
+    def writing(self) -> str | None:
+        """Who still writes the file: ``"pid P on host H"``, or ``None`` if nobody.
+
+        ``None`` for a finished run and for one whose writer died (its
+        process is gone, on this host); a writer on another host cannot be
+        checked and counts as writing.
+        """
+        import os
+        import socket
+
+        if self.locked and not self.writer:
+            return "another process (the file is locked)"
+        if not self.writer:
+            return None
+        host, _, pid = str(self.writer).rpartition(":")
+        if host == socket.gethostname() and pid.isdigit():
+            try:
+                os.kill(int(pid), 0)
+            except ProcessLookupError:
+                return None  # the run died; its frames so far are whole
+            except PermissionError:
+                pass
+        return f"pid {pid} on host {host}"
 
     @property
     def dt(self) -> float:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import os
+import socket
 from pathlib import Path
 
 import h5py
@@ -32,6 +33,7 @@ from .. import __version__
 from ..comm import fragments
 from ..errors import OutputError, RunError
 from .parallel import append_table, write_rows
+from .reader import WRITING
 from .series import OBSERVABLES, UNITS
 from .xdmf import write_text_atomic, xdmf_text
 
@@ -125,6 +127,7 @@ class H5MDWriter:
             self._times = [float(v) for v in g["time"][()]]
         sim.on_thermo = self.observe
         sim.on_break = self.record_breaks
+        self._mark_writing()
 
     # ------------------------------------------------------------------
     def _series(self, parent, name, shape_tail=(), chunk_tail=None, dtype=np.float64):
@@ -357,8 +360,22 @@ class H5MDWriter:
         }
 
     @_io
+    def _mark_writing(self) -> None:
+        """Say in the file who writes it, until :meth:`close` (collective).
+
+        ``pmpar export`` and ``animate`` refuse a file whose writer is alive
+        (:attr:`pmpar.io.reader.Run.writing`); a run that died leaves the mark
+        with a process that no longer exists.
+        """
+        me = f"{socket.gethostname()}:{os.getpid()}" if self.comm.Get_rank() == 0 else None
+        self.f.attrs[WRITING] = self.comm.bcast(me, root=0)
+        self.f.flush()
+
+    @_io
     def close(self) -> None:
         if self.f:
             self.flush_breaks()
+            if WRITING in self.f.attrs:
+                del self.f.attrs[WRITING]
             self.f.close()
             self.f = None
