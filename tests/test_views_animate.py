@@ -8,10 +8,15 @@ frames) and jobs/punch3d.toml (FCC, 4 frames).
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import subprocess
+import sys
 
 import h5py
 import numpy as np
 import pytest
+from conftest import ROOT, mpi_env
 from test_export import RUNS, _one_error_line, make_run, pmpar
 
 from pmpar.io import animate, plot
@@ -143,3 +148,29 @@ def test_animate_bad_input_leaves_no_file(tmp_path, run2d):
     assert "still being written" in line
     assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "pos"]
     assert not (pos / "plots").exists() or not any((pos / "plots").iterdir())
+
+
+def test_make_demo_ends_with_the_paths_of_its_pictures(run2d):
+    """The demo recipe after its run (make -n), on a small run: OVITO file, film, PNGs last."""
+    if shutil.which("make") is None:
+        pytest.skip("no make")
+    venv = os.path.dirname(os.path.dirname(sys.executable))
+    r = subprocess.run(
+        ["make", "-n", "-o", "env", "demo", f"VENV={venv}", f"DEMO={run2d}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    run_line = next(i for i, ln in enumerate(lines) if " -m pmpar run jobs/punch.toml" in ln)
+    after = "\n".join(lines[run_line + 1 :]).replace(f"{venv}/bin/python", sys.executable)
+    s = subprocess.run(
+        ["sh", "-ec", after], cwd=ROOT, env=mpi_env(), capture_output=True, text=True, timeout=300
+    )
+    assert s.returncode == 0, s.stderr
+    out = s.stdout.strip().splitlines()
+    assert any(ln.startswith("for OVITO:") and ln.endswith("particles.gsd") for ln in out)
+    assert any(ln.startswith("animation:") and ln.endswith("animation.gif") for ln in out)
+    k = out.index("pictures:")
+    pngs = out[k + 1 :]
+    assert pngs and all(p.endswith(".png") and os.path.isfile(p) for p in pngs), out
+    assert any("body_" in p for p in pngs) and any(p.endswith("energy.png") for p in pngs)
