@@ -1,4 +1,4 @@
-"""``pmpar run | info | calibrate``.
+"""``pmpar run | info | calibrate | plot | export | animate | sweep``.
 
 User errors (:class:`pmpar.errors.PmparError`) print one line on rank 0 and
 exit with status 2 on every rank; they are raised identically on all ranks
@@ -56,6 +56,16 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("calibrate", help="PM force-law calibration (Eqs. 2-14)", add_help=False)
     sub.add_parser("plot", help="PNG pictures of a run (pmpar plot OUTDIR --help)", add_help=False)
     sub.add_parser(
+        "export",
+        help="a run as GSD or extended XYZ for OVITO (pmpar export OUTDIR --help)",
+        add_help=False,
+    )
+    sub.add_parser(
+        "animate",
+        help="a GIF or MP4 of a run (pmpar animate OUTDIR --help)",
+        add_help=False,
+    )
+    sub.add_parser(
         "sweep", help="run a parameter sweep (pmpar sweep SWEEP.toml --help)", add_help=False
     )
     return ap
@@ -73,6 +83,14 @@ def main(argv: list[str] | None = None) -> int:
         from .io import plot
 
         return _guard(lambda: plot.main(argv[1:]))
+    if argv and argv[0] == "export":
+        from .io import export
+
+        return _guard(lambda: export.main(argv[1:]))
+    if argv and argv[0] == "animate":
+        from .io import animate
+
+        return _guard(lambda: animate.main(argv[1:]))
     try:
         args = _parser().parse_args(argv)
     except PmparError as e:
@@ -141,6 +159,7 @@ def _run(args) -> int:
 
     from . import deck as deckmod
     from .comm.launch import check_world
+    from .runner import run_deck
     from .sim import excepthook_abort
 
     comm = MPI.COMM_WORLD
@@ -158,28 +177,3 @@ def _run(args) -> int:
     if comm.Get_rank() == 0:
         print(f"results: {path}  ({last['broken_bonds']} bonds broken)", flush=True)
     return 0
-
-
-def run_deck(d, outdir, comm, overwrite=False, restart=None, unsafe_dt=False, log=print):
-    """Run a validated deck into ``outdir`` on ``comm``; returns (sim, particles.h5, last row).
-
-    The one place where a run is put together: used by ``pmpar run`` and
-    ``pmpar sweep``.
-    """
-    from .comm.launch import warm_kernels
-    from .io import checkpoint
-    from .io.writer import H5MDWriter, check_outdir
-    from .sim import Simulation
-
-    outdir = Path(outdir)
-    # before the expensive set-up: refuse to clobber, or find the run to continue
-    check_outdir(comm, outdir, overwrite, append=bool(restart))
-    warm_kernels(comm)
-    sim = Simulation(d, comm, unsafe_dt=unsafe_dt, log=log)
-    resume = checkpoint.read(sim, Path(restart)) if restart else None
-    writer = H5MDWriter(sim, outdir, overwrite=overwrite, resume=resume)
-    # a full disk fails on some rank as an OutputError, printed by that rank; it
-    # exits with status 2 and mpirun ends the others
-    last = sim.run(writer, checkpoint_path=outdir / "checkpoint.h5")
-    writer.close()
-    return sim, writer.path, last
