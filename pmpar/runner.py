@@ -84,6 +84,12 @@ E = 1.0
 r_t = 1.1
 [initial]
 random_velocity = 0.1
+[[load]]
+kind = "blast"
+face = "xmin"
+P0 = 0.1
+td = 1.0
+depth = 1.0
 [run]
 steps = 2
 """
