@@ -51,10 +51,12 @@ COMMIT = ""
 
 #: the paper's Fig. 7 time [s]
 T_FIG7 = 0.296e-3
-#: simulated time of the wall runs [s] (the decks' default is 0.6 ms)
-WALL_T_END = 8.0e-3
+#: simulated time of the wall runs [s] (the decks' default is 0.6 ms). Since the blast
+#: pushes the rubble for the whole pulse, the rubble reaches hundreds of m/s within a few
+#: ms and the runs rebuild every few steps: 8 ms took 520 s for the bare wall alone
+WALL_T_END = 2.0e-3
 #: an intermediate time of the wall runs shown and tabulated too [s]
-WALL_T_MID = 3.0e-3
+WALL_T_MID = 1.0e-3
 #: width of the plate the indenter slices represent [m] (deck comments)
 PLATE_WIDTH = 0.1
 #: moving-average window for the indenter load [s]
@@ -130,7 +132,7 @@ def pmpar_run(args, name: str, outdir: Path, sets: list[str], log: Path) -> floa
     return wall
 
 
-SWEEP_T_END = 3.0e-3  # the retrofit-order sweep runs each case to this time [s]
+SWEEP_T_END = 1.0e-3  # the retrofit-order sweep runs each case to this time [s]
 
 
 def run_sweep(args, work: Path) -> dict:
@@ -1009,8 +1011,8 @@ def write_page(args, info, res, figs) -> None:
         "that of the whole `mpirun` (start-up, numba compilation from cache, output). The walls' "
         "`output.every` is chosen from a one-step dry run so that a frame falls on the paper's "
         f"t = 0.296 ms; they run to {WALL_T_END * 1e3:g} ms instead of the decks' 0.6 ms (at "
-        "0.6 ms nothing has reached the debris plane yet and the displacements are still "
-        "growing). The indenters record their observables every 10 "
+        "0.6 ms the displacements are still growing; longer runs are the 3D walls' task, "
+        "issue 13). The indenters record their observables every 10 "
         "steps (`run.thermo_every=10`, 1.2 µs) because the contact load chatters on a scale of "
         "tens of µs. "
         "No physics key of any deck was changed. 'load avg.' is the machine's 1-minute load "
