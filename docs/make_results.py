@@ -1527,7 +1527,8 @@ def write_page(args, info, res, figs) -> None:
             if torn
             else ""
         )
-        + "; within the first 3 ms the retrofit barely changes the right mid-point "
+        + f"; within the first {WALL_T_MID * 1e3:g} ms the retrofit barely changes the right "
+        "mid-point "
         f"displacement ({h['ux_mid'] * 1e3:.0f} / {rf['ux_mid'] * 1e3:.0f} / "
         f"{r9['ux_mid'] * 1e3:.0f} mm).\n"
     )
