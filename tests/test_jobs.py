@@ -1,16 +1,27 @@
-"""Every deck in jobs/ parses and runs a few steps at tiny size; loads and
-monitors give the same numbers on 1, 2 and 3 ranks."""
+"""Every deck in jobs/ runs at tiny size and does what it says; debris monitors
+and probes report what the written positions show, the same on 1, 2 and 3 ranks.
+
+What a scenario deck says is checked from the written file alone, against
+numbers derived here from the deck (not from the code that produced them):
+voids hold no particle, held particles keep their velocity and move by
+``v t``, the initial velocity field is the deck's, a blast pushes with Eq. 21
+times the area of the exposed face (counted here from the written positions,
+minus the face particles that lost all their bonds), a rigid body's contact
+force is ``K delta^2`` of the written positions and an indenter's speed
+follows from the impulse of its load, a probe reports the displacement of the
+particle nearest its point, a debris monitor the particles beyond its plane.
+"""
 
 from __future__ import annotations
 
-import sys
+import math
 
-import h5py
 import numpy as np
 import pytest
 from conftest import ROOT, run_pmpar
 
 from pmpar import deck as deckmod
+from pmpar.io import open_run
 
 DECKS = sorted(p for p in (ROOT / "jobs").glob("*.toml") if not p.stem.startswith("sweep_"))
 
@@ -29,77 +40,376 @@ def test_there_are_the_scenario_decks():
         assert n in names
 
 
+def _inside(shape, x: np.ndarray) -> np.ndarray:
+    """Points of ``x`` inside a deck shape, boundary included (docs/deck.md, [[region]])."""
+    if shape.kind == "all":
+        return np.ones(len(x), dtype=bool)
+    if shape.kind == "box":
+        return np.all((x >= np.array(shape.min)) & (x <= np.array(shape.max)), axis=1)
+    return np.sum((x - np.array(shape.center)) ** 2, axis=1) <= shape.radius**2
+
+
+def _eq21(t, blast):
+    p = blast.P0 * (1.0 - t / blast.td) * np.exp(-t / blast.td)
+    return p if blast.negative_phase else np.where(t <= blast.td, p, 0.0)
+
+
+def _frame_of(run, steps):
+    """Frame index of each thermo step (frames are written at every thermo step here)."""
+    where = {int(s): i for i, s in enumerate(run.steps)}
+    assert all(int(s) in where for s in steps), "a thermo step without its frame"
+    return [where[int(s)] for s in steps]
+
+
+def check_scenario(d, run, rigid_rtol: float | None = 1e-6) -> dict:
+    """Everything the deck ``d`` says about its run, checked on the written ``run``.
+
+    Needs a frame at every thermo step; with a thermo row at every step the
+    blast's detached face particles and an indenter's impulse are checked at
+    every step too. Returns a few numbers for the caller to check that the
+    mechanisms acted. ``rigid_rtol``: only an indenter's displacement along its
+    initial direction is written, so one pushed sideways is placed with the
+    error of its drift (``None``: no contact-law check).
+    """
+    assert d.lattice.kind == "triangular"  # the scenario decks are 2D
+    r0, thick = d.lattice.spacing, d.lattice.thickness
+    dt = run.dt
+    x0 = run.position(0)
+    n = len(x0)
+    fr = range(run.frames)
+    xs = [run.position(k) for k in fr]
+    vs = [run.velocity(k) for k in fr]
+    fd = [run.fracture_density(k) for k in fr]
+    names = [m.name for m in d.materials]
+    seen = {}
+
+    # regions: a void leaves no particle unless a later region fills the site again
+    for i, reg in enumerate(d.regions):
+        if reg.material == "void":
+            refill = np.zeros(n, dtype=bool)
+            for later in d.regions[i + 1 :]:
+                if later.material != "void":
+                    refill |= _inside(later.shape, x0)
+            assert not np.any(_inside(reg.shape, x0) & ~refill), "a particle in a void"
+            if reg.shape.kind == "circle":  # a hole in the body, not a circle beside it
+                dist = np.sqrt(np.sum((x0 - np.array(reg.shape.center)) ** 2, axis=1))
+                ring = (dist > reg.shape.radius) & (dist < reg.shape.radius + r0)
+                assert np.count_nonzero(ring) > 2 * math.pi * reg.shape.radius / r0
+
+    # boundaries (the last shape that holds a particle wins): velocity held at every frame
+    held = np.full(n, -1)
+    for i, b in enumerate(d.boundaries):
+        held[_inside(b.shape, x0)] = i
+    for i, b in enumerate(d.boundaries):
+        rows = held == i
+        assert rows.any(), f"boundary[{i}] holds no particle"
+        v = np.array(b.velocity if b.kind == "velocity" else [0.0, 0.0])
+        for k in fr:
+            assert np.all(vs[k][rows] == v), (i, k)
+            t = run.times[k]
+            np.testing.assert_allclose(xs[k][rows], x0[rows] + v * t, rtol=0, atol=1e-9 * r0)
+
+    # the initial velocity field at t = 0 (random_velocity 0 in these decks)
+    if d.initial.random_velocity == 0:
+        want = np.tile(np.array(d.initial.velocity, dtype=float), (n, 1))
+        for reg in d.initial.regions:
+            want[_inside(reg.shape, x0)] = reg.velocity
+        free = held < 0
+        assert np.array_equal(vs[0][free], want[free])
+
+    for ld in d.loads:
+        if ld.kind == "blast":
+            seen[ld.name] = _check_blast(d, run, ld, x0, fd, r0, thick)
+        else:
+            seen[ld.name] = _check_rigid(d, run, ld, xs, dt, rigid_rtol)
+
+    for p in d.probes:
+        d2 = np.sum((x0 - np.array(p.point)) ** 2, axis=1)
+        i = int(np.lexsort((np.arange(n), d2))[0])  # nearest, ties: the smaller id
+        steps, u = run.series_steps(p.name), run.series(p.name)[1]
+        for k, f in enumerate(_frame_of(run, steps)):
+            np.testing.assert_allclose(u[k], xs[f][i] - x0[i], rtol=0, atol=1e-12 * r0)
+        seen[p.name] = (i, float(np.abs(u).max()))
+
+    for m in d.monitors:
+        a = "xyz".index(m.axis)
+        mats = [names.index(s) for s in m.materials] if m.materials else range(len(names))
+        steps = run.series_steps(f"{m.name}_count")
+        count = run.series(f"{m.name}_count")[1]
+        mass = run.series(f"{m.name}_mass")[1]
+        frags = run.series(f"{m.name}_fragments")[1]
+        for k, f in enumerate(_frame_of(run, steps)):
+            c = xs[f][:, a]
+            beyond = (c > m.position if m.side == "above" else c < m.position) & np.isin(
+                run.species, mats
+            )
+            assert count[k] == np.count_nonzero(beyond), (m.name, steps[k])
+            assert mass[k] == pytest.approx(run.mass[beyond].sum(), rel=1e-12, abs=0.0)
+            labels = run.field("fragment", f)[beyond]
+            assert frags[k] == len(np.unique(labels)), (m.name, steps[k])
+        seen[m.name] = (count, mass, frags)
+    return seen
+
+
+def _check_blast(d, run, blast, x0, fd, r0, thick):
+    """Eq. 21 times the area of the attached part of the exposed face."""
+    a = "xyz".index(blast.face[0])
+    other = 1 - a
+    # lattice lines normal to the face: rows (face x) or columns of every other row (face y)
+    line = np.round(x0[:, other] / (1e-3 * r0)).astype(np.int64)
+    coord = x0[:, a] if blast.face.endswith("min") else -x0[:, a]
+    face = np.zeros(len(x0), dtype=bool)
+    for key in np.unique(line):
+        on = np.nonzero(line == key)[0]
+        face[on[np.argmin(coord[on])]] = True
+    face &= _inside(blast.shape, x0)
+    # site volume (sqrt(3)/2) r0^2 thickness over the spacing of sites along the line
+    area = (math.sqrt(3) / 2 * r0 * thick) if a == 0 else (r0 * thick / 2)
+    steps = run.series_steps(f"{blast.name}_force")
+    t, force = run.series(f"{blast.name}_force")
+    _, pressure = run.series(f"{blast.name}_pressure")
+    np.testing.assert_allclose(pressure, _eq21(t, blast), rtol=1e-12, atol=1e-9 * blast.P0)
+    frames = _frame_of(run, steps)
+    checked = 0
+    for k, s in enumerate(steps):
+        # loaded at step s: the face particles with an intact bond before the breaks
+        # of step s, i.e. in the frame of step s - 1; without that frame, only rows
+        # at which no face particle has lost all its bonds yet
+        f = frames[k]
+        if s == 0:
+            attached = face
+        elif run.steps[f - 1] == s - 1:
+            attached = face & (fd[f - 1] < 1.0)
+        elif np.all(fd[f][face] < 1.0):
+            attached = face
+        else:
+            continue
+        want = _eq21(t[k], blast) * area * np.count_nonzero(attached)
+        assert force[k] == pytest.approx(want, rel=1e-12, abs=1e-12 * blast.P0 * area)
+        checked += 1
+    assert checked > 0
+    return int(np.count_nonzero(face)), force
+
+
+def _check_rigid(d, run, rig, xs, dt, rtol):
+    """The contact law K delta^2 of LAMMPS' fix indent on the written positions."""
+    r0 = d.lattice.spacing
+    k_contact = rig.stiffness
+    if k_contact is None:  # 5 S0 / r0 of the stiffest material, S0 = E r0 (Eq. 2)
+        k_contact = 5.0 * max(m.E * r0 if m.E is not None else m.S0 for m in d.materials) / r0
+    x_c0 = np.array(rig.position)
+    moving = rig.kind == "indenter"
+    if moving:
+        v0 = np.array(rig.velocity)
+        e = v0 / np.linalg.norm(v0)
+        steps, load = run.series_steps(f"{rig.name}_load"), run.series(f"{rig.name}_load")[1]
+        disp = run.series(f"{rig.name}_displacement")[1]
+        speed = run.series(f"{rig.name}_velocity")[1]
+    else:
+        steps = run.series_steps(f"{rig.name}_force")
+        force = run.series(f"{rig.name}_force")[1]
+    got = []
+    for k, f in enumerate(_frame_of(run, steps)):
+        centre = x_c0 + disp[k] * e if moving else x_c0
+        dx = xs[f] - centre
+        r = np.sqrt(np.sum(dx**2, axis=1))
+        inn = r < rig.radius
+        fv = (k_contact * (rig.radius - r[inn]) ** 2 / r[inn])[:, None] * dx[inn]
+        on_body = fv.sum(axis=0)
+        scale = k_contact * (1e-3 * r0) ** 2  # the force at a penetration of 0.001 r0
+        if rtol is None:
+            pass
+        elif moving:
+            assert load[k] == pytest.approx(on_body @ e, rel=rtol, abs=1e-9 * scale)
+        else:
+            np.testing.assert_allclose(force[k], on_body, rtol=rtol, atol=1e-9 * scale)
+        got.append(on_body @ e if moving else np.linalg.norm(on_body))
+    if moving and np.array_equal(steps, np.arange(len(steps))):  # a thermo row per step
+        # Newton for the indenter: V_k = V_0 - dt/M (F_0/2 + F_1 + ... + F_k/2) along e
+        impulse = dt * (np.cumsum(load) - 0.5 * load - 0.5 * load[0])
+        np.testing.assert_allclose(
+            speed, np.linalg.norm(v0) - impulse / rig.mass, rtol=1e-9, atol=1e-12
+        )
+    return np.array(got)
+
+
+#: tiny runs: a coarser lattice where the deck allows it, and enough steps for the
+#: load to act (the indenters start a fraction of r0 above the plate)
+TINY = {
+    "wall": ("lattice.spacing=0.02", "run.steps=5"),
+    "epoxy": ("lattice.spacing=0.004", "run.steps=5"),
+    "punch": ("lattice.spacing=0.005", "run.steps=5"),
+    "nylon": ("run.steps=40",),
+    "vinylester": ("run.steps=40",),
+}
+
+
 @pytest.mark.parametrize("path", DECKS, ids=lambda p: p.stem)
-def test_deck_parses_and_runs_a_few_steps(path, tmp_path, capsys):
+def test_scenario_deck_does_what_it_says(path, tmp_path, capsys):
     from pmpar.cli import main
 
-    d = deckmod.load(path)
-    assert d.materials
-    # tiny: coarser lattice where the deck allows it, a few steps
-    coarse = {"wall": 0.02, "epoxy": 0.004, "punch": 0.01}
-    for k, sp in coarse.items():
-        if path.stem.startswith(k):
-            sets = ["--set", f"lattice.spacing={sp}", "--set", "run.steps=5"]
-            break
-    else:
-        sets = ["--set", "run.steps=5"]
+    sets = next(v for k, v in TINY.items() if path.stem.startswith(k))
+    sets = [*sets, "run.thermo_every=1", "output.every=1"]
     text = path.read_text().replace("t_end =", "# t_end =")
     deck = tmp_path / path.name
     deck.write_text(text)
-    rc = main(["run", str(deck), "-o", str(tmp_path / "out"), "--quiet", *sets])
-    err = capsys.readouterr().err
-    assert rc == 0, err
-    with h5py.File(tmp_path / "out" / "particles.h5", "r") as f:
-        assert f["particles/all/position/value"].shape[0] == 2
-        for ld in d.loads:
-            assert any(k.startswith(ld.name) for k in f["observables"])
-        for p in d.probes:
-            assert f[f"observables/{p.name}/value"].shape == (2, d.dim)
+    d = deckmod.load(deck, sets)
+    assert d.materials
+    args = ["run", str(deck), "-o", str(tmp_path / "out"), "--quiet"]
+    rc = main(args + [a for s in sets for a in ("--set", s)])
+    assert rc == 0, capsys.readouterr().err
+    with open_run(tmp_path / "out") as run:
+        assert run.frames == d.run.steps + 1
+        seen = check_scenario(d, run)
+    for ld in d.loads:  # every load acted
+        if ld.kind == "blast":  # on one particle of every lattice row (face xmin)
+            n_face, force = seen[ld.name]
+            rows = round(d.lattice.size[1] / (math.sqrt(3) / 2 * d.lattice.spacing)) + 1
+            assert ld.face == "xmin" and n_face == rows and force[0] > 0
+        elif ld.kind == "indenter":
+            assert seen[ld.name][-1] > 0, f"{ld.name} never touched the plate"
 
 
-MIXED = ROOT / "jobs" / "wall_retrofit.toml"
+# ---------------------------------------------------------------------------
+# debris and probes on a run where something really crosses the plane
 
-
-@pytest.mark.mpi
-def test_blast_probe_debris_and_indenter_are_rank_count_independent(tmp_path):
-    deck = tmp_path / "mix.toml"
-    text = MIXED.read_text().replace("t_end = 6.0e-4", "steps = 300")
-    text += """
+THROW = """
+# a wall under a blast and an indenter; three pieces fly off behind it: two of
+# concrete (counted by the debris monitor) at 300 and 200 m/s, one of 'layer'
+# (not counted) at 300 m/s
+[lattice]
+kind = "triangular"
+spacing = 0.01
+size = [0.4, 0.2]
+[[material]]
+name = "concrete"
+density = 2400.0
+law = "linear"
+E = 1.0e9
+r_t = 1.002
+r_c = 0.99
+[[material]]
+name = "layer"
+density = 2000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.01
+[[region]]
+material = "concrete"
+shape = "box"
+min = [0.0, 0.0]
+max = [0.1, 0.2]
+[[region]]
+material = "concrete"
+shape = "box"
+min = [0.12, 0.01]
+max = [0.17, 0.07]
+[[region]]
+material = "concrete"
+shape = "box"
+min = [0.12, 0.125]
+max = [0.17, 0.19]
+[[region]]
+material = "layer"
+shape = "box"
+min = [0.20, 0.09]
+max = [0.24, 0.105]
+[[initial.region]]
+velocity = [300.0, 0.0]
+shape = "box"
+min = [0.12, 0.0]
+max = [0.17, 0.07]
+[[initial.region]]
+velocity = [200.0, 0.0]
+shape = "box"
+min = [0.12, 0.125]
+max = [0.17, 0.19]
+[[initial.region]]
+velocity = [300.0, 0.0]
+shape = "box"
+min = [0.20, 0.09]
+max = [0.24, 0.105]
+[[load]]
+kind = "blast"
+name = "blast"
+face = "xmin"
+P0 = 3.0e6
+td = 2.0e-4
 [[load]]
 kind = "indenter"
 name = "tup"
-shape = "circle"
-radius = 0.05
-position = [0.2, 1.245]
+radius = 0.03
+position = [0.05, 0.2305]
 velocity = [0.0, -30.0]
 mass = 0.2
+[[probe]]
+name = "fly"
+point = [0.145, 0.04]
+[[probe]]
+name = "back"
+point = [0.1, 0.1]
+[[monitor]]
+kind = "debris"
+name = "behind"
+axis = "x"
+position = 0.3
+side = "above"
+materials = ["concrete"]
+[decomposition]
+skin = 1.0               # the pieces move 0.16 r0 per step
+[run]
+t_end = 1.0e-3
+thermo_every = 20
+[output]
+every = 20
 """
-    text = text.replace(
-        "min = [0.0, 1.195]\nmax = [0.36, 1.20]", "min = [0.0, 5.0]\nmax = [0.36, 5.0]"
-    )
-    deck.write_text(text)
+
+
+@pytest.mark.mpi
+def test_debris_and_probes_report_the_written_positions_on_1_2_3_ranks(tmp_path):
+    deck = tmp_path / "throw.toml"
+    deck.write_text(THROW)
+    d = deckmod.load(deck)
     res = {}
     for n in (1, 2, 3):
         out = tmp_path / f"o{n}"
-        run_pmpar(n, deck, out, "lattice.spacing=0.01", "run.thermo_every=20")
-        with h5py.File(out / "particles.h5", "r") as f:
-            res[n] = {k: f[f"observables/{k}/value"][()] for k in f["observables"]}
-            res[n]["x"] = f["particles/all/position/value"][-1]
-    assert res[1]["tup_load"].max() > 0, "the indenter never touched the wall"
-    assert res[1]["behind_count"].max() >= 0
-    assert np.abs(res[1]["right_mid"]).max() > 0
+        run_pmpar(n, deck, out)
+        with open_run(out) as run:
+            # the blast pushes the wall, and with it the indenter, sideways: where the
+            # indenter is is not written (its contact law is checked on the scenarios)
+            seen = check_scenario(d, run, rigid_rtol=None)
+            res[n] = {k: run.series(k)[1] for k in run.series_names}
+            res[n]["x"] = run.position(-1)
+            res[n]["t"] = run.series("fly")[0]
+            x0, species = run.position(0), run.species
+    count, behind_mass, frags = seen["behind"]
+    # both concrete pieces crossed the plane, one after the other (fragments 0, 1, 2),
+    # and at the end all of them are beyond it with the mass the deck gives them; the
+    # 'layer' piece, which crossed too, is not counted
+    pieces = (species == 0) & (x0[:, 0] > 0.11)
+    r0 = d.lattice.spacing
+    m_concrete = 2400.0 * math.sqrt(3) / 2 * r0 * r0 * r0  # density x site volume
+    assert count[0] == 0 and list(np.unique(frags)) == [0.0, 1.0, 2.0]
+    assert np.all(np.diff(count) >= 0) and count[-1] == np.count_nonzero(pieces)
+    assert behind_mass[-1] == pytest.approx(count[-1] * m_concrete, rel=1e-12)
+    assert np.count_nonzero(res[1]["x"][species == 1, 0] > 0.3) == np.count_nonzero(species == 1)
+    # the flying piece's probe moves by v t exactly (no force acts on it)
+    t = res[1]["t"]
+    np.testing.assert_allclose(res[1]["fly"][:, 0], 300.0 * t, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(res[1]["fly"][:, 1], 0.0, atol=1e-12)
+    assert seen["back"][1] > 1e-5  # the wall's back face moved (blast and indenter)
+    assert res[1]["tup_load"].max() > 0 and res[1]["broken_bonds"][-1] > 0
+    # the same numbers on 2 and 3 ranks: bitwise where the docs promise it
+    exact = [k for k in res[1] if k in ("x", "fly", "back", "broken_bonds", "blast_pressure")
+             or k.startswith(("behind", "fragment", "largest_fragment"))
+             or k in ("tup_load", "tup_displacement", "tup_velocity", "tup_energy")]  # fmt: skip
+    assert "behind_count" in exact and "tup_load" in exact
     for n in (2, 3):
-        assert np.array_equal(res[1]["x"], res[n]["x"])
-        for k in (
-            "right_mid",
-            "behind_mass",
-            "behind_count",
-            "tup_load",
-            "tup_displacement",
-            "tup_velocity",
-            "tup_energy",
-            "blast_pressure",
-            "broken_bonds",
-        ):
-            assert np.array_equal(res[1][k], res[n][k]), (n, k)
-    assert sys.executable
+        assert set(res[n]) == set(res[1])
+        for k in res[1]:
+            if k in exact:
+                assert np.array_equal(res[1][k], res[n][k]), (n, k)
+            else:  # sums of floats over ranks: the same up to rounding
+                scale = np.max(np.abs(res[1][k])) if len(res[1][k]) else 0.0
+                np.testing.assert_allclose(res[n][k], res[1][k], rtol=0, atol=1e-9 * scale,
+                                           err_msg=k)  # fmt: skip
