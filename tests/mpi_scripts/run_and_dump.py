@@ -4,7 +4,9 @@ usage: run_and_dump.py DECK OUT.npz [--set k=v ...]
 
 Also checks, on the full gathered state, that both endpoints of every bond
 agree on whether it is intact, and counts broken bonds whose endpoints
-started on different ranks and particles that migrated.
+started on different ranks and particles that migrated. Records the slab
+cuts at the start and at the end, how often they were re-placed and how many
+particles each rank owns at the end.
 """
 
 import sys
@@ -26,6 +28,7 @@ sim = Simulation(d, comm, log=None)
 x0_owner_cuts = sim.decomp.cuts.copy()
 sim.run()
 migrated = comm.allreduce(sim.n_migrated, op=MPI.SUM)
+owned_end = comm.gather(sim.store.n_owned, root=0)
 labels = fragments.labels(sim)
 parts = comm.gather((sim.store.gid[: sim.store.n_owned].copy(), labels), root=0)
 g = sim.gather()
@@ -55,6 +58,9 @@ if comm.Get_rank() == 0:
         migrated=migrated,
         ranks=comm.Get_size(),
         cuts=x0_owner_cuts,
+        cuts_end=sim.decomp.cuts,
+        rebalances=sim.n_rebalances,
+        owned_end=np.array(owned_end),
         bi=gid[i][broken],
         bj=j[broken],
     )
