@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
 import pytest
 from conftest import ROOT, SCRIPTS
 
@@ -78,7 +79,28 @@ def test_demo_deck_runs_on_two_ranks_and_reports_progress(tmp_path, mpirun):
     for section in ("force", "integrate", "halo", "rebuild", "output"):
         assert f"\n{section} " in out
     assert f"results: {tmp_path / 'demo' / 'particles.h5'}" in out
-    assert sys.executable
+    # the progress lines report the run: each thermo line holds the numbers written to
+    # /observables at its step (to the 6 digits printed)
+    rows = [ln.split() for ln in out.splitlines() if ln.split() and ln.split()[0].isdigit()]
+    rows = [r for r in rows if len(r) == 11]
+    from pmpar.io import open_run
+
+    with open_run(tmp_path / "demo") as run:
+        steps = run.series_steps("total")
+        assert [int(r[0]) for r in rows] == list(steps) and len(steps) >= 2
+        for col, name in enumerate(
+            ("time", "kinetic", "potential", "total", "broken_energy", "external_work"), 1
+        ):
+            want = run.series("total")[0] if name == "time" else run.series(name)[1]
+            got = [float(r[col]) for r in rows]
+            rtol = 1e-4 if name == "time" else 1e-5
+            np.testing.assert_allclose(got, want, rtol=rtol, atol=1e-300, err_msg=name)
+        # balance: % of the larger of |E0| and the largest |external_work| so far
+        work = np.maximum.accumulate(np.abs(run.series("external_work")[1]))
+        pct = 100 * run.series("balance")[1] / np.maximum(abs(run.series("total")[1][0]), work)
+        np.testing.assert_allclose([float(r[7].rstrip("%")) for r in rows], pct, atol=0.006)
+        assert [int(r[8]) for r in rows] == list(run.series("broken_bonds")[1].astype(int))
+        assert run.series("broken_bonds")[1][-1] > 0 and run.series("kinetic")[1][0] > 0
 
 
 @pytest.mark.mpi
