@@ -49,12 +49,13 @@ CASES = {
 }
 
 
-def _sim(kind, law):
+def _sim(kind, law, extra=""):
     """Two materials (``law``: material a's law), one linear material (``law="one"``), or
-    two linear materials in a body three times as large (``law="two"``)."""
+    two linear materials in a body three times as large (``law="two"``). ``extra``:
+    deck text added to the one-material deck (boundaries)."""
     c = CASES[kind]
     if law == "one":  # the vectorised push: one linear law
-        one = DECK.split('[[material]]\nname = "b"')[0] + "[run]\nsteps = 10\n"
+        one = DECK.split('[[material]]\nname = "b"')[0] + extra + "[run]\nsteps = 10\n"
         size = [3 * v for v in c["size"]]  # lines long enough for runs
         return make_sim(one.format(kind=kind, law='law = "linear"', size=size))
     if law == "two":  # two layers: vectorised runs of either material's law
@@ -311,11 +312,17 @@ def test_vectorised_fused_update_is_bitwise_the_plain_step(kind):
 
     Positions, velocities, states, rebuild decisions and the support work equal
     the plain step bit for bit, and every step leaves f zero (the next one
-    skips zeroing it).
+    skips zeroing it). The low-x end is held at a velocity along x (a support
+    that pushes): its work is nonzero.
     """
+    d = 2 if kind == "triangular" else 3
+    lo, hi = [0.0] * d, [0.015] + [1.0] * (d - 1)
+    held = f'[[boundary]]\nkind = "velocity"\nvelocity = {[2.0] + [0.0] * (d - 1)}\n'
+    held += f'shape = "box"\nmin = {lo}\nmax = {hi}\n'
     out = []
     for fuse in (False, True):
-        sim = _sim(kind, "one")
+        sim = _sim(kind, "one", held.replace("{", "{{").replace("}", "}}"))
+        assert np.count_nonzero(sim.store.bc >= 0) > 10
         sim.rebuild()
         st = sim.store
         st.v[:] = np.random.default_rng(2).normal(scale=3.0, size=st.v.shape)
@@ -336,10 +343,11 @@ def test_vectorised_fused_update_is_bitwise_the_plain_step(kind):
             assert fast > 30  # the vectorised update ran on most steps
         out.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), rebuilds,
                     sim.broken_local, sim.w_bc_local))  # fmt: skip
-    (x0, v0, s0, *r0), (x1, v1, s1, *r1) = out
+    (x0, v0, s0, *r0, w0), (x1, v1, s1, *r1, w1) = out
     assert np.array_equal(x0.view(np.int64), x1.view(np.int64))
     assert np.array_equal(v0.view(np.int64), v1.view(np.int64))
     assert np.array_equal(s0, s1) and r0 == r1
+    assert w0 != 0.0 and np.float64(w0).view(np.int64) == np.float64(w1).view(np.int64)
 
 
 @pytest.mark.parametrize("law", ["one", "two"])
