@@ -21,11 +21,25 @@ SETS = [
 ]  # fmt: skip
 
 
+#: the demo, with work done on it: a blast on its left face and the top edge
+#: pulled up (so that boundary_work, blast_work and external_work are not zero)
+EXTRA = """
+[[load]]
+kind = "blast"
+name = "blast"
+face = "xmin"
+P0 = 2.0e6
+td = 1.0e-4
+"""
+
+
 def _deck(tmp_path):
     p = tmp_path / "deck.toml"
-    p.write_text(
-        (ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", "steps = 400")
-    )
+    text = (ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", "steps = 400")
+    top = 'kind = "fixed"\nshape = "box"\nmin = [0.0, 0.297]'
+    assert top in text
+    text = text.replace(top, top.replace('"fixed"', '"velocity"\nvelocity = [0.0, 2.0]'))
+    p.write_text(text + EXTRA)
     return p
 
 
@@ -43,9 +57,32 @@ def _arrays(path):
         out["steps"] = f["particles/all/position/step"][()]
         bb = f["connectivity/broken_bonds"][()]
         out["broken"] = bb[np.lexsort((bb[:, 1], bb[:, 0], bb[:, 2]))]
-        out["obs_broken"] = f["observables/broken_bonds/value"][()]
-        out["obs_steps"] = f["observables/total/step"][()]
+        for name, g in f["observables"].items():  # every series, with its steps and times
+            for part in ("step", "time", "value"):
+                out[f"obs/{name}/{part}"] = g[part][()]
     return out
+
+
+#: series summed over ranks in floating point: the same up to rounding on another
+#: rank count (every rank adds its particles' share)
+SUMMED = ("kinetic", "potential", "contact_energy", "total", "broken_energy", "external_work",
+          "boundary_work", "balance", "blast_force", "blast_work")  # fmt: skip
+
+
+def _same(got: dict, want: dict, label) -> None:
+    """Every array of ``want`` in ``got``: bitwise, or to rounding for the SUMMED values."""
+    assert set(got) == set(want), (label, set(got) ^ set(want))
+    differ = []
+    for k, w in want.items():
+        name = k.split("/")[1] if k.startswith("obs/") else None
+        if got[k].shape != w.shape:
+            differ.append(k)
+        elif name in SUMMED and k.endswith("/value"):
+            if np.max(np.abs(got[k] - w), initial=0.0) > 1e-9 * np.max(np.abs(w), initial=0.0):
+                differ.append(k)
+        elif not np.array_equal(got[k], w):
+            differ.append(k)
+    assert not differ, (label, differ)
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +91,14 @@ def reference(tmp_path_factory):
     deck = _deck(tmp)
     r = _run(2, deck, "-o", str(tmp / "full"))
     assert r.returncode == 0, r.stderr[-2000:]
-    return deck, _arrays(tmp / "full" / "particles.h5")
+    ref = _arrays(tmp / "full" / "particles.h5")
+    # every term of the ledger moves in this run, so that losing one in a restart shows
+    for name in ("broken_energy", "external_work", "boundary_work", "blast_work",
+                 "contact_energy", "broken_bonds"):  # fmt: skip
+        v = ref[f"obs/{name}/value"]
+        assert np.all(v[-1] != v[len(v) // 2]), name
+    assert set(SUMMED) < {k.split("/")[1] for k in ref if k.startswith("obs/")}
+    return deck, ref
 
 
 @pytest.mark.mpi
@@ -70,17 +114,7 @@ def test_restart_on_another_rank_count_is_bitwise(reference, tmp_path, n_restart
     for src in (out, tmp_path / "p150"):
         r = _run(n_restart, deck, "--restart", str(src / "checkpoint.h5"))
         assert r.returncode == 0, r.stderr[-2000:]
-        got = _arrays(src / "particles.h5")
-        for k in (
-            "position",
-            "velocity",
-            "fracture_density",
-            "steps",
-            "broken",
-            "obs_broken",
-            "obs_steps",
-        ):
-            assert np.array_equal(got[k], ref[k]), (src.name, k)
+        _same(_arrays(src / "particles.h5"), ref, src.name)
         with h5py.File(src / "checkpoint.h5", "r") as f:
             assert int(f.attrs["step"]) == 400  # a checkpoint at the end, to extend the run
 
@@ -142,10 +176,7 @@ def test_sigkill_mid_run_keeps_the_last_checkpoint_and_the_output(reference, tmp
     assert r.returncode == 0, r.stderr[-2000:]
     r = _run(2, deck, "-o", str(tmp_path / "straight"), "--set", end)
     assert r.returncode == 0, r.stderr[-2000:]
-    got = _arrays(out / "particles.h5")
-    want = _arrays(tmp_path / "straight" / "particles.h5")
-    for k in ("position", "velocity", "fracture_density", "broken", "steps"):
-        assert np.array_equal(got[k], want[k]), k
+    _same(_arrays(out / "particles.h5"), _arrays(tmp_path / "straight" / "particles.h5"), "kill")
 
 
 def _pids(tag: str) -> list[int]:
