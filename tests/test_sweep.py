@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 from conftest import ROOT, run_mpi
 
 from pmpar import sweep
 
 
-def _sweep(tmp_path):
+def _sweep(tmp_path, steps=20):
+    """The retrofit-order sweep at r0 = 2 cm; at 200 steps (0.13 ms) the pulse has
+    crossed the wall and the six orders differ at its back face."""
     p = tmp_path / "sw.toml"
     text = (ROOT / "jobs" / "sweep_retrofit_order.toml").read_text()
     text = text.replace(
@@ -18,9 +21,9 @@ def _sweep(tmp_path):
     )
     text = text.replace(
         'set = ["output.every=1000"]',
-        'set = ["lattice.spacing=0.02", "run.steps=20", "run.t_end=0"]',
+        f'set = ["lattice.spacing=0.02", "run.steps={steps}", "run.t_end=0"]',
     )
-    p.write_text(text.replace('"run.t_end=0"', '"output.every=0"'))
+    p.write_text(text.replace('"run.t_end=0"', '"output.every=0", "run.thermo_every=10"'))
     return p
 
 
@@ -38,10 +41,11 @@ def test_cases_are_the_six_orders(tmp_path):
     assert all(any(s.startswith("region.1.material=") for s in c.sets) for c in sw.cases)
 
 
-def test_sweep_runs_collects_and_resumes(tmp_path, capsys):
+def test_sweep_runs_ranks_by_the_metric_and_resumes(tmp_path, capsys):
     from pmpar.cli import main
+    from pmpar.io import open_run
 
-    path = _sweep(tmp_path)
+    path = _sweep(tmp_path, steps=200)
     # the base deck has t_end; the sweep sets steps: drop t_end via a local copy
     base = tmp_path / "wall_retrofit.toml"
     base.write_text(
@@ -64,6 +68,26 @@ def test_sweep_runs_collects_and_resumes(tmp_path, capsys):
     md = (sw.outdir / "summary.md").read_text()
     assert md.count("\n| ") == 7  # header + six ranked rows
     assert (sw.outdir / "ranking.png").stat().st_size > 5000
+    # the metric of each case is its probe's largest displacement, from its own output
+    metric = "right_mid_max_displacement"
+    assert f"ranked by `{metric}`" in md
+    by_label = {}
+    for case, row in zip(sw.cases, rows, strict=True):
+        assert row["label"] == case.label
+        with open_run(sweep.case_dir(sw, case)) as run:
+            u = run.series("right_mid")[1]
+        assert float(row[metric]) == pytest.approx(np.sqrt((u**2).sum(axis=1)).max(), rel=1e-12)
+        by_label[case.label] = float(row[metric])
+    # the cases differ (the pulse has reached the back face) ...
+    vals = sorted(by_label.values())
+    assert min(np.diff(vals)) > 1e-3 * vals[-1], vals
+    # ... and summary.md lists them from the smallest metric to the largest
+    table = [ln.split("|") for ln in md.splitlines() if ln.startswith("| ") and "rank" not in ln]
+    head = next(ln for ln in md.splitlines() if ln.startswith("| rank"))
+    col = [c.strip() for c in head.split("|")].index("label")
+    ranked = [cells[col].strip() for cells in table]
+    assert [int(cells[1]) for cells in table] == [1, 2, 3, 4, 5, 6]
+    assert ranked == sorted(by_label, key=by_label.get), (ranked, by_label)
     # resume: nothing finished is run again; a case cut off is
     (sweep.case_dir(sw, sw.cases[2]) / "summary.json").unlink()
     assert main(["sweep", str(path)]) == 0
