@@ -10,7 +10,7 @@ import pytest
 from helpers import TRI_LJ, make_sim
 
 from pmpar import kernels, materials
-from pmpar.deck import MaterialDeck
+from pmpar.deck import ContactDeck, MaterialDeck
 
 
 def _two_particle_force(law_table, pair, r, d=2, push=False):
@@ -71,13 +71,35 @@ def test_kernel_force_law_matches_equation(m, push):
         assert F == pytest.approx(
             -(law.phi(r + h) - law.phi(r - h)) / (2 * h), rel=1e-4, abs=1e-6 * law.S0 * r0
         )
-    # breaking past r_t (and below r_c if set), counted once, energy recorded
+    # breaking past r_t (and below r_c if set), counted once, the energy booked that
+    # leaves the pair: the bond's phi at the failure length less what the contact that
+    # takes the pair over holds there (docs/output.md); here without contact
     f, pe, state, nb, eb = _two_particle_force(table, pair, law.r_t * 1.0001, push=push)
     assert state[0, 0] == state[1, 3] == kernels.BROKEN_NOW and nb == 1 and np.all(f == 0.0)
     assert eb == pytest.approx(float(law.phi(law.r_t)), rel=1e-9)
+    # with the default contact (d_c = r0, k = S0): it holds nothing in tension
+    _, table_c, _ = materials.build([m], r0, ContactDeck(True, 1.0, 1.0))
+    *_, eb_c = _two_particle_force(table_c, pair, law.r_t * 1.0001, push=push)
+    assert eb_c == pytest.approx(float(law.phi(law.r_t)), rel=1e-9)
     if law.r_c > 0:
-        _, _, state, nb, _ = _two_particle_force(table, pair, law.r_c * 0.9999, push=push)
+        r = law.r_c * 0.9999
+        _, _, state, nb, eb = _two_particle_force(table, pair, r, push=push)
         assert state[0, 0] == state[1, 3] == kernels.BROKEN_NOW and nb == 1
+        # contact off: the bond's whole energy at r_c leaves (Eq. 15: S0 (r0 - r_c)^2 / 2)
+        phi_c = float(law.phi(law.r_c))
+        if m.law == "linear":
+            assert phi_c == pytest.approx(0.5 * law.S0 * ((1 - m.r_c) * r0) ** 2, rel=1e-12)
+        assert eb == pytest.approx(phi_c, rel=1e-9) and eb > 0
+        # default contact: it holds S0 (r0 - r_c)^2 / 2 there, so a crushed linear bond
+        # books nothing; a crushed Eq. 1 bond books the difference to its own phi
+        _, _, state, nb, eb_c = _two_particle_force(table_c, pair, r, push=push)
+        assert state[0, 0] == state[1, 3] == kernels.BROKEN_NOW and nb == 1
+        held = 0.5 * law.S0 * (r0 - law.r_c) ** 2
+        assert eb_c == pytest.approx(phi_c - held, rel=1e-9, abs=1e-12 * phi_c)
+        if m.law == "linear":
+            assert abs(eb_c) < 1e-12 * phi_c
+        else:
+            assert eb_c > 0.01 * phi_c  # Eq. 1 is stiffer in compression than the contact
 
 
 def test_lj_breaks_at_point_of_maximum_attraction_by_default():
