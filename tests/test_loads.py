@@ -136,3 +136,120 @@ velocity = [0.0, -1.0]
     # the plate came down, was stopped and pushed back by the support
     assert sim.store.v[:, 1].mean() > -0.5
     assert np.min(sim.store.x[: sim.store.n_owned, 1]) > -0.003
+
+
+# ---------------------------------------------------------------------------
+# the same loads on bodies that break
+
+
+BREAKING = """
+[lattice]
+kind = "triangular"
+spacing = 0.01
+size = {size}
+[[material]]
+name = "m"
+density = 2000.0
+law = "linear"
+E = 1.0e9
+r_t = {r_t}
+r_c = {r_c}
+{extra}
+[run]
+steps = 1
+dt_safety = 0.4
+thermo_every = 1
+"""
+
+
+def test_blast_on_a_face_it_pulverises_delivers_the_impulse_of_the_attached_face():
+    """Eq. 21 on the face of a free block whose face particles lose all their bonds.
+
+    At every step the force is P(t) x the tributary area x the face particles
+    that still have an intact bond (docs/deck.md): the body's momentum is the
+    impulse of that force, summed here from Eq. 21 and the face found from the
+    initial positions; and the energy ledger closes with the blast's work.
+    """
+    P0, td = 3.0e7, 2.0e-4
+    blast = BLAST.format(neg="true").replace("P0 = 2.0e6", f"P0 = {P0}")
+    sim = make_sim(BREAKING.format(size="[0.1, 0.1]", r_t=1.002, r_c=0.995, extra=blast))
+    name = sim.loads[0].name
+    st = sim.store
+    lat = sim.lattice
+    n = st.n_owned
+    # the exposed face: in every row (lattice line along x) the particle of smallest x
+    row = np.round(st.x0[:n, 1] / (1e-3 * lat.r0)).astype(np.int64)
+    face_gid = np.array([st.gid[:n][row == r][np.argmin(st.x0[:n, 0][row == r])]
+                         for r in np.unique(row)])  # fmt: skip
+    area = math.sqrt(3) / 2 * lat.r0 * lat.thickness
+    m = sim.mass_of_mat[0]
+    dt = sim.dt
+    steps = int(round(3e-4 / dt))
+    impulse = 0.0
+    attached_counts = []
+    rows = []
+    for k in range(steps):
+        face = np.isin(st.gid[: st.n_owned], face_gid)
+        attached = int(np.count_nonzero(np.any(st.state[face] == 1, axis=1)))
+        attached_counts.append(attached)
+        want = pressure(k * dt, P0, td) * area * attached  # [N], along +x
+        ke, pe = sim.step(want_energy=True)
+        rows.append(sim.totals(ke, pe))
+        impulse += (0.5 if k == 0 else 1.0) * dt * want  # p_{k+1/2} = dt (F_0/2 + ... + F_k)
+        p = m * st.v[: st.n_owned].sum(axis=0)
+        assert p[0] == pytest.approx(impulse, rel=1e-9), k
+        assert abs(p[1]) < 1e-9 * abs(impulse)
+    assert attached_counts[0] == len(face_gid) == int(lat.n_planes[1])
+    # the face crumbled while the pressure was still on: the rule mattered
+    assert min(attached_counts) < 0.5 * len(face_gid)
+    full = sum((0.5 if k == 0 else 1.0) * dt * pressure(k * dt, P0, td) * area
+               * len(face_gid) for k in range(steps))  # fmt: skip
+    assert impulse < 0.9 * full
+    # the ledger: kinetic + potential + broken - blast work - E0, at the leapfrog error
+    work = max(abs(r[f"{name}_work"]) for r in rows)
+    assert rows[-1]["broken_bonds"] > 50 and work > 0
+    assert max(abs(r["balance"]) for r in rows) < 0.01 * work
+
+
+def test_indenter_breaking_a_free_plate_conserves_momentum_and_energy():
+    """A rigid indenter smashes a free plate: bonds break, pieces fly.
+
+    The momentum of plate and indenter is that of the indenter at the start;
+    the energy of everything (plate, broken bonds, the indenter's kinetic energy
+    and its contact potential K delta^3 / 3 computed here from the positions)
+    is conserved to the leapfrog error, and so the indenter's work on the plate
+    is what it lost less what its contact holds.
+    """
+    extra = INDENTER.replace("velocity = [0.0, -20.0]", "velocity = [0.0, -40.0]")
+    sim = make_sim(BREAKING.format(size="[0.2, 0.06]", r_t=1.003, r_c=0.99, extra=extra)
+                   .replace("position = [0.1, 0.325]", "position = [0.1, 0.0905]"))  # fmt: skip
+    ind = sim.loads[0]
+    st = sim.store
+    m = sim.mass_of_mat[0]
+    p0 = ind.M * ind.V.copy()
+    e_ind0 = 0.5 * ind.M * float(ind.V @ ind.V)
+    dt = sim.dt
+    steps = int(round(6e-4 / dt))
+    ledger, closure, touched = [], [], 0
+    work = f"{ind.name}_work"
+    for _ in range(steps):
+        pe = sim.compute_forces(want_energy=True)
+        x = st.x[: st.n_owned]
+        r = np.sqrt(np.sum((x - ind.X) ** 2, axis=1))
+        delta = np.maximum(ind.R - r, 0.0)
+        u_contact = ind.K * float(np.sum(delta**3)) / 3.0
+        touched = max(touched, int(np.count_nonzero(delta > 0)))
+        e_ind = 0.5 * ind.M * float(ind.Vk @ ind.Vk)
+        ke = sim.integrate(True)
+        row = sim.totals(ke, pe)
+        ledger.append(row)
+        closure.append(row["total"] + row["broken_energy"] + e_ind + u_contact)
+        p = m * st.v[: st.n_owned].sum(axis=0) + ind.M * ind.V  # both at k + 1/2
+        np.testing.assert_allclose(p, p0, rtol=0, atol=1e-9 * abs(p0[1]))
+        # the work on the plate: what the indenter lost less what its contact holds
+        assert row[work] == pytest.approx(e_ind0 - e_ind - u_contact, abs=0.01 * e_ind0)
+    assert touched > 3 and ledger[-1]["broken_bonds"] > 50
+    assert 0.2 * e_ind0 < ledger[-1][work]  # a large share of its energy went in
+    drift = np.abs(np.array(closure) - closure[0])
+    assert drift.max() < 0.01 * e_ind0, drift.max() / e_ind0
+    assert max(abs(r["balance"]) for r in ledger) < 0.01 * e_ind0
