@@ -3,6 +3,8 @@
 Tests marked ``mpi`` launch their body under ``mpirun -n N`` themselves (with
 a timeout, so a hang fails instead of blocking CI); the rest are serial and
 run in the pytest process (MPI initialised as a singleton, COMM_SELF used).
+What the suite checks against theory, what only against other runs, and what
+it does not check: docs/testing.md.
 """
 
 from __future__ import annotations
