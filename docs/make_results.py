@@ -1103,7 +1103,11 @@ def write_page(args, info, res, figs) -> None:
         "face area still loaded at 0.296 ms / at the end [%] (below 10 % from [ms])",
         lambda r: (
             f"{r['attached_296'] * 100:.1f} / {r['attached_end'] * 100:.1f} "
-            f"({r['t_attached_10'] * 1e3:.2f})"
+            + (
+                f"({r['t_attached_10'] * 1e3:.2f})"
+                if np.isfinite(r["t_attached_10"])
+                else "(never)"
+            )
         ),
     )
     row(
@@ -1113,7 +1117,10 @@ def write_page(args, info, res, figs) -> None:
     row("mean x speed of the concrete at the end [m/s]", lambda r: f"{r['v_concrete']:.1f}")
     row(
         "kinetic energy at the end [J per slice] (external work done after the 10 % time)",
-        lambda r: f"{r['ke_end']:.3g} ({r['wext_after_10']:.3g})",
+        lambda r: (
+            f"{r['ke_end']:.3g} "
+            + (f"({r['wext_after_10']:.3g})" if np.isfinite(r["wext_after_10"]) else "(-)")
+        ),
     )
     row(
         "particles faster than 1 km/s at the end (their share of the kinetic energy)",
@@ -1159,18 +1166,29 @@ def write_page(args, info, res, figs) -> None:
         "Fig. 7. The brittle linear law (no softening, no friction, no cohesion after "
         "failure) and the 5 mm resolution make the lattice shatter completely."
     )
-    w(
-        "* **The blast load switches itself off.** A face particle is loaded only while it "
-        "keeps a bond, so once the face is ground up the pressure stops acting: less than "
-        f"10 % of the face is loaded from {h['t_attached_10'] * 1e3:.2f} ms on (homogeneous; "
-        f"{rf['t_attached_10'] * 1e3:.2f} and {r9['t_attached_10'] * 1e3:.2f} ms with the "
-        f"retrofits), the walls receive only {h['impulse'] / h['impulse_full'] * 100:.0f} / "
-        f"{rf['impulse'] / rf['impulse_full'] * 100:.0f} / "
-        f"{r9['impulse'] / r9['impulse_full'] * 100:.0f} % of the impulse of Eq. 21 over the "
-        f"run, and afterwards the rubble coasts (external work after that time: "
-        f"{h['wext_after_10']:.3g} J of {h['wext_end']:.3g} J, homogeneous). In the real "
-        "event the gas would keep pushing the rubble for the whole 25 ms."
-    )
+    pushed = all(res[nm]["attached_end"] > 0.99 for nm in WALLS)
+    if pushed:
+        w(
+            "* **The blast keeps pushing.** The pressure acts on the exposed surface as it "
+            "evolves: along every lattice line of the face, whatever particle is nearest the "
+            "charge, bonded or loose, carries the line's share (docs/deck.md). Every line keeps "
+            "a front, so the walls receive "
+            f"{h['impulse'] / h['impulse_full'] * 100:.0f} / "
+            f"{rf['impulse'] / rf['impulse_full'] * 100:.0f} / "
+            f"{r9['impulse'] / r9['impulse_full'] * 100:.0f} % of the impulse of Eq. 21 over the "
+            "run, through the rubble; the front grains push the rubble behind them, which "
+            "pushes what is left of the wall and the layers. Up to commit c1dcabc the load "
+            "stopped once the face particles had lost their bonds, and the walls received "
+            "about 13 % of it."
+        )
+    else:
+        w(
+            "* **The blast load switches itself off.** Less than 10 % of the face is loaded "
+            f"from {h['t_attached_10'] * 1e3:.2f} ms on (homogeneous), and the walls receive "
+            f"only {h['impulse'] / h['impulse_full'] * 100:.0f} / "
+            f"{rf['impulse'] / rf['impulse_full'] * 100:.0f} / "
+            f"{r9['impulse'] / r9['impulse_full'] * 100:.0f} % of the impulse of Eq. 21."
+        )
     probe = (
         f"the probe particle is loose from {h['probe_detach'] * 1e3:.2f} ms on"
         if h["probe_detach"] is not None
@@ -1257,8 +1275,14 @@ def write_page(args, info, res, figs) -> None:
         f"{course(rf, 'paper-order')}, and {course(r9, 'Fig. 9-order')}. So the retrofit "
         "keeps the displacement smaller, as in the paper's Fig. 8, "
         + ("by a large margin only where the layers hold; " if torn else "and the layers hold; ")
-        + "the two layer orders differ clearly, as the paper says of its Figs. 8(b) and 9 "
-        "(with one run of each, at one resolution, no claim about an optimum can be made)."
+        + (
+            "the two layer orders differ clearly, as the paper says of its Figs. 8(b) and 9 "
+            if abs(rf["ux_max"] - r9["ux_max"]) > 0.1 * max(rf["ux_max"], r9["ux_max"])
+            else "the two layer orders barely differ within the run "
+            f"({rf['ux_max'] * 1e3:.1f} and {r9['ux_max'] * 1e3:.1f} mm), unlike the paper's "
+            "Figs. 8(b) and 9 "
+        )
+        + "(with one run of each, at one resolution, no claim about an optimum can be made)."
     )
     first = [
         float(r["debris_t"][np.argmax(r["debris_mass_series"] > 0)])
@@ -1494,7 +1518,12 @@ def write_page(args, info, res, figs) -> None:
             if held_mid and h["escaped_end"] > 0
             else "the debris behind bare and retrofit walls is compared in section 1"
         )
-        + "; the two layer orders give different right mid-point displacements (Figs. 8–9)."
+        + (
+            "; the two layer orders give different right mid-point displacements (Figs. 8–9)."
+            if abs(res["wall_retrofit"]["ux_max"] - res["wall_retrofit_fig9"]["ux_max"])
+            > 0.1 * max(res["wall_retrofit"]["ux_max"], res["wall_retrofit_fig9"]["ux_max"])
+            else "."
+        )
     )
     w(
         "* Indenters: the time of the smoothed load peak and of the largest deflection, "
@@ -1588,16 +1617,19 @@ def write_page(args, info, res, figs) -> None:
             else "."
         )
     )
-    w(
-        "* **Blast model.** Eq. 21 acts on the initially exposed face particles as long as they "
-        "keep one bond; it does not follow the crack into the body and stops when the face is "
-        f"ground up (below 10 % of the face loaded from {h['t_attached_10'] * 1e3:.2f} ms on, "
-        "homogeneous), so the walls receive only "
-        f"{h['impulse'] / h['impulse_full'] * 100:.0f}–"
-        f"{max(rf['impulse'] / rf['impulse_full'], r9['impulse'] / r9['impulse_full']) * 100:.0f}"
-        " % of the impulse of Eq. 21 over the run. The paper does not describe how it loads a "
-        "fractured face."
-    )
+    if not pushed:
+        w(
+            "* **Blast model.** The load stops when the face is ground up (below 10 % of the "
+            f"face loaded from {h['t_attached_10'] * 1e3:.2f} ms on, homogeneous). The paper "
+            "does not describe how it loads a fractured face."
+        )
+    else:
+        w(
+            "* **Blast model.** The paper does not describe how it loads a fractured face; "
+            "pmpar keeps the pressure on whatever faces the charge (docs/deck.md), so the "
+            "whole Eq. 21 impulse of 4 kpsi over the run is delivered. That is an enormous "
+            "load for a 0.30 m wall: the rubble is thrown at tens of m/s within 2 ms."
+        )
     w(
         "* **Anchorage.** The walls are 'fully fixed' by holding the bottom and top rows of "
         "particles (5 mm); the layers can tear off there. The paper does not describe its "
@@ -1630,16 +1662,13 @@ def write_page(args, info, res, figs) -> None:
             f"{r9['ke_fast_share'] * 100:.0f} % of the kinetic energy. The load should stop "
             "acting on particles that have left the face."
         )
-    probs.append(
-        "**The blast load stops when the face is ground up.** Less than 10 % of the face is "
-        f"loaded after {h['t_attached_10'] * 1e3:.2f} ms (homogeneous), and only "
-        f"{h['impulse'] / h['impulse_full'] * 100:.0f} % of the impulse of Eq. 21 reaches the "
-        "wall; the rest of the 25 ms pulse is lost, and the rubble then coasts (kinetic "
-        f"energy constant; external work after that time {h['wext_after_10']:.3g} J of "
-        f"{h['wext_end']:.3g} J). A pressure that acts on whatever material is exposed "
-        "(the first particle along each row from the left, whatever its bonds) would be closer "
-        "to a blast."
-    )
+    if not all(res[nm]["attached_end"] > 0.99 for nm in WALLS):
+        probs.append(
+            "**The blast load stops when the face is ground up.** Less than 10 % of the face "
+            f"is loaded after {h['t_attached_10'] * 1e3:.2f} ms (homogeneous), and only "
+            f"{h['impulse'] / h['impulse_full'] * 100:.0f} % of the impulse of Eq. 21 reaches "
+            "the wall."
+        )
     probs.append(
         f"**The concrete is pulverised**: {h['concrete_broken_share'] * 100:.0f} % of the "
         "concrete bonds are broken at the end (homogeneous), 95 % of them by "
