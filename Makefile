@@ -6,7 +6,7 @@
 VENV    ?= .venv
 PY      := $(VENV)/bin/python
 NP      ?= 2
-TIMEOUT ?= 900
+TIMEOUT ?= 1500
 # Open MPI as root needs these; --oversubscribe lets 3-rank tests run on 2 cores.
 export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1

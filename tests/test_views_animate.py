@@ -155,9 +155,12 @@ def test_make_demo_ends_with_the_paths_of_its_pictures(run2d):
     if shutil.which("make") is None:
         pytest.skip("no make")
     venv = os.path.dirname(os.path.dirname(sys.executable))
+    # under `make test` this is a sub-make: no "make[1]: Entering directory" lines
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKELEVEL", "MAKEFLAGS", "MFLAGS")}
     r = subprocess.run(
-        ["make", "-n", "-o", "env", "demo", f"VENV={venv}", f"DEMO={run2d}"],
-        cwd=ROOT, capture_output=True, text=True, timeout=60,
+        ["make", "--no-print-directory", "-n", "-o", "env", "demo", f"VENV={venv}",
+         f"DEMO={run2d}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60, env=env,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
