@@ -52,22 +52,10 @@ def labels(sim) -> np.ndarray:
 def statistics(sim, lab: np.ndarray) -> dict:
     """Number of fragments, largest fragment mass [kg] and the mass histogram (collective)."""
     comm = sim.comm
-    p = comm.Get_size()
     st = sim.store
     n = st.n_owned
     nmat = len(sim.mass_of_mat)
-    dest = (lab % p).astype(np.int64)
-    order = np.argsort(dest, kind="stable")
-    send = np.stack([lab[order], st.mat[:n][order].astype(np.int64)], axis=1)
-    sc = np.bincount(dest, minlength=p).astype(np.int64)
-    rc = np.empty(p, dtype=np.int64)
-    comm.Alltoall(sc, rc)
-    recv = np.empty((int(rc.sum()), 2), dtype=np.int64)
-    sd = np.concatenate([[0], np.cumsum(sc)[:-1]]) * 2
-    rd = np.concatenate([[0], np.cumsum(rc)[:-1]]) * 2
-    comm.Alltoallv(
-        [send.reshape(-1), (sc * 2, sd), MPI.INT64_T], [recv.reshape(-1), (rc * 2, rd), MPI.INT64_T]
-    )
+    recv = _route(comm, np.stack([lab, st.mat[:n].astype(np.int64)], axis=1))
     if len(recv):
         key = recv[:, 0] * nmat + recv[:, 1]
         uk, cnt = np.unique(key, return_counts=True)
@@ -93,18 +81,31 @@ def statistics(sim, lab: np.ndarray) -> dict:
 
 def count_distinct(comm, values: np.ndarray) -> int:
     """Number of distinct int64 values over all ranks (routed to rank ``value % P``)."""
-    p = comm.Get_size()
     v = np.unique(values).astype(np.int64)
-    dest = v % p
+    recv = _route(comm, v[:, None])[:, 0]
+    return int(comm.allreduce(len(np.unique(recv)), op=MPI.SUM))
+
+
+def _route(comm, rows: np.ndarray) -> np.ndarray:
+    """Send every row of the int64 array ``rows`` (n, k) to rank ``rows[:, 0] % P``.
+
+    Returns the rows this rank received, in rank order (collective).
+    """
+    p = comm.Get_size()
+    k = rows.shape[1]
+    dest = (rows[:, 0] % p).astype(np.int64)
     order = np.argsort(dest, kind="stable")
+    send = np.ascontiguousarray(rows[order], dtype=np.int64)
     sc = np.bincount(dest, minlength=p).astype(np.int64)
     rc = np.empty(p, dtype=np.int64)
     comm.Alltoall(sc, rc)
-    recv = np.empty(int(rc.sum()), dtype=np.int64)
-    sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
-    rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
-    comm.Alltoallv([v[order], (sc, sd), MPI.INT64_T], [recv, (rc, rd), MPI.INT64_T])
-    return int(comm.allreduce(len(np.unique(recv)), op=MPI.SUM))
+    recv = np.empty((int(rc.sum()), k), dtype=np.int64)
+    sd = np.concatenate([[0], np.cumsum(sc)[:-1]]) * k
+    rd = np.concatenate([[0], np.cumsum(rc)[:-1]]) * k
+    comm.Alltoallv(
+        [send.reshape(-1), (sc * k, sd), MPI.INT64_T], [recv.reshape(-1), (rc * k, rd), MPI.INT64_T]
+    )
+    return recv
 
 
 def structure(sim) -> np.ndarray:
@@ -126,16 +127,7 @@ def structure(sim) -> np.ndarray:
     mine = np.unique(lab[held])
     keep = np.unique(np.concatenate(comm.allgather(mine)))
     if len(keep) == 0 and not comm.allreduce(bool(np.any(held)), op=MPI.LOR):
-        p = comm.Get_size()
-        dest = (lab % p).astype(np.int64)
-        order = np.argsort(dest, kind="stable")
-        sc = np.bincount(dest, minlength=p).astype(np.int64)
-        rc = np.empty(p, dtype=np.int64)
-        comm.Alltoall(sc, rc)
-        recv = np.empty(int(rc.sum()), dtype=np.int64)
-        sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
-        rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
-        comm.Alltoallv([lab[order], (sc, sd), MPI.INT64_T], [recv, (rc, rd), MPI.INT64_T])
+        recv = _route(comm, lab[:, None].astype(np.int64))[:, 0]
         u, c = np.unique(recv, return_counts=True)
         best = (int(c.max()), -int(u[np.argmax(c)])) if len(u) else (0, 0)
         best = max(comm.allgather(best))
