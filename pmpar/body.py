@@ -35,14 +35,17 @@ RNG_VELOCITY = 1
 
 def make_lattice(deck) -> Lattice:
     lt = deck.lattice
-    return Lattice(lt.kind, lt.spacing, lt.size, lt.origin, lt.thickness)
+    return Lattice(lt.kind, lt.spacing, lt.size, lt.origin, lt.thickness, lt.periodic)
 
 
 def choose_axis(deck) -> int:
+    """The slab axis: as the deck says, or the longest axis that is not periodic."""
     a = deck.decomposition.axis
     if a != "auto":
         return "xyz".index(a)
-    return int(np.argmax(deck.lattice.size))  # the longest; ties -> lowest axis
+    size = np.array(deck.lattice.size, dtype=np.float64)
+    size[list(deck.lattice.periodic)] = -np.inf  # a slab never cuts a period
+    return int(np.argmax(size))  # the longest; ties -> lowest axis
 
 
 def assign_materials(deck, x: np.ndarray) -> np.ndarray:
@@ -226,7 +229,7 @@ def build(deck, lat: Lattice, comm, axis: int, halo_width: float):
         if f1 > done:
             lo, hi = int(offset[done]) - g0, int(offset[f1]) - g0
             bk.bond_states(
-                key[lo:hi], n_key, imax, offsets, ring, q_lo, axis, u_ax, v_ax,
+                key[lo:hi], n_key, imax, offsets, ring, q_lo, axis, u_ax, v_ax, lat.period,
                 state[lo:hi], n_bonds0[lo:hi],
             )  # fmt: skip
             done = f1

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .kernels import INTACT, NO_BOND
+from .kernels import INTACT, NO_BOND, WRAP
 
 
 @njit(cache=True)
@@ -248,11 +248,17 @@ def compact_rows(ic, mat_in, x_in, r0, r1, n_key, key, x, mat):
 
 
 @njit(cache=True)
-def bond_states(key, n_key, imax, offsets, ring, q_base, axis, u_ax, v_ax, state, n_bonds0):
+def bond_states(
+    key, n_key, imax, offsets, ring, q_base, axis, u_ax, v_ax, period, state, n_bonds0
+):  # fmt: skip
     """Initial bond state of each particle from the materials of its lattice neighbours.
 
     Slot ``s`` is INTACT if the site ``ic + offsets[s]`` is inside the box and
-    holds a particle (occupied in the ring), NO_BOND otherwise.
+    holds a particle (occupied in the ring), NO_BOND otherwise. Along a
+    periodic axis (``period[a] > 0``, never the plane axis) the site is
+    wrapped into ``0..period[a]-1`` first; a bond that crosses the period
+    is WRAP instead of INTACT (its force is computed by
+    :func:`pmpar.kernels.wrap_bond_forces`, with the nearest image).
 
     Parameters
     ----------
@@ -271,6 +277,8 @@ def bond_states(key, n_key, imax, offsets, ring, q_base, axis, u_ax, v_ax, state
         Any plane with ring slot 0.
     axis, u_ax, v_ax : int
         Plane axis and the two other axes (``v_ax = -1`` in 2D).
+    period : (d,) int64
+        Sites per period along each axis, 0 where not periodic.
     state : (n, z) int8
         Output bond states.
     n_bonds0 : (n,) int8
@@ -293,6 +301,8 @@ def bond_states(key, n_key, imax, offsets, ring, q_base, axis, u_ax, v_ax, state
     ra, ru, rv = np.abs(da).max(), np.abs(du).max(), np.abs(dv).max()
     ma, mu = imax[axis], imax[u_ax]
     mv = imax[v_ax] if v_ax >= 0 else 0
+    pu = period[u_ax]
+    pv = period[v_ax] if v_ax >= 0 else 0
     plane_cells = n_u * n_v
     c = np.zeros(3, dtype=np.int64)
     for i in range(n):
@@ -310,18 +320,27 @@ def bond_states(key, n_key, imax, offsets, ring, q_base, axis, u_ax, v_ax, state
         )
         nb = 0
         for s in range(z):
+            there = cell + duv[s]
+            bonded = INTACT
             if not interior:
                 a_, u_, v_ = ca + da[s], cu + du[s], cv + dv[s]
+                if pu > 0 and (u_ < 0 or u_ > mu):
+                    u_ %= pu
+                    bonded = WRAP
+                if pv > 0 and (v_ < 0 or v_ > mv):
+                    v_ %= pv
+                    bonded = WRAP
                 if a_ < 0 or a_ > ma or u_ < 0 or u_ > mu or v_ < 0 or v_ > mv:
                     state[i, s] = NO_BOND
                     continue
+                there = u_ * n_v + v_
             slot = slot0 + da[s]
             if slot >= w:
                 slot -= w
             elif slot < 0:
                 slot += w
-            if flat[slot * plane_cells + cell + duv[s]] != 0:
-                state[i, s] = INTACT
+            if flat[slot * plane_cells + there] != 0:
+                state[i, s] = bonded
                 nb += 1
             else:
                 state[i, s] = NO_BOND

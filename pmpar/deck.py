@@ -156,6 +156,7 @@ class LatticeDeck:
     size: tuple
     origin: tuple
     thickness: float  # [m], 2D only (3D: 0)
+    periodic: tuple = ()  # periodic axes (0, 1, 2)
 
     @property
     def dim(self) -> int:
@@ -481,11 +482,40 @@ def _material(t: dict, where: str) -> MaterialDeck:
     return MaterialDeck(name=name, density=density, law=law, p=p, q=q, r_t=r_t, r_c=r_c, **vals)
 
 
+def _periodic(lt, dim, kind, spacing, size, origin, thickness) -> tuple:
+    """``lattice.periodic``: axis names -> sorted axis indices, commensurate with the lattice."""
+    where = "lattice.periodic"
+    names = lt.get("periodic", [])
+    axes = "xyz"[:dim]
+    if not isinstance(names, list) or not all(isinstance(a, str) for a in names):
+        raise DeckError(where, f'must be a list of axis names such as ["z"], got {names!r}')
+    for a in names:
+        if a not in axes:
+            raise DeckError(
+                where, f"unknown axis {a!r} for a {dim}D lattice (choose from {list(axes)})"
+            )
+    if len(set(names)) != len(names):
+        raise DeckError(where, f"an axis is named twice in {names!r}")
+    if len(names) == dim:
+        raise DeckError(
+            where, "every axis is periodic; at least one must not be (the slabs are cut along it)"
+        )
+    periodic = tuple(sorted(axes.index(a) for a in names))
+    from .lattice import Lattice
+
+    lat = Lattice(kind, spacing, size, origin, thickness, periodic)
+    for a in periodic:
+        err = lat.period_error(a)
+        if err:
+            raise DeckError(f"lattice.size[{a}]", err + f" (lattice.periodic has {axes[a]!r})")
+    return periodic
+
+
 def parse(raw: dict, source: str = "") -> Deck:
     """Validate a deck already read from TOML into a dict."""
     _check_keys(raw, "", _TOP)
     lt = _table(raw, "", "lattice", required=True)
-    _check_keys(lt, "lattice", {"kind", "spacing", "size", "origin", "thickness"})
+    _check_keys(lt, "lattice", {"kind", "spacing", "size", "origin", "thickness", "periodic"})
     kind = _str(lt, "lattice", "kind", required=True, choices=KINDS)
     dim = 2 if kind == "triangular" else 3
     spacing = _float(lt, "lattice", "spacing", required=True, gt=0.0)
@@ -494,7 +524,8 @@ def parse(raw: dict, source: str = "") -> Deck:
     if dim == 3 and "thickness" in lt:
         raise DeckError("lattice.thickness", "only for 2D lattices (an FCC body has its own depth)")
     thickness = _float(lt, "lattice", "thickness", spacing if dim == 2 else 0.0, gt=0.0)
-    lattice = LatticeDeck(kind, spacing, size, origin, thickness)
+    periodic = _periodic(lt, dim, kind, spacing, size, origin, thickness)
+    lattice = LatticeDeck(kind, spacing, size, origin, thickness, periodic)
     sites = math.prod(s / spacing + 1 for s in size) * (
         2 / math.sqrt(3) if dim == 2 else math.sqrt(2)
     )
@@ -606,6 +637,12 @@ def parse(raw: dict, source: str = "") -> Deck:
     dc = _table(raw, "", "decomposition")
     _check_keys(dc, "decomposition", {"axis", "skin", "rebalance"})
     axis = _str(dc, "decomposition", "axis", "auto", choices=("auto", "x", "y", "z")[: dim + 1])
+    if axis != "auto" and "xyz".index(axis) in lattice.periodic:
+        raise DeckError(
+            "decomposition.axis",
+            f"{axis!r} is periodic (lattice.periodic); slabs are cut along a non-periodic axis "
+            '(or use "auto")',
+        )
     skin = _float(dc, "decomposition", "skin", 0.3, gt=0.0)
     rebalance = _float(dc, "decomposition", "rebalance", 1.25, ge=0.0)
     if 0.0 < rebalance <= 1.0:
@@ -614,6 +651,13 @@ def parse(raw: dict, source: str = "") -> Deck:
             f"must be 0 (never) or > 1 (max/mean particles per rank), got {rebalance:g}",
         )
     loads = tuple(_load(t, f"load[{i}]", dim, i) for i, t in enumerate(_tables(raw, "", "load")))
+    for i, ld in enumerate(loads):
+        if ld.kind == "blast" and "xyz".index(ld.face[0]) in lattice.periodic:
+            raise DeckError(
+                f"load[{i}].face",
+                f"{ld.face!r} is normal to a periodic axis (lattice.periodic): a periodic body "
+                "has no face there; load a face along a non-periodic axis",
+            )
     probes = []
     for i, t in enumerate(_tables(raw, "", "probe")):
         w = f"probe[{i}]"
@@ -644,6 +688,12 @@ def parse(raw: dict, source: str = "") -> Deck:
                 tuple(mats),
             )
         )  # fmt: skip
+    for i, mo in enumerate(monitors):
+        if "xyz".index(mo.axis) in lattice.periodic:
+            raise DeckError(
+                f"monitor[{i}].axis",
+                f"{mo.axis!r} is periodic (lattice.periodic): there is no 'beyond' along it",
+            )
     ct = _table(raw, "", "contact")
     _check_keys(ct, "contact", {"enabled", "distance", "stiffness"})
     enabled = ct.get("enabled", True)

@@ -9,7 +9,12 @@ Bond states (``state[i, s]`` for slot ``s`` of particle ``i``):
 * ``INTACT`` (1),
 * ``BROKEN_NOW`` (3): broke in the force call just made (the caller logs it and
   turns it into ``BROKEN``),
-* ``BROKEN`` (2): broken for good.
+* ``BROKEN`` (2): broken for good,
+* ``WRAP`` (4): intact, across a periodic boundary (``lattice.periodic``).
+  The bond kernels below skip it (they compute ``INTACT`` slots only);
+  :func:`wrap_bond_forces` adds these bonds after all others, each endpoint
+  its own term from the nearest-image separation (exactly antisymmetric, so
+  both ends still take the same breaking decision).
 
 Determinism: the force on a particle is a sum over its bonds in a fixed
 order (backward bonds by increasing partner id, then forward bonds in slot
@@ -32,6 +37,7 @@ NO_BOND = 0
 INTACT = 1
 BROKEN = 2
 BROKEN_NOW = 3
+WRAP = 4
 
 #: rows per run of the vectorised push at most (its term buffer, ZH x D x
 #: RUN_MAX doubles, is 12 kB in 2D and at most 36 kB in 3D, where lattice
@@ -165,12 +171,18 @@ def _advance_row(x, v, f, i, fc0, fc1, fc2, m, dt, b, bc_vel, x_ref, x_org, d, e
 
 
 @njit(cache=True, inline="always")
+def _bonded(st):
+    """Is a slot in state ``st`` an intact bond (INTACT, or WRAP across a period)?"""
+    return st == INTACT or st == WRAP
+
+
+@njit(cache=True, inline="always")
 def _watched(state, i, everyone, z):
     """Does row ``i``'s displacement count for the rebuild check (see :func:`leapfrog`)?"""
     if everyone:
         return True
     for s in range(z):
-        if state[i, s] == INTACT:
+        if _bonded(state[i, s]):
             return True
     return False
 
@@ -782,6 +794,88 @@ def bond_forces_push(
 
 
 @njit(cache=True)
+def wrap_rows(state, n_owned):
+    """Owned rows with a bond across a periodic boundary (a WRAP slot), increasing."""
+    m = 0
+    for i in range(n_owned):
+        for s in range(state.shape[1]):
+            if state[i, s] == WRAP:
+                m += 1
+                break
+    out = np.empty(m, dtype=np.int64)
+    m = 0
+    for i in range(n_owned):
+        for s in range(state.shape[1]):
+            if state[i, s] == WRAP:
+                out[m] = i
+                m += 1
+                break
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def wrap_bond_forces(x, gid, mat, rows, nbr, state, pair_law, laws, f, want_energy, order, per):
+    """Bonds across a periodic boundary (WRAP slots) of ``rows``, added to ``f`` last.
+
+    Each endpoint computes its own term, after every other bond of its row
+    (the fused push holds these rows: :func:`hold_rows`), in the slot order
+    ``order``, from the nearest-image separation: ``d = x_i - x_j``, then
+    ``d_c -= L_c rint(d_c / L_c)`` along periodic axes (``per[c] = L_c > 0``
+    [m]). The partner computes ``-d`` exactly (IEEE negation commutes with
+    both roundings), so both ends get the same length, the same force with
+    the opposite sign and the same breaking decision, on whichever rank each
+    lives. Rank-count independent: the order depends on the slots only.
+    Bonds are counted (energy, breaks) at the endpoint with the smaller
+    global id.
+
+    Returns
+    -------
+    pe, n_broken, e_broken, n_slots
+        As :func:`bond_forces_pull`.
+    """
+    d = x.shape[1]
+    z = state.shape[1]
+    pe = 0.0
+    e_broken = 0.0
+    n_broken = 0
+    n_slots = 0
+    dd = np.empty(3)
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        for t in range(z):
+            s = order[t]
+            if state[i, s] != WRAP:
+                continue
+            j = nbr[i, s]
+            law = pair_law[mat[i], mat[j]]
+            r2 = 0.0
+            for c in range(d):
+                a = x[i, c] - x[j, c]
+                if per[c] > 0.0:
+                    a -= per[c] * np.rint(a / per[c])
+                dd[c] = a
+                r2 += a * a
+            r = math.sqrt(r2)
+            mine = gid[i] < gid[j]
+            if r > laws[law, _RT] or r < laws[law, _RC]:
+                state[i, s] = BROKEN_NOW
+                n_slots += 1
+                if mine:
+                    n_broken += 1
+                    e_broken += _fail_energy(law, r, laws)
+                continue
+            if laws[law, _KIND] == 0.0:
+                c0 = -laws[law, _S0] * (r - laws[law, _R0]) / r  # Eq. 15, Eq. 5
+            else:
+                c0 = _force(law, r, laws) / r  # Eq. 1, Eq. 5
+            for c in range(d):
+                f[i, c] += c0 * dd[c]
+            if want_energy and mine:
+                pe += _phi(law, r, laws)
+    return pe, n_broken, e_broken, n_slots
+
+
+@njit(cache=True)
 def bond_plan(nbr, state, n_owned, backward):
     """Split the owned rows for the overlapped force computation.
 
@@ -1002,7 +1096,8 @@ def hold_rows(nbr, state, lo, hi, contact_rows, hold):
     """Mark (1) rows of ``lo..hi-1`` that a fused push must not advance.
 
     A row is held if it has an intact bond to a row outside ``lo..hi-1`` (that
-    row reads its position after the push) or contact candidates
+    row reads its position after the push), a bond across a periodic
+    boundary (WRAP: added after the push), or contact candidates
     (``contact_rows``; contact forces are added after the push). ``hold`` is
     reset first.
     """
@@ -1010,7 +1105,8 @@ def hold_rows(nbr, state, lo, hi, contact_rows, hold):
     for i in range(lo, hi):
         for s in range(nbr.shape[1]):
             j = nbr[i, s]
-            if state[i, s] == INTACT and (j < lo or j >= hi):
+            # a WRAP bond's force is added after the push (wrap_bond_forces)
+            if (state[i, s] == INTACT and (j < lo or j >= hi)) or state[i, s] == WRAP:
                 hold[i] = 1
                 break
     for k in range(contact_rows.shape[0]):
@@ -1018,13 +1114,17 @@ def hold_rows(nbr, state, lo, hi, contact_rows, hold):
 
 
 @njit(cache=True)
-def check_slot_order(gid, nbr, forward):
-    """Bonds of the owned rows that contradict ``forward`` (partner id larger <=> forward)."""
+def check_slot_order(gid, nbr, forward, state):
+    """Bonds of the owned rows that contradict ``forward`` (partner id larger <=> forward).
+
+    WRAP slots (across a periodic boundary) are not summed by slot order and
+    not checked.
+    """
     bad = 0
     for i in range(nbr.shape[0]):
         for s in range(nbr.shape[1]):
             j = nbr[i, s]
-            if j >= 0 and (gid[j] > gid[i]) != forward[s]:
+            if j >= 0 and state[i, s] != WRAP and (gid[j] > gid[i]) != forward[s]:
                 bad += 1
     return bad
 
@@ -1117,7 +1217,7 @@ def leapfrog(
             # without contact only bonded particles need fresh ghosts: a lone
             # particle flying away does not force rebuilds (it migrates at the next)
             for s in range(state.shape[1]):
-                if state[i, s] == INTACT:
+                if _bonded(state[i, s]):
                     max_disp2 = disp2
                     break
     return ke, max_disp2, w_ext
@@ -1162,10 +1262,19 @@ def uniform(seed: int, purpose: int, ids: np.ndarray, k: int) -> np.ndarray:
 # contact between particles that are not (or no longer) bonded
 # --------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _cell_of(x, i, lo, cs, nc, d):
+def _cell_index(x, i, c, lo, cw, nc, per):
+    """Cell of row ``i`` along axis ``c`` (periodic axes: modulo the period)."""
+    u = x[i, c] - lo[c]
+    if per[c] > 0.0:
+        u -= per[c] * math.floor(u / per[c])
+    return max(min(int(u / cw[c]), nc[c] - 1), 0)
+
+
+@njit(cache=True, inline="always")
+def _cell_of(x, i, lo, cw, nc, per, d):
     k = 0
     for c in range(d):
-        k = k * nc[c] + min(int((x[i, c] - lo[c]) / cs), nc[c] - 1)
+        k = k * nc[c] + _cell_index(x, i, c, lo, cw, nc, per)
     return k
 
 
@@ -1181,7 +1290,7 @@ def set_reference(x, x_org, x_ref, state, everyone):
         counts = everyone
         if not counts:
             for s in range(state.shape[1]):
-                if state[i, s] == INTACT:
+                if _bonded(state[i, s]):
                     counts = True
                     break
         for c in range(x_ref.shape[1]):
@@ -1220,7 +1329,7 @@ def unsorted_rows(gid, n):
 
 
 @njit(cache=True)
-def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
+def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     """Verlet lists: for each owned particle, every unbonded particle closer than ``reach``.
 
     Built on a cell grid over owned and ghost particles. Pairs joined by an
@@ -1234,6 +1343,10 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
     ``x``, not sharing memory with it; a new array if it is smaller), in a
     Simulation the force array's buffer, which is free during a rebuild: that
     copy was the largest temporary of a run.
+
+    Along a periodic axis (``per[c] > 0``, the period [m], at least twice
+    ``reach``) the grid covers one period, positions are binned modulo it,
+    neighbour cells wrap around and separations are the nearest image.
 
     Returns
     -------
@@ -1255,9 +1368,13 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
         for c in range(d):
             lo[c] = min(lo[c], x[i, c])
             hi[c] = max(hi[c], x[i, c])
+    for c in range(d):
+        if per[c] > 0.0:  # one period, from wherever: positions are binned modulo it
+            hi[c] = lo[c] + per[c]
     # cells at least `reach` wide, and no more cells than about half the rows
     # (debris flying far apart would otherwise ask for an enormous grid)
     nc = np.empty(d, dtype=np.int64)
+    cw = np.empty(d)  # cell width per axis
     cs = reach
     cap = n // 2 + 64
     while True:
@@ -1269,18 +1386,23 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
         cs *= (fcell / cap) ** (1.0 / d) * 1.01
     ncell = 1
     for c in range(d):
-        nc[c] = max(1, int((hi[c] - lo[c]) / cs) + 1)
+        if per[c] > 0.0:  # whole cells in the period, each at least cs wide
+            nc[c] = max(1, int(per[c] / cs))
+            cw[c] = per[c] / nc[c]
+        else:
+            nc[c] = max(1, int((hi[c] - lo[c]) / cs) + 1)
+            cw[c] = cs
         ncell *= nc[c]
     # rows sorted by cell by counting (int32 order, no per-row cell array):
     # head[k + 1] counts, then ends, then (filled from the back) starts of cell k
     head = np.zeros(ncell + 2, dtype=np.int32)
     for i in range(n):
-        head[_cell_of(x, i, lo, cs, nc, d) + 1] += 1
+        head[_cell_of(x, i, lo, cw, nc, per, d) + 1] += 1
     for k in range(ncell):
         head[k + 1] += head[k]
     order = np.empty(n, dtype=np.int32)
     for i in range(n - 1, -1, -1):
-        k = _cell_of(x, i, lo, cs, nc, d)
+        k = _cell_of(x, i, lo, cw, nc, per, d)
         head[k + 1] -= 1
         order[head[k + 1]] = i
     head = head[1:]  # cell k: head[k]..head[k+1]-1
@@ -1290,6 +1412,9 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
     for p in range(n):
         for c in range(d):
             xs[p, c] = x[order[p], c]
+    periodic = False
+    for c in range(d):
+        periodic |= per[c] > 0.0
     reach2 = reach * reach
     cap_r = 64
     rows = np.empty(cap_r, dtype=np.int32)
@@ -1299,47 +1424,73 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
     cand = np.empty(cap, dtype=np.int32)
     m = 0
     idx = np.zeros(3, dtype=np.int64)
+    # the neighbour cells along each axis as up to two ranges [r_lo, r_hi) (two
+    # where a periodic axis wraps), and a dummy third axis in 2D
+    r_lo = np.zeros((3, 2), dtype=np.int64)
+    r_hi = np.zeros((3, 2), dtype=np.int64)
+    n_rg = np.ones(3, dtype=np.int64)
     ncz = nc[2] if d == 3 else 1
     for i in range(n_owned):
         for c in range(d):
-            idx[c] = min(int((x[i, c] - lo[c]) / cs), nc[c] - 1)
+            idx[c] = _cell_index(x, i, c, lo, cw, nc, per)
+        for c in range(d):
+            a0, a1 = idx[c] - 1, idx[c] + 2
+            n_rg[c] = 1
+            if per[c] > 0.0 and nc[c] < 3:  # every cell of the period, once
+                r_lo[c, 0], r_hi[c, 0] = 0, nc[c]
+            elif per[c] > 0.0 and a0 < 0:
+                r_lo[c, 0], r_hi[c, 0] = 0, a1
+                r_lo[c, 1], r_hi[c, 1] = nc[c] - 1, nc[c]
+                n_rg[c] = 2
+            elif per[c] > 0.0 and a1 > nc[c]:
+                r_lo[c, 0], r_hi[c, 0] = 0, 1
+                r_lo[c, 1], r_hi[c, 1] = a0, nc[c]
+                n_rg[c] = 2
+            else:
+                r_lo[c, 0], r_hi[c, 0] = max(a0, 0), min(a1, nc[c])
+        if d == 2:
+            r_lo[2, 0], r_hi[2, 0], n_rg[2] = 0, 1, 1
         first = m
         # the 3^d neighbour cells (cell index: x slowest, as in _cell_of); the
-        # (up to) three along the last axis are consecutive cells, so their
+        # cells of one range along the last axis are consecutive cells, so their
         # members are one contiguous range of xs
         last = d - 1
-        e_lo = max(idx[last] - 1, 0)
-        e_hi = min(idx[last] + 2, nc[last])
-        q1_lo = max(idx[1] - 1, 0) if d == 3 else 0
-        q1_hi = min(idx[1] + 2, nc[1]) if d == 3 else 1
-        for q0 in range(max(idx[0] - 1, 0), min(idx[0] + 2, nc[0])):
-            for q1 in range(q1_lo, q1_hi):
-                k = (q0 * nc[1] + q1) * ncz if d == 3 else q0 * nc[1]
-                for p in range(head[k + e_lo], head[k + e_hi]):
-                    r2 = 0.0
-                    for c in range(d):
-                        dd = x[i, c] - xs[p, c]
-                        r2 += dd * dd
-                    if not r2 < reach2:
-                        continue
-                    j = order[p]
-                    if j == i:
-                        continue
-                    if i < nbr.shape[0]:
-                        bonded = False
-                        for s in range(nbr.shape[1]):
-                            if nbr[i, s] == j and state[i, s] == INTACT:
-                                bonded = True
-                                break
-                        if bonded:
-                            continue
-                    if m == cap:
-                        cap *= 2
-                        grown = np.empty(cap, dtype=np.int32)
-                        grown[:m] = cand[:m]
-                        cand = grown
-                    cand[m] = j
-                    m += 1
+        for g0 in range(n_rg[0]):
+            for q0 in range(r_lo[0, g0], r_hi[0, g0]):
+                for g1 in range(n_rg[1] if d == 3 else 1):
+                    q1_lo = r_lo[1, g1] if d == 3 else 0
+                    q1_hi = r_hi[1, g1] if d == 3 else 1
+                    for q1 in range(q1_lo, q1_hi):
+                        k = (q0 * nc[1] + q1) * ncz if d == 3 else q0 * nc[1]
+                        for g2 in range(n_rg[last]):
+                            e_lo, e_hi = r_lo[last, g2], r_hi[last, g2]
+                            for p in range(head[k + e_lo], head[k + e_hi]):
+                                r2 = 0.0
+                                for c in range(d):
+                                    dd = x[i, c] - xs[p, c]
+                                    if periodic and per[c] > 0.0:
+                                        dd -= per[c] * np.rint(dd / per[c])
+                                    r2 += dd * dd
+                                if not r2 < reach2:
+                                    continue
+                                j = order[p]
+                                if j == i:
+                                    continue
+                                if i < nbr.shape[0]:
+                                    bonded = False
+                                    for s in range(nbr.shape[1]):
+                                        if nbr[i, s] == j and _bonded(state[i, s]):
+                                            bonded = True
+                                            break
+                                    if bonded:
+                                        continue
+                                if m == cap:
+                                    cap *= 2
+                                    grown = np.empty(cap, dtype=np.int32)
+                                    grown[:m] = cand[:m]
+                                    cand = grown
+                                cand[m] = j
+                                m += 1
         # sort this particle's candidates by global id (insertion sort: short lists)
         for a in range(first + 1, m):
             v = cand[a]
@@ -1365,11 +1516,17 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch):
 
 
 @njit(cache=True, inline="always")
-def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f):
-    """Add the repulsion of pair (i, j) to ``f[i]``; return its energy (0 if apart) [J]."""
+def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f, per, periodic):
+    """Add the repulsion of pair (i, j) to ``f[i]``; return its energy (0 if apart) [J].
+
+    With ``periodic`` the separation along axes with ``per[c] > 0`` is the
+    nearest image (exactly the negative of the one ``j`` sees).
+    """
     r2 = 0.0
     for c in range(d):
         dd = x[i, c] - x[j, c]
+        if periodic and per[c] > 0.0:
+            dd -= per[c] * np.rint(dd / per[c])
         r2 += dd * dd
     if r2 >= distance * distance:
         return 0.0
@@ -1379,14 +1536,17 @@ def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f):
     if r > 0.0:
         c0 = k * over / r
         for c in range(d):
-            f[i, c] += c0 * (x[i, c] - x[j, c])
+            dd = x[i, c] - x[j, c]  # (again: a scratch array here would be allocated per pair)
+            if periodic and per[c] > 0.0:
+                dd -= per[c] * np.rint(dd / per[c])
+            f[i, c] += c0 * dd
     return 0.5 * k * over * over
 
 
 @njit(cache=True)
 def contact_forces(
     x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
-    want_energy,
+    want_energy, per,
 ):  # fmt: skip
     """Repulsion between unbonded particles closer than ``distance``, added to ``f``.
 
@@ -1395,9 +1555,13 @@ def contact_forces(
     ``start``, ``cand``) merged with the pairs whose bond broke since they were
     built (``ex_row`` increasing, then ``gid[ex_j]`` increasing), in increasing
     global id. Returns the contact energy ``k (distance - r)^2 / 2`` counted at
-    the smaller-id particle.
+    the smaller-id particle. ``per``: the period along each axis [m], 0 where
+    not periodic (nearest-image separations).
     """
     d = x.shape[1]
+    periodic = False
+    for c in range(d):
+        periodic |= per[c] > 0.0
     pe = 0.0
     big = np.iinfo(np.int64).max
     n_rows = rows.shape[0]
@@ -1424,7 +1588,7 @@ def contact_forces(
             else:
                 j = cand[p]
                 p += 1
-            e = _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f)
+            e = _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f, per, periodic)
             if want_energy and gi < gid[j]:
                 pe += e
     return pe
@@ -1471,7 +1635,7 @@ def local_components(n_rows, n_owned, nbr, state):
     parent = np.arange(n_rows)
     for i in range(n_owned):
         for s in range(nbr.shape[1]):
-            if state[i, s] == INTACT:
+            if _bonded(state[i, s]):
                 a = _find(parent, i)
                 b = _find(parent, nbr[i, s])
                 if a != b:

@@ -78,6 +78,11 @@ class Lattice:
         Lower corner of the box [m].
     thickness : float
         Out-of-plane thickness [m] (2D only; used for masses and areas).
+    periodic : tuple of int
+        Periodic axes. Along a periodic axis ``size`` is the period: the sites
+        are ``0 <= ic < n`` with ``n = size / unit`` a multiple of
+        :meth:`period_multiple`, and site ``n - 1`` is bonded to site ``0``
+        (see :meth:`wrap`).
     """
 
     kind: str
@@ -85,6 +90,7 @@ class Lattice:
     size: tuple
     origin: tuple
     thickness: float = 0.0
+    periodic: tuple = ()
 
     @property
     def dim(self) -> int:
@@ -152,9 +158,89 @@ class Lattice:
 
     @property
     def imax(self) -> np.ndarray:
-        """Largest integer coordinate inside the box, per axis."""
+        """Largest integer coordinate inside the box, per axis.
+
+        Along a periodic axis the last site before the period: ``n - 1`` with
+        ``n = round(size / unit)``.
+        """
         eps = 1e-9
-        return np.floor(np.asarray(self.size) / self.unit + eps).astype(np.int64)
+        u = np.asarray(self.size) / self.unit
+        out = np.floor(u + eps).astype(np.int64)
+        for a in self.periodic:
+            out[a] = int(np.rint(u[a])) - 1
+        return out
+
+    # --- periodic boundaries ----------------------------------------------
+    def period_multiple(self, axis: int) -> int:
+        """Integer coordinates per repeat of the lattice pattern along ``axis``.
+
+        Triangular: 2 along x and y (``X = Y mod 2``). FCC: 2 along x (the
+        parity of X), 6 along y (``Y = 3 j + s`` and X's parity follows
+        ``j & 1``), 3 along z (ABC stacking, ``s = Z mod 3``).
+        """
+        if self.kind == "triangular":
+            return 2
+        return (2, 6, 3)[axis]
+
+    def period_error(self, axis: int) -> str | None:
+        """Why ``size[axis]`` cannot be a period of the lattice (None: it can)."""
+        unit = float(self.unit[axis])
+        mult = self.period_multiple(axis)
+        n = self.size[axis] / unit
+        k = int(np.rint(n / mult))
+        if abs(n - k * mult) <= 1e-6 * max(n, 1.0) and k >= 1:
+            return None
+        lo, hi = max(int(n // mult), 1) * mult, (int(n // mult) + 1) * mult
+        what = {
+            ("fcc", 2): "three close-packed layers (ABC stacking)",
+            ("fcc", 1): "six rows (two of each layer's row parity)",
+        }.get((self.kind, axis), "two rows (the lattice's row parity)")
+        return (
+            f"size {self.size[axis]:.9g} m is not a whole number of periods of the "
+            f"{self.kind} lattice along {'xyz'[axis]} ({what}: {mult * unit:.9g} m); "
+            f"nearest valid sizes {lo * unit:.9g} or {hi * unit:.9g} m"
+        )
+
+    @property
+    def period(self) -> np.ndarray:
+        """Sites per period along each axis (0: not periodic), int64."""
+        out = np.zeros(self.dim, dtype=np.int64)
+        for a in self.periodic:
+            out[a] = self.imax[a] + 1
+        return out
+
+    @property
+    def period_length(self) -> np.ndarray:
+        """Length of the period along each axis [m] (0.0: not periodic)."""
+        return self.period * self.unit
+
+    def wrap(self, ic: np.ndarray) -> np.ndarray:
+        """Integer coordinates brought into ``0 <= ic < n`` along the periodic axes."""
+        ic = np.array(ic, dtype=np.int64, copy=True)
+        for a in self.periodic:
+            ic[..., a] %= self.imax[a] + 1
+        return ic
+
+    def min_image(self, d: np.ndarray) -> np.ndarray:
+        """Separations ``d`` [m] (last axis: components) with the periodic components
+        brought to the nearest image: ``d - L rint(d / L)`` (exactly antisymmetric)."""
+        d = np.array(d, dtype=np.float64, copy=True)
+        L = self.period_length
+        for a in self.periodic:
+            d[..., a] -= L[a] * np.rint(d[..., a] / L[a])
+        return d
+
+    def partner_keys(self, key: np.ndarray) -> np.ndarray:
+        """Lattice key of the site in every slot of sites ``key`` (periodic axes wrapped).
+
+        Returns
+        -------
+        ndarray of int64, shape ``key.shape + (z,)``
+        """
+        if not self.periodic:
+            return np.asarray(key, dtype=np.int64)[..., None] + self.slot_key_offsets()
+        ic = self.coords(key)[..., None, :] + self.offsets
+        return self.key(self.wrap(ic))
 
     @property
     def n_planes(self) -> np.ndarray:

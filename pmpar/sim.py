@@ -173,6 +173,17 @@ class Simulation:
         self.contact_distance = deck.contact.distance * r0
         reach = max(max(law.r_t for law in self.laws), self.contact_distance)
         self.halo_width = reach + self.skin
+        #: the period along each axis [m] (0.0: not periodic), for nearest images
+        self.period = np.ascontiguousarray(lat.period_length, dtype=np.float64)
+        for a in lat.periodic:
+            if self.period[a] < 2.0 * self.halo_width:
+                raise DeckError(
+                    f"lattice.size[{a}]",
+                    f"the period along {'xyz'[a]} ({self.period[a]:.4g} m) is shorter than "
+                    f"twice the halo width ({2 * self.halo_width:.4g} m: bond or contact reach "
+                    "plus decomposition.skin), so a particle could meet two images of another; "
+                    "make the periodic size larger",
+                )
         self.axis = body.choose_axis(deck)
         # ids are built along self.axis: which slots point to a larger id, and
         # the order in which bond forces are summed (pmpar.kernels)
@@ -272,6 +283,7 @@ class Simulation:
         self.x_ref = np.zeros((0, lat.dim), dtype=np.float32)
         self.x_org = np.asarray(lat.origin, dtype=np.float64)
         self.hold = np.zeros(0, dtype=np.uint8)
+        self.wrap_rows = None  # rows with a WRAP bond (set by rebuild; None: not periodic)
         self._fused = None
         self._broke_now = False
         self._rebuild_run = 0  # consecutive steps that ended with a rebuild request
@@ -289,7 +301,7 @@ class Simulation:
         self.halo.build(st)
         missing = map_partners(st)
         _release_freed_memory()  # its sort temporaries, before the contact search makes its own
-        bad = kernels.check_slot_order(st.gid, st.nbr, self.forward)
+        bad = kernels.check_slot_order(st.gid, st.nbr, self.forward, st.state)
         # the push kernel and the fused step need the owned rows in increasing id
         unsorted = kernels.unsorted_rows(st.gid, st.n_owned)
         counts = np.array([missing, bad, unsorted], dtype=np.int64)
@@ -323,7 +335,7 @@ class Simulation:
             self.c_rows = self.c_start = self.c_cand = None  # free the old lists first
             self.c_rows, self.c_start, self.c_cand = kernels.contact_candidates(
                 st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
-                self._f_buf,
+                self._f_buf, self.period,
             )  # fmt: skip
             # pairs whose bond breaks before the next build join the contact lists
             self.c_ex_row = np.zeros(0, dtype=np.int64)
@@ -339,6 +351,8 @@ class Simulation:
             self.hold = np.zeros(n, dtype=np.uint8)
         c_rows = self.c_rows if self.contact.enabled else np.zeros(0, dtype=np.int32)
         kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_rows, self.hold)
+        #: rows with a bond across a periodic boundary (their force: wrap_bond_forces)
+        self.wrap_rows = kernels.wrap_rows(st.state, n) if self.lattice.periodic else None
         self.n_rebuilds += 1
         self._need_rebuild = False
         self._drift = 0.0
@@ -464,6 +478,16 @@ class Simulation:
                 nb += nb2
                 eb += eb2
                 nslots += ns2
+        if self.wrap_rows is not None and len(self.wrap_rows):
+            # bonds across the period, last in every row's sum (those rows are held)
+            p2, nb2, eb2, ns2 = kernels.wrap_bond_forces(
+                st.x, st.gid, st.mat, self.wrap_rows, st.nbr, st.state, self.pair_law,
+                self.law_table, self.f, want_energy, self.sum_order, self.period,
+            )  # fmt: skip
+            pe += p2
+            nb += nb2
+            eb += eb2
+            nslots += ns2
         if nslots:
             self.broken_local += nb
             self.e_broken_local += eb
@@ -477,7 +501,7 @@ class Simulation:
             self.pe_contact_local = kernels.contact_forces(
                 st.x, st.gid, st.mat, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
                 self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
-                self.contact.stiffness, self.f, want_energy,
+                self.contact.stiffness, self.f, want_energy, self.period,
             )  # fmt: skip
             pe += self.pe_contact_local
         tm["force"] += time.perf_counter() - t2
@@ -788,7 +812,7 @@ class Simulation:
         gid = np.concatenate([p[0] for p in parts])
         o = np.argsort(gid)
         key = np.concatenate([p[4] for p in parts])[o]
-        q = key[:, None] + self.lattice.slot_key_offsets()[None, :]
+        q = self.lattice.partner_keys(key)
         by_key = np.argsort(key)
         pos = np.minimum(np.searchsorted(key[by_key], q), len(key) - 1)
         hit = key[by_key][pos] == q

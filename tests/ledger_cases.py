@@ -45,6 +45,10 @@ r_c = {r_c}
 """
 
 
+#: a period of 12 FCC layers (four ABC stacks) at r0 = 0.01 m [m]
+PERIOD_Z = 12 * 0.01 * (2.0 / 3.0) ** 0.5
+
+
 def _box(lo, hi, **kv) -> str:
     extra = "".join(f"{k} = {v}\n" for k, v in kv.items())
     return f'shape = "box"\nmin = {list(lo)}\nmax = {list(hi)}\n{extra}'
@@ -57,6 +61,17 @@ def _stretch(rate: float):
         st = sim.store
         n = st.n_owned
         st.v[:n, 0] += rate * (st.x0[:n, 0] - xc[0])
+
+    return setup
+
+
+def _wave(V: float, axis: int, L: float):
+    """A sine wave along a periodic axis: v_axis -= V sin(2 pi x0_axis / L)."""
+
+    def setup(sim, xc):
+        st = sim.store
+        n = st.n_owned
+        st.v[:n, axis] -= V * np.sin(2.0 * np.pi * st.x0[:n, axis] / L)
 
     return setup
 
@@ -201,6 +216,30 @@ E = 1.0e9
         free=True,
         shows=("broken", "contact"),
     ),
+    # periodic strips (2D along x, FCC along z) set moving by a sine wave along
+    # the periodic axis, v = -V sin(2 pi x / L): the flow converges across the
+    # period, where bonds crush (WRAP bonds among them) and contact takes over,
+    # and diverges in the middle, where they break in tension
+    "periodic": dict(
+        deck=_HEAD.format(kind="triangular", size="[0.2, 0.08]", t_end=8e-4).replace(
+            "\n[run]", '\nperiodic = ["x"]\n[run]'
+        )
+        + _LINEAR.format(r_t=1.005, r_c=0.998)
+        + "[initial]\nrandom_velocity = 0.5\n",
+        setup=_wave(20.0, 0, 0.2),
+        free=True,
+        shows=("broken", "crushed", "contact", "across_period"),
+    ),
+    "periodic_fcc": dict(
+        deck=_HEAD.format(kind="fcc", size=f"[0.05, 0.08, {PERIOD_Z!r}]", t_end=6e-4).replace(
+            "\n[run]", '\nperiodic = ["z"]\n[run]'
+        )
+        + _LINEAR.format(r_t=1.01, r_c=0.995)
+        + "[initial]\nrandom_velocity = 0.5\n",
+        setup=_wave(8.0, 2, PERIOD_Z),
+        free=True,
+        shows=("broken", "crushed", "contact", "across_period"),
+    ),
 }
 
 
@@ -233,22 +272,24 @@ def run(name: str, safety: float, comm=None, checkpoint=None) -> dict:
         comm.Allreduce(lo, lo_g, op=MPI.MIN)
         comm.Allreduce(hi, hi_g, op=MPI.MAX)
         case["setup"](sim, 0.5 * (lo_g + hi_g))
-    crushed = np.zeros(1)
+    crushed = np.zeros(2)  # bonds broken in compression; bonds broken across a period
     shortest = [np.inf]
 
     def on_break(s, broken):
         rows, slots = broken
         st = s.store
-        d = st.x[rows] - st.x[st.nbr[rows, slots]]
+        raw = st.x[rows] - st.x[st.nbr[rows, slots]]
+        d = s.lattice.min_image(raw)
         crushed[0] += np.count_nonzero(np.sqrt(np.einsum("ij,ij->i", d, d)) < s.lattice.r0)
+        crushed[1] += np.count_nonzero(np.any(raw != d, axis=1))
 
     def on_thermo(row):
         st = s_.store
         n = st.n_owned
-        ok = st.state[:n] == 1
+        ok = (st.state[:n] == 1) | (st.state[:n] == 4)  # INTACT, WRAP
         if ok.any():
             rows, slots = np.nonzero(ok)
-            d = st.x[rows] - st.x[st.nbr[rows, slots]]
+            d = s_.lattice.min_image(st.x[rows] - st.x[st.nbr[rows, slots]])
             shortest[0] = min(shortest[0], float(np.sqrt(np.einsum("ij,ij->i", d, d).min())))
 
     s_ = sim
@@ -261,7 +302,7 @@ def run(name: str, safety: float, comm=None, checkpoint=None) -> dict:
     st = sim.store
     n = st.n_owned
     scale = np.sum(sim.mass_of_mat[st.mat[:n]] * np.abs(sim.whole_step_velocity()).max(axis=1))
-    counts = np.array([crushed[0], scale, float(sim.n_migrated)])
+    counts = np.array([crushed[0], scale, float(sim.n_migrated), crushed[1]])
     comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
     short = comm.allreduce(shortest[0], op=MPI.MIN)
     return {
@@ -275,6 +316,7 @@ def run(name: str, safety: float, comm=None, checkpoint=None) -> dict:
         "momentum_scale": counts[1],
         "broken": rows[-1]["broken_bonds"],
         "crushed": int(counts[0]),
+        "across_period": int(counts[3]),
         "contact": max(r["contact_energy"] for r in rows),
         "shortest": short / sim.lattice.r0,
         "migrated": int(counts[2]),

@@ -266,14 +266,14 @@ def test_slot_order_is_the_id_order(kind):
     sim.rebuild()
     st = sim.store
     nbr = st.nbr
-    assert kernels.check_slot_order(st.gid, nbr, sim.forward) == 0
+    assert kernels.check_slot_order(st.gid, nbr, sim.forward, st.state) == 0
     # backward slots: partner ids increase along sim.backward for every particle
     full = np.all(nbr[:, sim.backward] >= 0, axis=1)
     assert full.sum() > 10
     assert np.all(np.diff(st.gid[nbr[full][:, sim.backward]], axis=1) > 0)
     # a contradiction is found
     flipped = ~sim.forward
-    assert kernels.check_slot_order(st.gid, nbr, flipped) == np.count_nonzero(nbr >= 0)
+    assert kernels.check_slot_order(st.gid, nbr, flipped, st.state) == np.count_nonzero(nbr >= 0)
 
 
 @pytest.mark.parametrize("law", ["lj", "one"])
@@ -408,7 +408,9 @@ def test_contact_grid_survives_debris_far_away():
     nbr = np.full((4, 12), -1, dtype=np.int32)
     state = np.zeros((4, 12), dtype=np.int8)
     for scratch in (np.zeros((0, 3)), np.full((9, 3), np.nan)):  # its own copy, or given
-        rows, start, cand = kernels.contact_candidates(x, gid, 4, 1e-3, nbr, state, scratch)
+        rows, start, cand = kernels.contact_candidates(
+            x, gid, 4, 1e-3, nbr, state, scratch, np.zeros(3)
+        )
         lists = [cand[start[k] : start[k + 1]] for k in range(len(rows))]
         pairs = {(int(r), int(c)) for r, cs in zip(rows, lists, strict=True) for c in cs}
         assert pairs == {(0, 1), (1, 0), (2, 3), (3, 2)}

@@ -52,6 +52,8 @@ def _shows(name: str, r: dict) -> None:
             assert r["crushed"] > 0, (name, "no bond broke in compression")
         elif what == "contact":
             assert r["contact"] > 0, (name, "no contact energy")
+        elif what == "across_period":
+            assert r["across_period"] > 0, (name, "no bond broke across the period")
         elif what == "deep":
             assert r["shortest"] < 0.9, (name, "no bond compressed below 0.9 r0", r["shortest"])
         else:

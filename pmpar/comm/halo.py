@@ -22,7 +22,7 @@ import numpy as np
 from mpi4py import MPI
 from numba import njit
 
-from ..kernels import gather_rows
+from ..kernels import WRAP, gather_rows
 
 _TAG_LEFT, _TAG_RIGHT = 11, 12
 
@@ -161,11 +161,35 @@ def map_partners(store) -> int:
     themselves shifted by ``dkey[s]`` (no array of global size on any rank).
     """
     order = np.argsort(store.key)  # int64 already: no copy
-    dkey = store.lattice.slot_key_offsets()
+    lat = store.lattice
+    dkey = lat.slot_key_offsets()
     n = store.n_owned
     if store.nbr is None or store.nbr.shape != store.state.shape:
         store.nbr = np.empty(store.state.shape, dtype=np.int32)
-    return int(_map_partners(store.key, order, n, dkey, store.state, store.nbr))
+    missing = int(_map_partners(store.key, order, n, dkey, store.state, store.nbr))
+    if lat.periodic:
+        missing += _map_wrapped(store, order)
+    return missing
+
+
+def _map_wrapped(store, order) -> int:
+    """Partner rows of the bonds across a periodic boundary (WRAP slots); returns those missing.
+
+    Their site is ``key + dkey[s]`` with the periodic coordinates wrapped
+    (:meth:`pmpar.lattice.Lattice.partner_keys`), found by binary search in
+    the sorted keys. Only rows at the period's ends have such slots.
+    """
+    rows, slots = np.nonzero(store.state[: store.n_owned] == WRAP)
+    if not len(rows):
+        return 0
+    lat = store.lattice
+    ic = lat.coords(store.key[rows]) + lat.offsets[slots]
+    want = lat.key(lat.wrap(ic))
+    sorted_keys = store.key[order]
+    p = np.minimum(np.searchsorted(sorted_keys, want), len(sorted_keys) - 1)
+    hit = sorted_keys[p] == want
+    store.nbr[rows[hit], slots[hit]] = order[p[hit]]
+    return int(np.count_nonzero(~hit))
 
 
 @njit(cache=True)
@@ -194,6 +218,6 @@ def _map_partners(key, order, n_owned, dkey, state, nbr):
                 continue
             if p < m and key[order[p]] == q:
                 nbr[i, s] = order[p]
-            elif state[i, s] == 1:  # INTACT
+            elif state[i, s] == 1:  # INTACT (WRAP slots: _map_wrapped)
                 missing += 1
     return missing

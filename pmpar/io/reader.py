@@ -194,6 +194,9 @@ class Run:
         self.box = part["box/edges"][()] if "box/edges" in part else None
         self.n_particles = int(self.ids.shape[0])
         self.dim = int(part["box"].attrs["dimension"]) if "box" in part else len(self.box)
+        bnd = _plain(part["box"].attrs.get("boundary", [])) if "box" in part else []
+        #: periodic axes (lattice.periodic; positions are unwrapped)
+        self.periodic = tuple(a for a, b in enumerate(bnd) if b == "periodic")
 
         known = ("position", "velocity", "fracture_density")
         self.fields = tuple(n for n in known if n in part and "value" in part[n]) + tuple(
@@ -480,16 +483,20 @@ class Run:
             return self._nbonds
         from ..lattice import Lattice
 
-        lat = Lattice(self.lattice_kind, self.spacing, tuple(self.box), tuple(self.origin))
+        lat = Lattice(
+            self.lattice_kind, self.spacing, tuple(self.box), tuple(self.origin), 0.0,
+            self.periodic,
+        )  # fmt: skip
         x0 = self.position(0)
         if not len(x0):
             self._nbonds = np.zeros(0, dtype=np.int64)
             return self._nbonds
-        ic = np.rint((x0 - x0[0]) / lat.unit).astype(np.int64)
-        ic -= ic.min(axis=0) - 3
-        n = ic.max(axis=0) + 4
+        ic = np.rint((x0 - np.asarray(self.origin)) / lat.unit).astype(np.int64)
+        shift = ic.min(axis=0) - 3
+        n = ic.max(axis=0) - shift + 4
 
         def key(c):
+            c = lat.wrap(c) - shift  # periodic axes: the site across the period
             k = c[..., -1]
             for ax in range(self.dim - 2, -1, -1):
                 k = k * n[ax] + c[..., ax]

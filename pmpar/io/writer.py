@@ -161,7 +161,10 @@ class H5MDWriter:
         part = f.create_group("particles/all")
         box = part.create_group("box")
         box.attrs["dimension"] = np.int32(d)
-        box.attrs["boundary"] = np.array(["none"] * d, dtype=h5py.string_dtype())
+        # H5MD: "periodic" along lattice.periodic; positions are written unwrapped
+        # (a particle that crosses the period keeps moving on, no image count)
+        bnd = ["periodic" if a in sim.lattice.periodic else "none" for a in range(d)]
+        box.attrs["boundary"] = np.array(bnd, dtype=h5py.string_dtype())
         box.create_dataset("edges", data=np.asarray(sim.lattice.size, dtype=np.float64))
         box.attrs["pmpar_origin"] = np.asarray(sim.lattice.origin, dtype=np.float64)
         chunk = max(1, min(n, 65536))

@@ -65,8 +65,11 @@ def line_spacing(lattice, axis: int) -> float:
 
 
 @njit(cache=True, inline="always")
-def _line_of(x, i, axis, origin, unit, imax):
+def _line_of(x, i, axis, origin, unit, imax, period):
     """Dense index of the lattice line along ``axis`` nearest row ``i`` (-1: outside).
+
+    Along a periodic axis (``period[a] > 0`` sites) the coordinate is taken
+    modulo the period (positions are never wrapped; pmpar.lattice).
 
     The transverse integer coordinates of a site (pmpar.lattice) are rounded
     from the position and snapped to the nearest values a line along
@@ -78,6 +81,8 @@ def _line_of(x, i, axis, origin, unit, imax):
     if x.shape[1] == 2:
         t = 1 - axis
         T = int(np.rint((x[i, t] - origin[t]) / unit[t]))
+        if period[t] > 0:
+            T %= period[t]
         return T if 0 <= T <= imax[t] else -1
     u0 = (x[i, 0] - origin[0]) / unit[0]
     u1 = (x[i, 1] - origin[1]) / unit[1]
@@ -98,20 +103,27 @@ def _line_of(x, i, axis, origin, unit, imax):
         j = (T2 - s) // 3
         p = ((j & 1) + (1 if s == 1 else 0)) & 1
         T1 = 2 * int(np.rint((u0 - p) / 2.0)) + p
+    # (a period is a multiple of the pattern's repeat: the snapped values stay valid)
+    if period[a1] > 0:
+        T1 %= period[a1]
+    if period[a2] > 0:
+        T2 %= period[a2]
     if 0 <= T1 <= imax[a1] and 0 <= T2 <= imax[a2]:
         return T1 * (imax[a2] + 1) + T2
     return -1
 
 
 @njit(cache=True)
-def line_index(x, n, axis, origin, unit, imax, out):
+def line_index(x, n, axis, origin, unit, imax, period, out):
     """:func:`_line_of` for rows ``0..n-1`` into ``out``."""
     for i in range(n):
-        out[i] = _line_of(x, i, axis, origin, unit, imax)
+        out[i] = _line_of(x, i, axis, origin, unit, imax, period)
 
 
 @njit(cache=True)
-def local_fronts(x, gid, n, axis, sign, origin, unit, imax, loaded, best, best_gid, best_row):
+def local_fronts(
+    x, gid, n, axis, sign, origin, unit, imax, period, loaded, best, best_gid, best_row
+):  # fmt: skip
     """This rank's front of every loaded line: smallest ``sign * x[axis]``, then smallest id.
 
     ``best``, ``best_gid``, ``best_row`` (one entry per line) are reset here.
@@ -120,7 +132,7 @@ def local_fronts(x, gid, n, axis, sign, origin, unit, imax, loaded, best, best_g
     best_gid[:] = np.iinfo(np.int64).max
     best_row[:] = -1
     for i in range(n):
-        k = _line_of(x, i, axis, origin, unit, imax)
+        k = _line_of(x, i, axis, origin, unit, imax, period)
         if k < 0 or not loaded[k]:
             continue
         v = sign * x[i, axis]
@@ -131,7 +143,9 @@ def local_fronts(x, gid, n, axis, sign, origin, unit, imax, loaded, best, best_g
 
 
 @njit(cache=True)
-def depth_rows(x, mat, n, axis, sign, origin, unit, imax, front, depth, counts, rows, lines):
+def depth_rows(
+    x, mat, n, axis, sign, origin, unit, imax, period, front, depth, counts, rows, lines
+):  # fmt: skip
     """Rows within ``depth`` behind their line's front; counts per (line, material).
 
     Returns how many rows were written to ``rows`` and ``lines``; ``counts`` is
@@ -140,7 +154,7 @@ def depth_rows(x, mat, n, axis, sign, origin, unit, imax, front, depth, counts, 
     counts[:, :] = 0
     m = 0
     for i in range(n):
-        k = _line_of(x, i, axis, origin, unit, imax)
+        k = _line_of(x, i, axis, origin, unit, imax, period)
         if k < 0 or not np.isfinite(front[k]):
             continue
         if sign * x[i, axis] <= front[k] + depth:
@@ -163,6 +177,7 @@ class Blast:
         self._origin = np.asarray(lat.origin, dtype=np.float64)
         self._unit = lat.unit
         self._imax = lat.imax
+        self._period = lat.period
         ax = [a for a in range(lat.dim) if a != self.axis]
         self.n_lines = int(np.prod([self._imax[a] + 1 for a in ax]))
         # the lines loaded: those whose front at t = 0 lies within the shape
@@ -196,7 +211,7 @@ class Blast:
     # ------------------------------------------------------------------
     def _lines(self, x, n) -> np.ndarray:
         out = np.empty(n, dtype=np.int64)
-        line_index(x, n, self.axis, self._origin, self._unit, self._imax, out)
+        line_index(x, n, self.axis, self._origin, self._unit, self._imax, self._period, out)
         return out
 
     def _fronts(self, sim, x, n):
@@ -207,7 +222,8 @@ class Blast:
         """
         b = self._buf
         local_fronts(x, sim.store.gid, n, self.axis, self.sign, self._origin, self._unit,
-                     self._imax, self.loaded, b["best"], b["gid"], b["row"])  # fmt: skip
+                     self._imax, self._period, self.loaded, b["best"], b["gid"],
+                     b["row"])  # fmt: skip
         sim.comm.Allreduce(b["best"], b["front"], op=MPI.MIN)
         np.copyto(b["cand"], np.where(b["best"] == b["front"], b["gid"], _BIG))
         sim.comm.Allreduce(b["cand"], b["fgid"], op=MPI.MIN)
@@ -246,7 +262,8 @@ class Blast:
             rows = np.empty(n, dtype=np.int64)
             lines = np.empty(n, dtype=np.int64)
             m = depth_rows(st.x, st.mat, n, self.axis, self.sign, self._origin, self._unit,
-                           self._imax, front, self.depth, counts, rows, lines)  # fmt: skip
+                           self._imax, self._period, front, self.depth, counts, rows,
+                           lines)  # fmt: skip
             sim.comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
             line_mass = np.zeros(self.n_lines)
             for k in range(nmat):  # a fixed order over materials: the same on every rank

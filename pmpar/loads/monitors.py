@@ -34,7 +34,8 @@ class Probe:
         self.dim = sim.lattice.dim
         st = sim.store
         n = st.n_owned
-        d2 = np.sum((st.x0 - np.asarray(deck.point)) ** 2, axis=1)
+        lat = sim.lattice
+        d2 = np.sum(lat.min_image(st.x0 - np.asarray(deck.point)) ** 2, axis=1)
         if n:
             i = int(np.lexsort((st.gid[:n], d2))[0])
             mine = (float(d2[i]), int(st.gid[i]))
@@ -74,7 +75,7 @@ class Probe:
     def _measure_structure(self, sim) -> dict:
         st = sim.store
         x0 = st.x0
-        near = np.sum((x0 - self.point) ** 2, axis=1) <= self.radius**2
+        near = np.sum(sim.lattice.min_image(x0 - self.point) ** 2, axis=1) <= self.radius**2
         rows = np.nonzero(near & fragments.structure(sim))[0]
         gid, u = fragments.gather_sorted(sim.comm, st.gid[rows], st.x[rows] - x0[rows])
         mean = u.sum(axis=0) / len(gid) if len(gid) else np.full(self.dim, np.nan)
@@ -99,7 +100,7 @@ class Debris:
         if self.behind:
             lat = sim.lattice
             self._origin = np.asarray(lat.origin, dtype=np.float64)
-            self._unit, self._imax = lat.unit, lat.imax
+            self._unit, self._imax, self._period = lat.unit, lat.imax, lat.period
             ax = [a for a in range(lat.dim) if a != self.axis]
             self.n_lines = int(np.prod([self._imax[a] + 1 for a in ax]))
             # the body's back at t = 0: the surface once no structure is left
@@ -152,7 +153,7 @@ class Debris:
         n = st.n_owned
         part = fragments.structure(sim)
         line = np.empty(n, dtype=np.int64)
-        line_index(st.x, n, self.axis, self._origin, self._unit, self._imax, line)
+        line_index(st.x, n, self.axis, self._origin, self._unit, self._imax, self._period, line)
         back = np.full(self.n_lines + 1, -np.inf)  # the last entry: the furthest anywhere
         ok = part & (line >= 0)
         np.maximum.at(back, line[ok], c[ok])

@@ -71,6 +71,8 @@ class Rigid:
         st = sim.store
         n = st.n_owned
         d = st.x[:n] - self.X
+        if sim.lattice.periodic:  # the nearest image of every particle
+            d = sim.lattice.min_image(d)
         d[:, ~self.mask] = 0.0
         r2 = np.einsum("ij,ij->i", d, d)
         rows = np.nonzero(r2 < self.R * self.R)[0]
