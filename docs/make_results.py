@@ -1024,6 +1024,11 @@ def write_page(args, info, res, figs) -> None:
     h, rf, r9 = (res[n] for n in WALLS)
     w("## 1. Wall under blast (paper: Figs. 6–9)\n")
     w(
+        "**The paper's method is 3D: the 3D wall strips (f.c.c., periodic along the width) "
+        "are on [results_wall3d.md](results_wall3d.md)** (`docs/make_wall3d_results.py`). "
+        "The 2D cross-sections below stay as quick examples.\n"
+    )
+    w(
         "2D vertical cross-section, 0.30 m of concrete, 1.20 m high, fixed top and bottom, "
         "Eq. 21 with P0 = 4 kpsi and td = 25 ms on the left face; the retrofits add three 2 cm "
         "layers on the back (right) face. Colour: fracture density (Eq. 20). Red dashed line: "

@@ -32,6 +32,9 @@ def test_there_are_the_scenario_decks():
         "wall_homogeneous",
         "wall_retrofit",
         "wall_retrofit_fig9",
+        "wall3d_homogeneous",
+        "wall3d_retrofit",
+        "wall3d_retrofit_fig9",
         "epoxy_holes",
         "nylon_indenter",
         "vinylester_indenter",
@@ -124,6 +127,8 @@ def check_scenario(d, run, rigid_rtol: float | None = 1e-6) -> dict:
             seen[ld.name] = _check_rigid(d, run, ld, xs, dt, rigid_rtol)
 
     for p in d.probes:
+        if p.radius is not None:  # follows the structure: tests/test_structure_monitors.py
+            continue
         d2 = np.sum((x0 - np.array(p.point)) ** 2, axis=1)
         i = int(np.lexsort((np.arange(n), d2))[0])  # nearest, ties: the smaller id
         steps, u = run.series_steps(p.name), run.series(p.name)[1]
@@ -132,6 +137,8 @@ def check_scenario(d, run, rigid_rtol: float | None = 1e-6) -> dict:
         seen[p.name] = (i, float(np.abs(u).max()))
 
     for m in d.monitors:
+        if m.position is None:  # behind the structure: tests/test_structure_monitors.py
+            continue
         a = "xyz".index(m.axis)
         mats = [names.index(s) for s in m.materials] if m.materials else range(len(names))
         steps = run.series_steps(f"{m.name}_count")
@@ -152,25 +159,31 @@ def check_scenario(d, run, rigid_rtol: float | None = 1e-6) -> dict:
 
 
 def _check_blast(d, run, blast, x0, fd, r0, thick):
-    """Eq. 21 times the area of the exposed face (2D decks).
+    """Eq. 21 times the area of the exposed face.
 
     Every lattice line of the face keeps a front in these short runs (the
     particle nearest the charge, bonded or loose: docs/deck.md), so the force
     is the pressure on the whole face, and the loaded area is that face.
     """
-    assert d.lattice.kind == "triangular", "the blast decks are 2D"
     a = "xyz".index(blast.face[0])
-    other = 1 - a
-    # lattice lines normal to the face: rows (face x) or columns of every other row (face y)
-    line = np.round(x0[:, other] / (1e-3 * r0)).astype(np.int64)
+    others = [c for c in range(d.dim) if c != a]
+    assert d.lattice.kind == "triangular" or a == 0, "3D blast decks load face x"
+    # lattice lines normal to the face: rows (2D face x), columns of every other row
+    # (2D face y), or the lines along x through every (y, z) site (FCC face x)
+    keys = np.round(x0[:, others] / (1e-3 * r0)).astype(np.int64)
+    line = np.unique(keys, axis=0, return_inverse=True)[1].ravel()
     coord = x0[:, a] if blast.face.endswith("min") else -x0[:, a]
     face = np.zeros(len(x0), dtype=bool)
     for key in np.unique(line):
         on = np.nonzero(line == key)[0]
         face[on[np.argmin(coord[on])]] = True
     face &= _inside(blast.shape, x0)
-    # site volume (sqrt(3)/2) r0^2 thickness over the spacing of sites along the line
-    area = (math.sqrt(3) / 2 * r0 * thick) if a == 0 else (r0 * thick / 2)
+    # site volume over the spacing of sites along the line: (sqrt(3)/2) r0^2 thickness
+    # over r0 or 2 h (2D), r0^3 / sqrt(2) over r0 (FCC along x: neighbours in a row)
+    if d.dim == 3:
+        area = r0**2 / math.sqrt(2.0)
+    else:
+        area = (math.sqrt(3) / 2 * r0 * thick) if a == 0 else (r0 * thick / 2)
     steps = run.series_steps(f"{blast.name}_force")
     t, force = run.series(f"{blast.name}_force")
     _, pressure = run.series(f"{blast.name}_pressure")
@@ -229,6 +242,8 @@ def _check_rigid(d, run, rig, xs, dt, rtol):
 #: tiny runs: a coarser lattice where the deck allows it, and enough steps for the
 #: load to act (the indenters start a fraction of r0 above the plate)
 TINY = {
+    # (a period of 9 close-packed layers at r0 = 1/60 m, 15 at the decks' 1 cm)
+    "wall3d": (f"lattice.spacing={1 / 60!r}", "run.steps=3"),
     "wall": ("lattice.spacing=0.02", "run.steps=5"),
     "epoxy": ("lattice.spacing=0.004", "run.steps=5"),
     "punch3d": ("run.steps=5",),
@@ -256,10 +271,17 @@ def test_scenario_deck_does_what_it_says(path, tmp_path, capsys):
         assert run.frames == d.run.steps + 1
         seen = check_scenario(d, run)
     for ld in d.loads:  # every load acted
-        if ld.kind == "blast":  # on one particle of every lattice row (face xmin)
+        if ld.kind == "blast" and d.dim == 2:  # on one particle of every lattice row (xmin)
             n_face, force = seen[ld.name]
             rows = round(d.lattice.size[1] / (math.sqrt(3) / 2 * d.lattice.spacing)) + 1
             assert ld.face == "xmin" and n_face == rows and force[0] > 0
+        elif ld.kind == "blast":  # a periodic strip: the face is period x height
+            n_face, force = seen[ld.name]
+            r0 = d.lattice.spacing
+            h = r0 * math.sqrt(3) / 6  # FCC: rows of the three layers r0 sqrt(3)/2 / 3 apart
+            height = (math.floor(d.lattice.size[1] / h + 1e-9) + 1) * h
+            assert d.lattice.periodic == (2,) and force[0] > 0
+            assert n_face * r0**2 / math.sqrt(2) == pytest.approx(height * d.lattice.size[2])
         elif ld.kind == "indenter":
             assert seen[ld.name][-1] > 0, f"{ld.name} never touched the plate"
 
