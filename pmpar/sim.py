@@ -1,6 +1,6 @@
 """The step loop that wires deck, materials, lattice, decomposition and kernels.
 
-One step ``k`` (time ``t_k = k dt``):
+One step ``k`` (time ``t_k``; ``t_k = k dt`` while the step does not change):
 
 1. rebuild if any particle moved more than ``skin/2`` since the last build:
    migration to the owning slab, new ghost lists, partner rows;
@@ -234,6 +234,14 @@ class Simulation:
                     f"run.t_end: {run.t_end:g} s at dt = {self.dt:.3g} s is {n:.3g} steps"
                 )
             self.n_steps = int(math.ceil(n - 1e-9))
+        #: the run's first time step [s] (a restart must start from the same)
+        self.dt0 = self.dt
+        #: the step before t_k [s] (``dt`` is the step after it; they differ only in the
+        #: step at which :meth:`set_dt` changed it)
+        self.dt_prev = self.dt
+        # t_k = t_base + (k - k_base) dt: exactly k dt while dt has never changed
+        self._t_base, self._k_base = 0.0, 0
+        self._dt_next = None  # a new step asked for by set_dt, taken at the next step
 
         _, self.bc_vel = body.boundary_index(deck, np.zeros((0, lat.dim)))
         from . import loads
@@ -266,6 +274,7 @@ class Simulation:
         self.e0: float | None = None
         self._ledger = Ledger(self)
         self.n_rebuilds = 0
+        self.n_dt_changes = 0
         self.n_rebalances = 0
         self.n_migrated = 0
         self._need_rebuild = True
@@ -438,6 +447,8 @@ class Simulation:
             pending = self.halo.start(st.x)
             t2 = time.perf_counter()
             tm["halo"] += t2 - t
+        if self.dt_prev != self.dt:  # the step changes after t_k: no fused update (integrate)
+            fuse = False
         if not self._f_zero:  # integrate() leaves it zero: no pass over the array
             self.f.fill(0.0)
         self._f_zero = False
@@ -531,6 +542,8 @@ class Simulation:
         t3 = time.perf_counter()
         if advance:
             lo, hi = (self.plan[0], self.plan[1]) if self._fused is not None else (0, 0)
+            if self.step_index > 0 and self.dt_prev != self.dt:
+                self._kick_for_step_change()
             ke, md2, w = kernels.leapfrog(
                 st.x, st.v, self.f, st.mat, self.mass_of_mat, st.n_owned, self.dt,
                 self.step_index == 0, st.bc, self.bc_vel, self.x_ref, self.x_org, st.state,
@@ -548,7 +561,9 @@ class Simulation:
             # impulse (the trapezoid rule leapfrog conserves energy with, see
             # pmpar.loads.blast.work_half)
             # (at step 0 the starter's impulse acts over [t_0, t_1/2]: none of it is before t_0)
-            self._w_before[0] = self.w_bc_local + (0.0 if self.step_index == 0 else 0.5 * w)
+            # (with a step change the impulse spans (dt_prev + dt)/2, dt_prev/2 of it before t_k)
+            before = 0.0 if self.step_index == 0 else self.dt_prev / (self.dt_prev + self.dt)
+            self._w_before[0] = self.w_bc_local + before * w
             self.w_bc_local += w
             for ld in self.loads:
                 ld.after_integrate(self)
@@ -558,7 +573,7 @@ class Simulation:
             vk = self.whole_step_velocity()
             held = st.bc[: st.n_owned] >= 0
             if self.step_index > 0 and np.any(held):  # half of the impulse a step would take
-                w = -self.dt * np.sum(self.f[held] * self.bc_vel[st.bc[: st.n_owned][held]])
+                w = -self.dt_prev * np.sum(self.f[held] * self.bc_vel[st.bc[: st.n_owned][held]])
                 self._w_before[0] = self.w_bc_local + 0.5 * float(w)
             m = self.mass_of_mat[st.mat[: st.n_owned]]
             ke = float(0.5 * np.sum(m[:, None] * vk * vk))
@@ -575,7 +590,10 @@ class Simulation:
                     "skin/dt can be missed: increase decomposition.skin or lower run.dt"
                 )
             self.step_index += 1
-            self.time = self.step_index * self.dt
+            self.dt_prev = self.dt
+            self.time = self._t_base + (self.step_index - self._k_base) * self.dt
+            if self._dt_next is not None:
+                self._change_dt(self._dt_next)
         return ke
 
     def _rebuild_check(self, m2: float) -> bool:
@@ -609,6 +627,56 @@ class Simulation:
         self._exact = True
         return self.comm.allreduce(e, op=MPI.MAX) > self._limit2
 
+    def set_dt(self, dt: float) -> None:
+        """Take the time step ``dt`` [s] from the next step on (the same value on every rank).
+
+        Called between steps, before step ``k``, the step changes between ``t_k``
+        and ``t_{k+1}``:
+        leapfrog then kicks ``v_{k+1/2} = v_{k-1/2} + (dt_prev + dt)/2 a_k`` and
+        drifts ``x_{k+1} = x_k + dt v_{k+1/2}`` (Eqs. 17-18 with the half-kicks
+        of the two steps; the whole-step velocity is ``v_k = v_{k-1/2} +
+        dt_prev/2 a_k``), which keeps the method second order and symplectic
+        across the change. ``run.t_end`` is then reached by the new step.
+        """
+        if not dt > 0.0 or not math.isfinite(dt):
+            raise ValueError(f"set_dt: a time step must be positive, got {dt!r}")
+        self._change_dt(float(dt))
+
+    def _set_dt_after_this_step(self, dt: float) -> None:
+        """:meth:`set_dt` from inside a step (a rebuild): it takes effect at the next step."""
+        self._dt_next = float(dt)
+
+    def _change_dt(self, dt: float) -> None:
+        """Make ``dt`` the step from the current ``t_k`` on (see :meth:`set_dt`).
+
+        Called at the end of a step (``t_k`` the new current time) or before the first.
+        """
+        self._dt_next = None
+        if dt == self.dt:
+            return
+        self._t_base, self._k_base = self.time, self.step_index
+        if self.step_index == 0:
+            self.dt_prev = dt  # the starter (Eq. 16) has no step before t_0
+        self.dt = dt
+        run = self.deck.run
+        if run.steps is None:  # t_end: the steps left at the new dt
+            left = (run.t_end - self.time) / dt
+            self.n_steps = self.step_index + max(0, int(math.ceil(left - 1e-9)))
+        self.n_dt_changes += 1
+
+    def _kick_for_step_change(self) -> None:
+        """At a step change, ``v += (dt_prev - dt)/2 a_k`` (free rows) before leapfrog.
+
+        The leapfrog kernels kick with ``dt``; this makes their kick
+        ``(dt_prev + dt)/2`` and their whole-step velocity ``v_{k-1/2} +
+        dt_prev/2 a_k``. Held rows get their velocity back from the support,
+        whose impulse then is the one of the longer kick.
+        """
+        st = self.store
+        n = st.n_owned
+        m = self.mass_of_mat[st.mat[:n]]
+        st.v[:n] += (0.5 * (self.dt_prev - self.dt)) * self.f / m[:, None]
+
     def whole_step_velocity(self) -> np.ndarray:
         """``v_k = v_{k-1/2} + dt/2 a_k`` of the owned particles (after the forces at k) [m/s]."""
         st = self.store
@@ -617,7 +685,7 @@ class Simulation:
             vk = st.v.copy()
         else:
             m = self.mass_of_mat[st.mat[:n]]
-            vk = st.v + (0.5 * self.dt) * self.f / m[:, None]
+            vk = st.v + (0.5 * self.dt_prev) * self.f / m[:, None]
         held = st.bc >= 0
         if np.any(held):
             vk[held] = self.bc_vel[st.bc[held]]
@@ -639,7 +707,7 @@ class Simulation:
         work = glob[5:]
         row = {
             "step": self.step_index,
-            "time": self.step_index * self.dt,
+            "time": self.time,
             "kinetic": glob[0],
             "potential": glob[1],
             "contact_energy": glob[2],
@@ -726,7 +794,9 @@ class Simulation:
         t_start = time.perf_counter()
         t_last_ck = t_start
         row = None
-        for k in range(start, self.n_steps + 1):
+        k = start - 1
+        while k < self.n_steps:  # (n_steps changes with the time step: see set_dt)
+            k += 1
             last = k == self.n_steps
             want = last or k % every == 0
             if checkpointing and k > start:
@@ -747,6 +817,7 @@ class Simulation:
             # plain steps (no thermo, frame or measurement) advance most rows inside the
             # bond kernel
             pe = self.compute_forces(want_energy=want, fuse=not (want or frame or k == 0))
+            t_k = self.time
             measured = {}
             if want:
                 for ld in self.loads:
@@ -764,7 +835,7 @@ class Simulation:
                 eta = (self.n_steps - k) * el / done
                 row = self.totals(ke, pe)
                 row["step"] = k
-                row["time"] = k * self.dt
+                row["time"] = t_k
                 row.update(measured)
                 self.thermo(row, rate, eta)
         self.wall_seconds = time.perf_counter() - t_start

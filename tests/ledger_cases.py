@@ -260,8 +260,13 @@ def momentum(sim) -> np.ndarray:
     return out
 
 
-def run(name: str, safety: float, comm=None, checkpoint=None) -> dict:
-    """Run case ``name``; returns its ledger, momenta and mechanism counters (on every rank)."""
+def run(name: str, safety: float, comm=None, checkpoint=None, dt_changes=()) -> dict:
+    """Run case ``name``; returns its ledger, momenta and mechanism counters (on every rank).
+
+    ``dt_changes``: ``(fraction of t_end, factor)`` pairs: at the first thermo row
+    at or after that time the step becomes ``factor`` times the first one
+    (:meth:`pmpar.sim.Simulation.set_dt`).
+    """
     comm = comm if comm is not None else MPI.COMM_SELF
     case = CASES[name]
     sim = Simulation(deckmod.loads(deck_text(name, safety)), comm, log=None)
@@ -283,7 +288,11 @@ def run(name: str, safety: float, comm=None, checkpoint=None) -> dict:
         crushed[0] += np.count_nonzero(np.sqrt(np.einsum("ij,ij->i", d, d)) < s.lattice.r0)
         crushed[1] += np.count_nonzero(np.any(raw != d, axis=1))
 
+    pending = sorted(dt_changes)
+
     def on_thermo(row):
+        if pending and row["time"] >= pending[0][0] * s_.deck.run.t_end:
+            s_.set_dt(pending.pop(0)[1] * s_.dt0)  # between steps: from the next one on
         st = s_.store
         n = st.n_owned
         ok = (st.state[:n] == 1) | (st.state[:n] == 4)  # INTACT, WRAP
@@ -321,5 +330,6 @@ def run(name: str, safety: float, comm=None, checkpoint=None) -> dict:
         "shortest": short / sim.lattice.r0,
         "migrated": int(counts[2]),
         "rebalances": sim.n_rebalances,
+        "dt_changes": sim.n_dt_changes,
         "work": {k: max(abs(r[k]) for r in rows) for k in rows[0] if k.endswith("_work")},
     }

@@ -20,6 +20,7 @@ holds it now; the first step then rebuilds ghosts as usual.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -66,6 +67,12 @@ def write(sim, path: Path, resume_point: dict) -> None:
             a["pmpar_version"] = __version__
             a["step"] = np.int64(sim.step_index)
             a["dt"] = sim.dt
+            # the time step may change during a run (Simulation.set_dt): the first one,
+            # the one before t_k and where the current one began
+            a["dt0"] = sim.dt0
+            a["dt_prev"] = sim.dt_prev
+            a["dt_base"] = np.array([sim._t_base, float(sim._k_base)])
+            a["time"] = sim.time
             a["n_particles"] = np.int64(sim.n_total)
             a["dim"] = np.int32(sim.lattice.dim)
             a["ranks"] = np.int32(sim.size)
@@ -129,7 +136,16 @@ def read(sim, path: Path) -> dict:
     st = sim.store
     st.set_owned(arrays)
     sim.step_index = int(a["step"])
-    sim.time = sim.step_index * sim.dt
+    if "dt_base" in a:  # the step may have changed during the run (Simulation.set_dt)
+        sim.dt, sim.dt_prev = float(a["dt"]), float(a["dt_prev"])
+        sim._t_base, sim._k_base = float(a["dt_base"][0]), int(a["dt_base"][1])
+        sim.time = float(a["time"])
+        run = sim.deck.run
+        if run.steps is None:  # the steps to t_end at the current step
+            left = (run.t_end - sim._t_base) / sim.dt
+            sim.n_steps = sim._k_base + max(0, int(math.ceil(left - 1e-9)))
+    else:
+        sim.time = sim.step_index * sim.dt
     root = r == 0
     sim.broken_local = int(a["broken_bonds"]) if root else 0
     sim.e_broken_local = float(a["broken_energy"]) if root else 0.0
@@ -175,10 +191,11 @@ def _check(sim, path: Path) -> str | None:
             return (
                 f"restart: {path} holds {int(a['n_particles'])} particles, the deck {sim.n_total}"
             )
-        if float(a["dt"]) != sim.dt:
+        if float(a.get("dt0", a["dt"])) != sim.dt0:
             return (
-                f"run.dt: the checkpoint was written with dt = {float(a['dt']):.17g} s, this "
-                f"deck gives {sim.dt:.17g} s; a bitwise continuation needs the same dt"
+                f"run.dt: the checkpoint's run started with dt = "
+                f"{float(a.get('dt0', a['dt'])):.17g} s, this deck gives {sim.dt0:.17g} s; a "
+                "bitwise continuation needs the same dt"
             )
         missing = [k for k in TRAVEL if k not in f]
         if missing:

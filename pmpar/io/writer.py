@@ -285,7 +285,7 @@ class H5MDWriter:
             write_rows(g["value"], gid, data[name](), frame=t)
             if self.comm.Get_rank() == 0:
                 g["step"][t] = sim.step_index
-                g["time"][t] = sim.step_index * sim.dt
+                g["time"][t] = sim.time
         if labels is not None:
             stats = fragments.statistics(sim, labels)
             obs = self.f["observables"]
@@ -295,11 +295,11 @@ class H5MDWriter:
                     g[key].resize(t + 1, axis=0)
                 if self.comm.Get_rank() == 0:
                     g["step"][t] = sim.step_index
-                    g["time"][t] = sim.step_index * sim.dt
+                    g["time"][t] = sim.time
                     g["value"][t] = stats[name]
         self.f.flush()
         self._steps.append(sim.step_index)
-        self._times.append(sim.step_index * sim.dt)
+        self._times.append(sim.time)
         self._write_xmf()
 
     def _write_xmf(self) -> None:
@@ -340,7 +340,7 @@ class H5MDWriter:
         ev[:, 0] = st.gid[rows]
         ev[:, 1] = st.gid[j]
         ev[:, 2] = sim.step_index
-        ev[:, 3] = sim.step_index * sim.dt
+        ev[:, 3] = sim.time
         ev[:, 4:] = 0.5 * (st.x[rows] + st.x[j])
         self._events.append(ev)
 

@@ -241,7 +241,7 @@ class Blast:
         ]
 
     def apply(self, sim) -> None:
-        t = sim.step_index * sim.dt
+        t = sim.time
         d = self.deck
         self.p_now = float(pressure(t, d.P0, d.td, d.negative_phase))
         st = sim.store
@@ -278,7 +278,7 @@ class Blast:
         # the total force, the same on every rank: P A times the lines that have a front
         force = self.p_now * self.area_per_line * self.n_front
         if sim.step_index > 0:  # the kick's half before t_k (Eq. 17); Eq. 16 has none
-            self._add_impulse(0.5 * sim.dt * force)
+            self._add_impulse(0.5 * sim.dt_prev * force)
         self._force_now = force
 
     def _add_impulse(self, j: float) -> None:
@@ -318,9 +318,11 @@ def work_half(sim, force, v_before) -> float:
     ``(dt/2) (F_{k-1} + F_k) . v_{k-1/2}`` (up to a telescoping term), so a
     load adds ``(dt/2) F_k . (v_{k-1/2} + v_{k+1/2})`` per step, the first half
     at ``t_k`` (``work_pending``), the second after the update. At step 0 there
-    is no ``v_{-1/2}`` (Eq. 16 starts from ``v_0``). ``F_k . v_{k+1/2} dt``
+    is no ``v_{-1/2}`` (Eq. 16 starts from ``v_0``). Where the step changes
+    (:meth:`pmpar.sim.Simulation.set_dt`) the half before ``t_k`` is the old
+    step's and the half after the new one's. ``F_k . v_{k+1/2} dt``
     would be first order in dt wherever the force follows the motion.
     """
     if sim.step_index == 0:
         return 0.0
-    return 0.5 * sim.dt * float(np.sum(force * v_before))
+    return 0.5 * sim.dt_prev * float(np.sum(force * v_before))  # the step before t_k

@@ -101,14 +101,15 @@ class Rigid:
             if sim.step_index == 0:
                 self.Vk = self.V.copy()
             else:
-                self.Vk = self.V + (0.5 * sim.dt / self.M) * self.F
+                self.Vk = self.V + (0.5 * sim.dt_prev / self.M) * self.F
 
     def after_integrate(self, sim) -> None:
         v = sim.store.v[self.rows]  # v_{k+1/2}
         self.work_local += self.work_pending + 0.5 * sim.dt * float(np.sum(self.fv * v))
         self.work_pending = 0.0
         if self.moving:
-            h = 0.5 * sim.dt if sim.step_index == 0 else sim.dt  # Eq. 16 on the first step
+            # Eq. 16 on the first step; the two half-kicks around t_k (see Simulation.set_dt)
+            h = 0.5 * sim.dt if sim.step_index == 0 else 0.5 * (sim.dt_prev + sim.dt)
             self.V = self.V + (h / self.M) * self.F
             self.X = self.X + sim.dt * self.V
 
