@@ -50,18 +50,38 @@ RUN_MIN = 8
 _KIND, _R0, _S0, _G, _H, _P, _Q, _RT, _RC, _PHI0, _EBT, _EBC = range(12)
 
 
+#: largest integer exponent of Eq. 1 computed by products (and in the vectorised runs)
+IPOW_MAX = 31
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _ipow(ir, ip):
+    """``ir**ip`` for ``0 < ip <= IPOW_MAX`` by binary powers, with no branch and no loop.
+
+    ``ir, ir^2, ir^4, ir^8, ir^16`` multiplied in that order where ``ip`` has the
+    bit (the others multiply by 1.0, which is exact), so the scalar rows and
+    the vectorised runs (where a loop inside the row loop would stop the
+    vectoriser) compute the same bits.
+    """
+    b = ir
+    out = b if ip & 1 else 1.0
+    b = b * b
+    out = out * (b if ip & 2 else 1.0)
+    b = b * b
+    out = out * (b if ip & 4 else 1.0)
+    b = b * b
+    out = out * (b if ip & 8 else 1.0)
+    b = b * b
+    out = out * (b if ip & 16 else 1.0)
+    return out
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _pow_neg(r, p):
-    """``r**(-p)``; exact repeated products for small integer ``p`` (no libm ``pow``)."""
-    if p == 1.0:
-        return 1.0 / r
+    """``r**(-p)``; :func:`_ipow` of ``1/r`` for small integer ``p`` (no libm ``pow``)."""
     ip = int(p)
-    if ip == p and 0 < ip <= 16:
-        ir = 1.0 / r
-        out = ir
-        for _ in range(ip - 1):
-            out *= ir
-        return out
+    if ip == p and 0 < ip <= IPOW_MAX:
+        return _ipow(1.0 / r, ip)
     return r ** (-p)
 
 
@@ -202,8 +222,12 @@ def _make_run_kernels(D):
     ZH = Z // 2
 
     @njit(cache=True, error_model="numpy", inline="always")
-    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, T):
-        """Linear-law terms of the forward bonds of rows ``a..a+m-1`` (one run), into ``T``.
+    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, lj, G, H, ip, iq, T):
+        """Terms of the forward bonds of rows ``a..a+m-1`` (one run, one law), into ``T``.
+
+        The law is Eq. 15 (``S0``, ``r0``) or, with ``lj``, Eq. 1 with integer
+        exponents ``ip, iq <= IPOW_MAX`` (``G``, ``H``), as the scalar rows
+        compute them (:func:`_force`, :func:`_ipow`): bitwise the same terms.
 
         Rows of run ``b`` find the partner in slot ``fwd[t]`` at the row
         ``offs[b, t]`` further on (:func:`bond_runs`), so every slot is a loop over
@@ -242,7 +266,11 @@ def _make_run_kernels(D):
                         d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
                         r2 += d2 * d2
                     r = math.sqrt(r2)
-                    c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
+                    if lj:  # Eq. 1, Eq. 5 (lj is the same for the whole loop: hoisted)
+                        ir = 1.0 / r
+                        c = (-G * _ipow(ir, ip) + H * _ipow(ir, iq)) / r
+                    else:
+                        c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
                     n_break += (r > rt) | (r < rc)
                     # T[t] holds the run's terms like f holds forces: (row, component)
                     kk = np.uint64(d) * np.uint64(k)  # unsigned all through: no wraparound
@@ -268,7 +296,11 @@ def _make_run_kernels(D):
                     d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
                     r2 += d2 * d2
                 r = math.sqrt(r2)
-                c = -S0 * (r - r0) / r
+                if lj:
+                    ir = 1.0 / r
+                    c = (-G * _ipow(ir, ip) + H * _ipow(ir, iq)) / r
+                else:
+                    c = -S0 * (r - r0) / r
                 intact = sf[np.uint64(Z) * i + s] == INTACT
                 n_break += intact & ((r > rt) | (r < rc))
                 # zero chosen after the product, so that a non-finite position of a
@@ -481,10 +513,15 @@ def _make_bond_kernels(D):
                 m = e - a
                 lw = run_law[b]  # its constants, as _force and the scalar rows read them
                 S0b, r0b, rtb, rcb = laws[lw, _S0], laws[lw, _R0], laws[lw, _RT], laws[lw, _RC]
+                ljb = laws[lw, _KIND] != 0.0
+                Gb, Hb = laws[lw, _G], laws[lw, _H]
+                ipb, iqb = int(laws[lw, _P]), int(laws[lw, _Q])
                 if D == 3:  # a constant: numba prunes the other branch
-                    whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb, T)
+                    whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
+                                        ljb, Gb, Hb, ipb, iqb, T)  # fmt: skip
                 else:
-                    whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb, T)
+                    whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
+                                        ljb, Gb, Hb, ipb, iqb, T)  # fmt: skip
                 if whole:
                     if D == 3:
                         _run_sum3(ff, a, m, offs, order, b, T)
@@ -985,7 +1022,9 @@ def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
 
 @njit(cache=True)
 def _run_laws(starts, vec, mat, pair_law, laws):
-    """Per vectorised run: the law of its bonds if linear, else -1.
+    """Per vectorised run: the law of its bonds if the vectorised loops take it, else -1.
+
+    They take Eq. 15 and Eq. 1 with integer exponents up to ``IPOW_MAX``.
 
     A vectorised run is of one material and none of its intact forward bonds
     leaves that material (:func:`_scan_runs` ends runs there), so the law is
@@ -996,7 +1035,9 @@ def _run_laws(starts, vec, mat, pair_law, laws):
     for b in range(nr):
         m0 = mat[starts[b]]
         law = pair_law[m0, m0]
-        if vec[b] and laws[law, _KIND] == 0.0:
+        p, q = laws[law, _P], laws[law, _Q]
+        lj_ok = p == int(p) and q == int(q) and 0 < p <= IPOW_MAX and 0 < q <= IPOW_MAX
+        if vec[b] and (laws[law, _KIND] == 0.0 or lj_ok):
             out[b] = law
     return out
 

@@ -24,7 +24,7 @@ size = {size}
 [[material]]
 name = "m"
 density = 2000.0
-law = "linear"
+{law}
 E = 1.0e9
 r_t = 1.1
 [initial]
@@ -48,9 +48,13 @@ def block_size(kind: str, n: float, r0: float = 0.001) -> list[float]:
     return [round(s, 6) for s in size]
 
 
-def block_deck(kind: str, n: float, steps: int) -> str:
-    """Deck text of the benchmark block."""
-    return DECK.format(kind=kind, size=block_size(kind, n), steps=steps)
+#: the block's bond law: Eq. 15, or Eq. 1 with the paper's integer exponents
+LAWS = {"linear": 'law = "linear"', "lj": 'law = "lj"\np = 6\nq = 12'}
+
+
+def block_deck(kind: str, n: float, steps: int, law: str = "linear") -> str:
+    """Deck text of the benchmark block (``law``: a key of :data:`LAWS`)."""
+    return DECK.format(kind=kind, size=block_size(kind, n), steps=steps, law=LAWS[law])
 
 
 def commit() -> str:

@@ -26,14 +26,15 @@ from pmpar.sim import PHASES, Simulation
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--kind", default="fcc", choices=("fcc", "triangular"))
+    ap.add_argument("--law", default="linear", choices=("linear", "lj"))
     ap.add_argument("--n", type=float, default=1e5, help="target particle count")
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3, help="loops of --steps; the best is kept")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
-    sim = Simulation(deckmod.loads(block_deck(a.kind, a.n, a.steps * (a.repeat + 1))), comm,
-                     log=None)  # fmt: skip
+    text = block_deck(a.kind, a.n, a.steps * (a.repeat + 1), a.law)
+    sim = Simulation(deckmod.loads(text), comm, log=None)
     for _ in range(3):  # compile, first rebuild
         sim.step()
     best = None
@@ -56,6 +57,7 @@ def main() -> None:
             {
                 "benchmark": "throughput",
                 "kind": a.kind,
+                "law": a.law,
                 "particles": sim.n_total,
                 "ranks": comm.Get_size(),
                 "steps": a.steps,

@@ -54,10 +54,11 @@ def _sim(kind, law, extra=""):
     two linear materials in a body three times as large (``law="two"``). ``extra``:
     deck text added to the one-material deck (boundaries)."""
     c = CASES[kind]
-    if law == "one":  # the vectorised push: one linear law
+    if law in ("one", "one_lj"):  # the vectorised push: one law, Eq. 15 or Eq. 1 (6, 12)
         one = DECK.split('[[material]]\nname = "b"')[0] + extra + "[run]\nsteps = 10\n"
         size = [3 * v for v in c["size"]]  # lines long enough for runs
-        return make_sim(one.format(kind=kind, law='law = "linear"', size=size))
+        text = 'law = "linear"' if law == "one" else 'law = "lj"\np = 6\nq = 12'
+        return make_sim(one.format(kind=kind, law=text, size=size))
     if law == "two":  # two layers: vectorised runs of either material's law
         size = [3 * v for v in c["size"]]
         lo0 = [0.0] * len(size)
@@ -94,15 +95,17 @@ def _forces(sim, x, split, f_ext=None, want_energy=True):
     return f, state, tuple(tot)
 
 
+@pytest.mark.parametrize("law", ["one", "one_lj"])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
-def test_vectorised_push_is_bitwise_the_scalar_rows(kind):
-    """One linear law, no energies: regular runs of rows go through the vectorised loops.
+def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
+    """One law (Eq. 15, or Eq. 1 with p, q = 6, 12), no energies: regular runs of rows
+    go through the vectorised loops.
 
     Same forces, states and counts as pulling every bond row by row, for any
     split of the rows, with bonds breaking in some runs (those fall back to
     the scalar rows) and external forces already in f.
     """
-    sim = _sim(kind, "one")
+    sim = _sim(kind, law)
     sim.rebuild()
     st = sim.store
     n = st.n_owned
@@ -112,10 +115,10 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind):
     ref = _forces(sim, x, None, f_ext, want_energy=False)
     breaks = np.any(ref[1][:, sim.forward_slots] == kernels.BROKEN_NOW, axis=1)
     for split in [(0, n), (n // 3, 2 * n // 3), (5, n - 7)]:
-        starts, offs, order, vec, span, law = kernels.bond_runs(
+        starts, offs, order, vec, span, run_law = kernels.bond_runs(
             st.nbr, st.state, sim.forward_slots, *split, st.mat, sim.pair_law, sim.law_table
         )
-        assert np.all(law[vec] == 0)  # one linear material
+        assert np.all(run_law[vec] == 0)  # one material, its law vectorised
         assert np.array_equal(np.diff(starts) > 0, np.ones(len(vec), bool))  # no empty runs
         assert starts[0] == split[0] and starts[-1] == split[1]
         # most rows are in vectorised runs; some of those runs break a bond (and
@@ -350,7 +353,7 @@ def test_vectorised_fused_update_is_bitwise_the_plain_step(kind):
     assert w0 != 0.0 and np.float64(w0).view(np.int64) == np.float64(w1).view(np.int64)
 
 
-@pytest.mark.parametrize("law", ["one", "two"])
+@pytest.mark.parametrize("law", ["one", "one_lj", "two"])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
 def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, law, monkeypatch):
     """Many steps between rebuilds while bonds break inside vectorised runs.
