@@ -233,6 +233,7 @@ class RunDeck:
     dt: float | str  # seconds or "auto"
     dt_safety: float
     thermo_every: int
+    damping: float = 0.0  # mass-proportional viscous damping alpha [1/s] (0: none)
 
 
 @dataclass(frozen=True)
@@ -351,6 +352,7 @@ _NAMED = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 _RESERVED = {
     "kinetic", "potential", "contact", "contact_energy", "total", "broken", "broken_energy",
     "external", "external_work", "boundary", "boundary_work", "balance", "broken_bonds",
+    "damping", "damping_work",
     "fragments", "largest_fragment_mass", "fragment_masses",
 }  # fmt: skip
 
@@ -565,7 +567,7 @@ def parse(raw: dict, source: str = "") -> Deck:
     )
 
     rt = _table(raw, "", "run", required=True)
-    _check_keys(rt, "run", {"t_end", "steps", "dt", "dt_safety", "thermo_every"})
+    _check_keys(rt, "run", {"t_end", "steps", "dt", "dt_safety", "thermo_every", "damping"})
     t_end = _float(rt, "run", "t_end", gt=0.0)
     steps = _int(rt, "run", "steps", ge=0)
     if (t_end is None) == (steps is None):
@@ -582,7 +584,13 @@ def parse(raw: dict, source: str = "") -> Deck:
             "run.dt_safety",
             f"must be in (0, 1] (fraction of the stability limit), got {dt_safety:g}",
         )
-    run = RunDeck(t_end, steps, dt, dt_safety, _int(rt, "run", "thermo_every", 100, ge=1))
+    damping = _float(rt, "run", "damping", 0.0)
+    if damping < 0.0:
+        raise DeckError(
+            "run.damping",
+            f"must be >= 0 (the rate alpha of f = -m alpha v, 1/s), got {damping:g}",
+        )
+    run = RunDeck(t_end, steps, dt, dt_safety, _int(rt, "run", "thermo_every", 100, ge=1), damping)
 
     ot = _table(raw, "", "output")
     _check_keys(ot, "output", {"every", "fields", "checkpoint_every", "checkpoint_minutes"})

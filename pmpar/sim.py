@@ -8,7 +8,9 @@ One step ``k`` (time ``t_k = k dt``):
 2. bond forces at ``x_k`` with breaking: the rows that need no ghost while
    the ghost positions travel (``pmpar.kernels.bond_forces_push``), then the
    rows next to the slab faces (``bond_forces_pull``);
-3. leapfrog (Eqs. 16-18) to ``v_{k+1/2}``, ``x_{k+1}``; boundary velocities held;
+3. with ``run.damping``, the centred damping force ``-m alpha v_k``
+   (:mod:`pmpar.damping`); leapfrog (Eqs. 16-18) to ``v_{k+1/2}``,
+   ``x_{k+1}``; boundary velocities held;
 4. thermo (``Allreduce`` of energies and broken bonds) every ``thermo_every``.
 
 A run on one rank is the one-slab case of the same code.
@@ -26,6 +28,7 @@ from mpi4py import MPI
 from . import body, kernels, materials
 from .comm.halo import Halo, map_partners
 from .comm.migrate import migrate
+from .damping import add_damping
 from .errors import DeckError, RunError, StabilityError
 from .io.series import OBSERVABLES
 
@@ -65,9 +68,10 @@ class Ledger:
     Every mechanism either keeps its energy in the system (kinetic, bond and
     contact potential), takes it out (``broken_energy``: the jump of the pair
     potential when a bond breaks, see :meth:`pmpar.materials.BondLaw.break_energy`)
-    or brings it in (``external_work``: supports, blast, rigid bodies). So
+    or brings it in (``external_work``: supports, blast, rigid bodies), or
+    dissipates it (``damping_work``: what ``run.damping`` took out). So
 
-        balance = total + broken_energy - external_work - E0
+        balance = total + broken_energy + damping_work - external_work - E0
 
     stays zero up to the leapfrog error, on any number of ranks (tested for
     every mechanism in tests/test_ledger.py). It is reported relative to the
@@ -96,7 +100,7 @@ class Ledger:
         e0 = self.sim.e0
         w = row["external_work"]
         self.peak_work = max(self.peak_work, abs(w))
-        bal = row["total"] + row["broken_energy"] - w - e0
+        bal = row["total"] + row["broken_energy"] + row["damping_work"] - w - e0
         scale = max(abs(e0), self.peak_work, self.FLOOR * self.sim.e_bonds)
         row["balance"] = bal
         row["balance_rel"] = bal / scale if scale > 0 else 0.0
@@ -133,6 +137,7 @@ def _ledger_terms(row: dict, works) -> dict:
         "bond potential": row["potential"] - row["contact_energy"],
         "contact energy": row["contact_energy"],
         "broken_energy": row["broken_energy"],
+        "damping_work": row["damping_work"],
     }
     for k in works:
         terms[k.replace("_", " ")] = row[k]
@@ -245,6 +250,11 @@ class Simulation:
         self.broken_local = 0  # bonds broken, counted at their smaller-id endpoint
         self.e_broken_local = 0.0
         self.w_bc_local = 0.0  # work done by supports (held boundary particles)
+        #: mass-proportional damping rate alpha [1/s] (pmpar.damping; 0: none)
+        self.damping = float(deck.run.damping)
+        self.w_damp_local = 0.0  # energy damping took out over the steps done [J]
+        self._d_power = 0.0  # damping power at the current whole step [W]
+        self._d_before = 0.0  # energy damping took out up to the whole step k [J]
         #: the loads that do work on the body (blast, rigid bodies; not probes)
         self.forcing = [ld for ld in self.loads if hasattr(ld, "work_local")]
         #: work done on the body up to the whole step k, per mechanism: supports,
@@ -416,6 +426,8 @@ class Simulation:
         tm = self.timers
         t = time.perf_counter()
         pending = None
+        # damping is added once every other force of a row is summed: no fused leapfrog
+        fuse = fuse and not self.damping
         if self._need_rebuild:
             self.rebuild()
             t2 = time.perf_counter()
@@ -480,6 +492,15 @@ class Simulation:
                 self.contact.stiffness, self.f, want_energy,
             )  # fmt: skip
             pe += self.pe_contact_local
+        if self.damping:
+            first = self.step_index == 0
+            self._d_power = add_damping(
+                st.v, self.f, st.mat, self.mass_of_mat, st.n_owned, st.bc, self.damping,
+                self.dt, first,
+            )  # fmt: skip
+            # up to the whole step k: half of this step's dissipation (the trapezoid rule,
+            # as the supports' work; step 0's starter acts over [t_0, t_1/2] only)
+            self._d_before = self.w_damp_local + (0.0 if first else 0.5 * self.dt * self._d_power)
         tm["force"] += time.perf_counter() - t2
         return pe
 
@@ -526,6 +547,9 @@ class Simulation:
             # (at step 0 the starter's impulse acts over [t_0, t_1/2]: none of it is before t_0)
             self._w_before[0] = self.w_bc_local + (0.0 if self.step_index == 0 else 0.5 * w)
             self.w_bc_local += w
+            if self.damping:
+                share = 0.5 if self.step_index == 0 else 1.0
+                self.w_damp_local += share * self.dt * self._d_power
             for ld in self.loads:
                 ld.after_integrate(self)
         else:
@@ -604,15 +628,15 @@ class Simulation:
         """Global energies, work and broken bonds at step k (one ``Allreduce``).
 
         The row holds the energy ledger (see :class:`Ledger`): ``balance`` =
-        ``total + broken_energy - external_work - E0`` [J] and
+        ``total + broken_energy + damping_work - external_work - E0`` [J] and
         ``balance_rel``, that over the larger of ``|E0|`` and the largest
         ``|external_work|`` so far.
         """
         head = [ke, pe, self.pe_contact_local, self.e_broken_local, float(self.broken_local)]
-        loc = np.concatenate([head, self._w_before])
+        loc = np.concatenate([head, [self._d_before], self._w_before])
         glob = np.empty_like(loc)
         self.comm.Allreduce(loc, glob, op=MPI.SUM)
-        work = glob[5:]
+        work = glob[6:]
         row = {
             "step": self.step_index,
             "time": self.step_index * self.dt,
@@ -624,6 +648,7 @@ class Simulation:
             "broken_bonds": int(round(glob[4])),
             "external_work": float(np.sum(work)),
             "boundary_work": work[0],
+            "damping_work": glob[5],
         }
         for i, ld in enumerate(self.forcing):
             row[f"{ld.name}_work"] = work[1 + i]
@@ -653,6 +678,11 @@ class Simulation:
             f"{self.dt_limit:.4g} s; Eq. 19 Omega*dt = {self.omega_eq19 * self.dt:.3g}), "
             f"{self.n_steps} steps to t = {self.n_steps * self.dt:.4g} s"
         )
+        if self.damping:
+            self.log(
+                f"  damping: f = -m alpha v, alpha = {self.damping:.4g} 1/s "
+                f"(alpha dt = {self.damping * self.dt:.3g}; its work is in the balance)"
+            )
         self.log(
             f"{'step':>9} {'time[s]':>11} {'kinetic[J]':>12} {'potential[J]':>12} "
             f"{'total[J]':>12} {'E_broken[J]':>12} {'W_ext[J]':>12} {'balance':>8} {'broken':>8} "

@@ -166,6 +166,30 @@ td = 5.0e-4
         free=False,
         shows=("broken", "boundary_work"),
     ),
+    # the tension case with mass-proportional damping (run.damping): about 3/4 of the
+    # energy is damped out while the bar fragments
+    "damped_tension": dict(
+        deck=_HEAD.format(kind="triangular", size="[0.4, 0.1]", t_end=2e-3)
+        + "damping = 1000.0\n"
+        + _LINEAR.format(r_t=1.01, r_c=0.99)
+        + "[initial]\nrandom_velocity = 1.0\n",
+        setup=_stretch(200.0),
+        free=False,  # damping takes momentum out
+        shows=("broken", "damping_work"),
+    ),
+    # the velocity-boundary case with damping: the held particles are not damped, the
+    # supports' work goes on into the body and damping takes part of it out (3D)
+    "damped_boundary_fcc": dict(
+        deck=_HEAD.format(kind="fcc", size="[0.2, 0.04, 0.04]", t_end=2e-3)
+        + "damping = 2000.0\n"
+        + _LINEAR.format(r_t=1.004, r_c=0.99)
+        + '[[boundary]]\nkind = "velocity"\nvelocity = [-2.0, 0.0, 0.0]\n'
+        + _box((0.0, 0.0, 0.0), (0.015, 0.04, 0.04))
+        + '[[boundary]]\nkind = "velocity"\nvelocity = [2.0, 0.5, 0.0]\n'
+        + _box((0.185, 0.0, 0.0), (0.2, 0.04, 0.04)),
+        free=False,
+        shows=("broken", "boundary_work", "damping_work"),
+    ),
     # Eq. 1 (p, q) = (6, 12) bodies driven into each other far into the
     # repulsive branch (bonds shorter than 0.95 r0), no breaking in compression
     "lj_compression": dict(

@@ -577,6 +577,12 @@ CASES = [
         run_key("dt_safety = 0"), [], ["run.dt_safety", "must be > 0"], id="dt_safety-zero"
     ),
     pytest.param(
+        run_key("damping = -1.0"), [], ["run.damping", "must be >= 0"], id="damping-negative"
+    ),
+    pytest.param(
+        run_key('damping = "lots"'), [], ["run.damping", "must be a number"], id="damping-string"
+    ),
+    pytest.param(
         run_key("thermo_every = 0"),
         [],
         ["run.thermo_every", "must be >= 1"],

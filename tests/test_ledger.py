@@ -4,9 +4,9 @@ For every mechanism (tests/ledger_cases.py: breaking in tension, crushing
 handed over to contact, fragments colliding at 100 m/s, a rigid indenter on
 rigid supports, a blast, velocity boundaries, the Lennard-Jones law deep in
 compression, migration and rebalancing during an impact, a restart in the
-middle of it):
+middle of it, damping on a fragmenting bar and on a bar pulled by its supports):
 
-* the ledger ``total + broken_energy - external_work - E0`` stays within 1 % of
+* the ledger ``total + broken_energy + damping_work - external_work - E0`` stays within 1 % of
   the larger of ``|E0|`` and the work done, over the whole run, at 0.4 of the
   stability limit;
 * it is the leapfrog error: two halvings of dt shrink it more than 8 times

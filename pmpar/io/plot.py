@@ -59,6 +59,7 @@ _ENERGIES = (
     ("total", "total (kinetic + potential)", "k", "-"),
     ("broken_energy", "broken bonds", "C3", "-"),
     ("external_work", "external work", "C2", "-"),
+    ("damping_work", "damping (dissipated)", "C4", "-"),
 )
 
 
@@ -677,7 +678,11 @@ def plot_energy(run: Run, path: Path, dpi: int = 150) -> Path:
         t = have["total"][0]
         n = min(len(have[k][1]) for k in ("total", "broken_energy", "external_work"))
         bal = have["total"][1][:n] + have["broken_energy"][1][:n] - have["external_work"][1][:n]
-        ax.plot(_ms(t[:n]), bal, "--", color="0.5", label="balance: total + broken - external")
+        label = "balance: total + broken - external"
+        if "damping_work" in have:  # runs before the damping key have no such series
+            bal = bal + have["damping_work"][1][:n]
+            label = "balance: total + broken + damping - external"
+        ax.plot(_ms(t[:n]), bal, "--", color="0.5", label=label)
     ax.set_xlabel("time [ms]")
     ax.set_ylabel("energy [J]")
     ax.set_title(f"energies: {run.outdir.name}", fontsize=10)

@@ -1,8 +1,9 @@
 """The standard thermo series of ``/observables`` (the writer and the reader share them).
 
-``balance`` is the energy ledger, ``total + broken_energy - external_work -
-E0`` (:class:`pmpar.sim.Ledger`); ``external_work`` is the sum of
-``boundary_work`` and every load's ``NAME_work``.
+``balance`` is the energy ledger, ``total + broken_energy + damping_work -
+external_work - E0`` (:class:`pmpar.sim.Ledger`); ``external_work`` is the
+sum of ``boundary_work`` and every load's ``NAME_work``; ``damping_work`` is
+the energy ``run.damping`` has taken out (0 without damping).
 """
 
 OBSERVABLES = (
@@ -13,6 +14,7 @@ OBSERVABLES = (
     "broken_energy",
     "external_work",
     "boundary_work",
+    "damping_work",
     "balance",
     "broken_bonds",
 )
@@ -24,6 +26,7 @@ UNITS = {
     "broken_energy": "J",
     "external_work": "J",
     "boundary_work": "J",
+    "damping_work": "J",
     "balance": "J",
     "broken_bonds": "1",
 }
