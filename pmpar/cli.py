@@ -1,4 +1,4 @@
-"""``pmpar run | info | calibrate | plot | export | animate | sweep``.
+"""``pmpar run | lab | info | calibrate | plot | export | animate | sweep``.
 
 User errors (:class:`pmpar.errors.PmparError`) print one line on rank 0 and
 exit with status 2 on every rank; they are raised identically on all ranks
@@ -54,6 +54,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub.add_parser("info", help="versions, MPI library, parallel HDF5, numba threads")
     sub.add_parser("calibrate", help="PM force-law calibration (Eqs. 2-14)", add_help=False)
+    sub.add_parser(
+        "lab",
+        help="quasi-static tension/compression test of a material (pmpar lab --help)",
+        add_help=False,
+    )
     sub.add_parser("plot", help="PNG pictures of a run (pmpar plot OUTDIR --help)", add_help=False)
     sub.add_parser(
         "export",
@@ -75,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "calibrate":
         return _guard(lambda: _calibrate(argv[1:]))
+    if argv and argv[0] == "lab":
+        from . import lab
+
+        return _guard(lambda: lab.main(argv[1:]))
     if argv and argv[0] == "sweep":
         from . import sweep
 

@@ -1,0 +1,584 @@
+"""``pmpar lab``: quasi-static tension and compression tests of a material on its lattice.
+
+A specimen of one material of a deck is built on the deck's lattice (kind,
+spacing, 2D thickness), a box ``L x W (x H)`` with ``L`` along the test axis.
+The planes within ``GRIP`` r0 of both ends are **grips**: held particles
+(``[[boundary]]`` velocity, all components, so the grips also clamp the
+lateral motion) that move apart (tension) or together (compression), each
+at ``V/2``, with a smooth start: ``V(t) = V_max (1 - cos(pi t / T_r)) / 2``
+for ``t < T_r``, then ``V_max``.
+
+* **Stress** from the grip reactions: ``sigma = (F_lo - F_hi) / (2 A)``,
+  ``F`` the axial sum of the bond (and contact) forces on the held particles
+  of each grip (the force the body exerts on it; the support's reaction is
+  its opposite: the grips barely accelerate), summed in global-id order.
+  ``A = N V_site / L_eff`` is the cross-section the particles stand for:
+  ``N`` particles of site volume ``V_site`` (docs/deck.md, ``[lattice]``) over
+  ``L_eff`` = the extent of the sites along the axis plus one plane spacing
+  (each plane of sites stands for one spacing of length).
+* **Strain** from gauge particles away from the grips: the two lattice
+  planes nearest ``L/3`` and ``2L/3`` are gauge marks, ``eps = (u_hi -
+  u_lo) / (X_hi - X_lo)`` with ``u`` the mean axial displacement of a mark
+  and ``X`` its mean reference coordinate. The lateral strain along each
+  other axis ``b`` is the same measure between the particles of the two
+  outer planes normal to ``b`` that lie between the marks; Poisson's ratio
+  ``nu_ab = -d eps_b / d eps``.
+* **Quasi-static**: mass-proportional damping (``run.damping``,
+  :mod:`pmpar.damping`) with ``alpha = pi c / L`` (half the critical damping
+  of the first axial mode; ``c = r0 sqrt(S0/m)``, the bar wave speed of both
+  lattices), a ramp ``T_r = 4 L / c`` and a nominal strain rate of ``eps_ref
+  / (50 L / c)`` times ``--rate`` (``eps_ref``: the bond strain at which the
+  law breaks). The damping's drag on the specimen's own motion is a
+  constant stress offset while the rate is constant, below 1 % of the peak
+  at the default rate; halving the rate halves it.
+* **Reported**: Young's modulus and Poisson's ratio(s) from a least-squares
+  line through the samples at constant grip speed with ``|eps|`` up to half
+  the strain at the peak (or half the largest strain when there is no peak),
+  the peak stress and the gauge strain there, the whole curve; in a table on
+  stdout, ``OUTDIR/lab.json`` and ``OUTDIR/stress_strain.png``. In
+  compression, stress and strain are reported positive.
+
+Every sum is taken in global-id order from an ``allgather``, so the results
+are bitwise the same on any number of ranks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import difflib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from .errors import OutputError, PmparError
+
+#: thickness of each grip along the axis [r0]
+GRIP = 2.0
+#: smallest specimen extent [r0] and smallest length / width ratio
+MIN_SIZE = 6.0
+MIN_ASPECT = 2.5
+#: default specimen [r0]: (L, W) in 2D, (L, W, H) in 3D
+DEFAULT_SIZE = {2: (72.0, 24.0), 3: (36.0, 10.0, 10.0)}
+#: loading time to eps_ref in wave transit times L/c at --rate 1, and the ramp
+TRANSITS = 50.0
+RAMP = 4.0
+#: thermo samples over a test (about)
+SAMPLES = 400
+TESTS = ("tension", "compression")
+
+
+class LabError(PmparError):
+    """A lab test that cannot be built (bad option, specimen too small, ...)."""
+
+
+@dataclasses.dataclass
+class Spec:
+    """What to test: a material of a deck, the test, the axis, the specimen and the rate."""
+
+    deck: object  # pmpar.deck.Deck
+    material: str
+    test: str = "tension"
+    axis: str = "x"
+    size: tuple | None = None  # [r0], L first
+    rate: float = 1.0
+    strain: float | None = None  # largest nominal (grip) strain; None: from the law
+
+
+def _material_table(m) -> dict:
+    """The ``[[material]]`` table of a :class:`pmpar.deck.MaterialDeck`."""
+    keys = ("name", "density", "law", "E", "S0", "p", "q", "G", "H", "r_t", "r_c")
+    return {k: getattr(m, k) for k in keys if getattr(m, k) is not None}
+
+
+def _check(spec: Spec):
+    """Validate ``spec``; returns ``(material, dim, axis index, size in r0)``."""
+    d = spec.deck
+    names = [m.name for m in d.materials]
+    if spec.material not in names:
+        close = difflib.get_close_matches(spec.material, names, n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise LabError(
+            f"--material: no material {spec.material!r} in the deck{hint}; "
+            f"it has {', '.join(repr(n) for n in names)}"
+        )
+    if spec.test not in TESTS:
+        raise LabError(f"--test: unknown test {spec.test!r}; built: {', '.join(TESTS)}")
+    dim = d.dim
+    axes = "xyz"[:dim]
+    if spec.axis not in axes:
+        raise LabError(
+            f"--axis: the {d.lattice.kind} lattice is {dim}D, it has no axis {spec.axis!r} "
+            f"(use {' or '.join(axes)})"
+        )
+    size = tuple(float(s) for s in (spec.size or DEFAULT_SIZE[dim]))
+    if len(size) != dim:
+        raise LabError(
+            f"--size: give {dim} numbers (L along the axis first) in r0, got {len(size)}"
+        )
+    if not all(math.isfinite(s) and s >= MIN_SIZE for s in size):
+        raise LabError(f"--size: every extent must be at least {MIN_SIZE:g} r0, got {list(size)}")
+    if size[0] < MIN_ASPECT * max(size[1:]):
+        raise LabError(
+            f"--size: the length {size[0]:g} r0 must be at least {MIN_ASPECT:g} times the width "
+            f"{max(size[1:]):g} r0 (gauge marks away from the grips)"
+        )
+    if not (math.isfinite(spec.rate) and spec.rate > 0):
+        raise LabError(
+            f"--rate: must be > 0 (a factor on the default strain rate), got {spec.rate}"
+        )
+    if spec.strain is not None and not (0 < spec.strain < 0.5):
+        raise LabError(f"--strain: must be in (0, 0.5) (nominal grip strain), got {spec.strain}")
+    return d.materials[names.index(spec.material)], dim, axes.index(spec.axis), size
+
+
+def specimen_deck(spec: Spec):
+    """The deck of the specimen (a :class:`pmpar.deck.Deck`) and its box ``size`` [m]."""
+    from . import deck as deckmod
+
+    mat, dim, ax, size = _check(spec)
+    lat = spec.deck.lattice
+    r0 = lat.spacing
+    box = [0.0] * dim
+    others = [b for b in range(dim) if b != ax]
+    box[ax] = size[0] * r0
+    for b, s in zip(others, size[1:], strict=True):
+        box[b] = s * r0
+    lo_max = [v + r0 for v in box]
+    lo_max[ax] = GRIP * r0 * (1 + 1e-9)
+    hi_min = [-r0] * dim
+    hi_min[ax] = box[ax] - GRIP * r0 * (1 + 1e-9)
+    zero = [0.0] * dim
+    raw = {
+        "lattice": {"kind": lat.kind, "spacing": r0, "size": box},
+        "material": [_material_table(mat)],
+        "boundary": [
+            {
+                "kind": "velocity",
+                "velocity": zero,
+                "shape": "box",
+                "min": [-r0] * dim,
+                "max": lo_max,
+            },
+            {
+                "kind": "velocity",
+                "velocity": zero,
+                "shape": "box",
+                "min": hi_min,
+                "max": [v + r0 for v in box],
+            },
+        ],  # fmt: skip
+        # steps and damping are set once the lattice and the law are known (run())
+        "run": {"steps": 1, "dt_safety": spec.deck.run.dt_safety, "thermo_every": 1},
+        "output": {"every": 0},
+        "decomposition": {"axis": spec.axis},
+    }
+    if dim == 2:
+        raw["lattice"]["thickness"] = lat.thickness
+    return deckmod.parse(raw, source="pmpar lab"), box
+
+
+def lattice_theory(lattice, k: float, axis: int) -> dict:
+    """E along ``axis`` and nu to the other axes of the lattice's elastic constants.
+
+    From :meth:`pmpar.lattice.Lattice.elastic_constants` (Cauchy-Born sum over
+    the nearest-neighbour bonds, stiffness ``k`` [N/m]); printed beside the
+    lab's values for orientation (the tests derive theirs independently).
+    """
+    C = lattice.elastic_constants(k)["C"]
+    d = lattice.dim
+    pairs = [(0, 0), (1, 1), (0, 1)] if d == 2 else [
+        (0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1)]  # fmt: skip
+    V = np.array([[C[a, b, c, e] for c, e in pairs] for a, b in pairs])
+    S = np.linalg.inv(V)
+    out = {"E": 1.0 / S[axis, axis]}
+    for b in range(d):
+        if b != axis:
+            out[f"nu_{'xyz'[axis]}{'xyz'[b]}"] = -S[axis, b] / S[axis, axis]
+    # engineering shear strain per axial strain in the planes that contain the axis:
+    # the clamped grips prevent it (FCC along y: 0.47), so the specimen is stiffer
+    shear = [abs(S[axis, p] / S[axis, axis]) for p, (a, b) in enumerate(pairs)
+             if a != b and axis in (a, b)]  # fmt: skip
+    out["shear_coupling"] = max(shear)
+    return out
+
+
+class _Gauge:
+    """Grip forces and gauge displacements, summed in global-id order on every rank."""
+
+    def __init__(self, sim, ax: int, box):
+        self.sim = sim
+        self.ax = ax
+        lat = sim.lattice
+        unit = lat.unit
+        self.dim = d = lat.dim
+        self.others = [b for b in range(d) if b != ax]
+        comm = sim.comm
+        st = sim.store
+        x0 = st.x0[: st.n_owned]
+        lo = np.min(x0, axis=0, initial=np.inf)
+        hi = np.max(x0, axis=0, initial=-np.inf)
+        comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+        comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
+        self.lo, self.hi = lo, hi
+        length = hi[ax] - lo[ax]
+        # the lattice planes nearest L/3 and 2L/3 are the gauge marks
+        self.marks = [lo[ax] + unit[ax] * round(f * length / unit[ax]) for f in (1 / 3, 2 / 3)]
+        self.tol = 0.25 * unit
+        # lateral marks: the planes nearest 1/4 and 3/4 of the width, inside the body (the
+        # outer planes relax on their own: a free surface of a discrete lattice is softer
+        # or stiffer than its bulk, which would bias nu by a few % at widths of 10-20 r0)
+        self.lateral = [
+            tuple(lo[b] + unit[b] * round(f * (hi[b] - lo[b]) / unit[b]) for f in (0.25, 0.75))
+            for b in self.others
+        ]
+        #: cross-section the particles stand for [m^2]
+        self.area = sim.n_total * lat.site_volume / (length + unit[ax])
+        self.length = length
+
+    def _bits(self, x0: np.ndarray, bc: np.ndarray) -> np.ndarray:
+        ax, tol = self.ax, self.tol
+        bits = np.zeros(len(x0), dtype=np.int64)
+        bits |= np.where(bc == 0, 1, 0)
+        bits |= np.where(bc == 1, 2, 0)
+        bits |= np.where(np.abs(x0[:, ax] - self.marks[0]) < tol[ax], 4, 0)
+        bits |= np.where(np.abs(x0[:, ax] - self.marks[1]) < tol[ax], 8, 0)
+        inside = (x0[:, ax] > self.marks[0] - tol[ax]) & (x0[:, ax] < self.marks[1] + tol[ax])
+        for j, b in enumerate(self.others):
+            lo_b, hi_b = self.lateral[j]
+            bits |= np.where(inside & (np.abs(x0[:, b] - lo_b) < tol[b]), 16 << (2 * j), 0)
+            bits |= np.where(inside & (np.abs(x0[:, b] - hi_b) < tol[b]), 32 << (2 * j), 0)
+        return bits
+
+    def measure(self) -> dict:
+        """Stress [Pa], gauge strain and lateral strains at the current step (collective).
+
+        Call after :meth:`pmpar.sim.Simulation.compute_forces` (``f`` holds the
+        forces at ``x_k``) and before the update.
+        """
+        sim = self.sim
+        st = sim.store
+        n = st.n_owned
+        x0 = st.x0[:n]
+        bits = self._bits(x0, st.bc[:n])
+        sel = np.nonzero(bits)[0]
+        u = st.x[sel] - x0[sel]
+        mine = (st.gid[sel].astype(np.int64), bits[sel], sim.f[sel, self.ax], u, x0[sel])
+        parts = sim.comm.allgather(mine)
+        gid = np.concatenate([p[0] for p in parts])
+        o = np.argsort(gid, kind="stable")
+        bits = np.concatenate([p[1] for p in parts])[o]
+        fa = np.concatenate([p[2] for p in parts])[o]
+        u = np.concatenate([p[3] for p in parts])[o]
+        x0 = np.concatenate([p[4] for p in parts])[o]
+        ax = self.ax
+
+        def mean(bit, c, arr):
+            s = (bits & bit) != 0
+            return float(np.mean(arr[s, c])), int(np.count_nonzero(s))
+
+        f_lo = float(np.sum(fa[(bits & 1) != 0]))
+        f_hi = float(np.sum(fa[(bits & 2) != 0]))
+        row = {"stress": 0.5 * (f_lo - f_hi) / self.area}
+        u_lo, _ = mean(4, ax, u)
+        u_hi, _ = mean(8, ax, u)
+        x_lo, _ = mean(4, ax, x0)
+        x_hi, _ = mean(8, ax, x0)
+        row["strain"] = (u_hi - u_lo) / (x_hi - x_lo)
+        g_lo, _ = mean(1, ax, u)
+        g_hi, _ = mean(2, ax, u)
+        row["grip_strain"] = (g_hi - g_lo) / self.length
+        for j, b in enumerate(self.others):
+            ul, _ = mean(16 << (2 * j), b, u)
+            uh, _ = mean(32 << (2 * j), b, u)
+            xl, _ = mean(16 << (2 * j), b, x0)
+            xh, _ = mean(32 << (2 * j), b, x0)
+            row[f"strain_{'xyz'[b]}"] = (uh - ul) / (xh - xl)
+        return row
+
+
+def run(spec: Spec, comm=None, log=print) -> dict:
+    """Run the lab test ``spec`` on ``comm`` (collective); returns the results on every rank.
+
+    Returns
+    -------
+    dict
+        ``E`` [Pa], ``nu`` (per lateral axis, e.g. ``{"y": 0.333}``), ``peak_stress``
+        [Pa], ``strain_at_peak``, the curve (``curve``: lists ``time`` [s],
+        ``strain``, ``stress`` [Pa], ``strain_<b>``, ``grip_strain``), the
+        lattice theory of the linear elastic constants (``theory``), the set-up
+        (``specimen``) and the energy balance at the end.
+    """
+    from .sim import Simulation
+
+    comm = comm if comm is not None else MPI.COMM_WORLD
+    mat, dim, ax, size = _check(spec)
+    d0, box = specimen_deck(spec)
+    probe = Simulation(d0, comm, log=None)
+    law = probe.laws[0]
+    r0 = probe.lattice.r0
+    m = float(probe.mass_of_mat[0])
+    c = r0 * math.sqrt(law.S0 / m)  # bar wave speed of both lattices [m/s]
+    length = box[ax]
+    t_c = length / c
+    alpha = math.pi * c / length
+    sign = 1.0 if spec.test == "tension" else -1.0
+    if spec.test == "tension":
+        eps_ref = law.r_t / r0 - 1.0
+    else:
+        # (a law that never breaks in compression: as far as tension would go)
+        eps_ref = 1.0 - law.r_c / r0 if law.r_c > 0 else law.r_t / r0 - 1.0
+    eps_max = spec.strain if spec.strain is not None else 2.5 * eps_ref
+    # nominal strain rate [1/s]: the tensile failure strain in TRANSITS transit times,
+    # in compression too (the rate that makes the small-strain response quasi-static)
+    rate = spec.rate * (law.r_t / r0 - 1.0) / (TRANSITS * t_c)
+    v_max = rate * length  # grips apart at this speed [m/s]
+    t_ramp = RAMP * t_c
+    t_total = eps_max / rate + 0.5 * t_ramp  # (the ramp loses half its time)
+    dt = probe.dt
+    steps = int(math.ceil(t_total / dt))
+    every = max(1, steps // SAMPLES)
+    raw = dict(d0.raw)
+    raw["run"] = dict(raw["run"], steps=steps, damping=alpha, thermo_every=every)
+    from . import deck as deckmod
+
+    dk = deckmod.parse(raw, source="pmpar lab")
+    sim = Simulation(dk, comm, log=None)
+    gauge = _Gauge(sim, ax, box)
+    lat = sim.lattice
+    theory = lattice_theory(lat, law.S0, ax)
+    if log and comm.Get_rank() == 0:
+        log(
+            f"pmpar lab: {spec.test} along {spec.axis} of {mat.name!r} ({mat.law}, "
+            f"{lat.kind}, r0 = {r0:g} m), {sim.n_total} particles, specimen "
+            f"{' x '.join(f'{s:g}' for s in size)} r0, {steps} steps of {dt:.3g} s, strain "
+            f"rate {rate:.3g} 1/s, damping {alpha:.3g} 1/s, on {comm.Get_size()} rank(s)"
+        )
+    curve: dict[str, list] = {"time": [], "strain": [], "stress": [], "grip_strain": []}
+    for b in gauge.others:
+        curve[f"strain_{'xyz'[b]}"] = []
+    peak = -math.inf
+    last = None
+    for k in range(steps + 1):
+        t_half = (k + 0.5) * dt
+        s = 0.5 * (1.0 - math.cos(math.pi * t_half / t_ramp)) if t_half < t_ramp else 1.0
+        sim.bc_vel[0, ax] = -0.5 * sign * v_max * s
+        sim.bc_vel[1, ax] = 0.5 * sign * v_max * s
+        want = k % every == 0 or k == steps
+        pe = sim.compute_forces(want_energy=want, fuse=False)
+        row = gauge.measure() if want else None
+        ke = sim.integrate(advance=k < steps)
+        if not want:
+            continue
+        last = sim.totals(ke, pe)
+        curve["time"].append(k * dt)
+        for key, v in row.items():
+            curve[key].append(sign * v)
+        peak = max(peak, sign * row["stress"])
+        # a fractured specimen: past its peak and down to a tenth of it
+        if peak > 0 and sign * row["stress"] < 0.1 * peak and sign * row["strain"] > 0:
+            i_pk = int(np.argmax(curve["stress"]))
+            if len(curve["stress"]) > i_pk + 5:
+                break
+    return _results(spec, mat, sim, gauge, curve, theory, t_ramp, setup={
+        "steps_run": k, "steps": steps, "dt": dt, "damping": alpha, "strain_rate": rate,
+        "grip_speed": v_max, "ramp_time": t_ramp, "wave_speed": c, "eps_ref": eps_ref,
+        "balance_rel": float(last["balance_rel"]), "damping_work": float(last["damping_work"]),
+        "boundary_work": float(last["boundary_work"]), "size_r0": list(size), "box": box,
+        "area": gauge.area, "gauge_marks": gauge.marks, "particles": sim.n_total,
+    })  # fmt: skip
+
+
+def _fit(x: np.ndarray, y: np.ndarray) -> float:
+    """Least-squares slope of ``y`` on ``x`` (with an intercept)."""
+    a = np.vstack([x, np.ones_like(x)]).T
+    return float(np.linalg.lstsq(a, y, rcond=None)[0][0])
+
+
+def _results(spec, mat, sim, gauge, curve, theory, t_ramp, setup) -> dict:
+    t = np.array(curve["time"])
+    eps = np.array(curve["strain"])
+    sig = np.array(curve["stress"])
+    i_pk = int(np.argmax(sig))
+    broke = sig[i_pk] > 0 and i_pk < len(sig) - 1 and sig[-1] < 0.5 * sig[i_pk]
+    top = eps[i_pk] if broke else np.max(eps)
+    window = (t >= 1.5 * t_ramp) & (eps <= 0.5 * top) & (np.arange(len(t)) <= i_pk)
+    if np.count_nonzero(window) < 5:
+        raise LabError(
+            "--strain: too few samples at constant grip speed below half the peak strain "
+            f"({np.count_nonzero(window)}); give a larger --strain"
+        )
+    E = _fit(eps[window], sig[window])
+    nu = {}
+    for b in gauge.others:
+        name = "xyz"[b]
+        nu[name] = -_fit(eps[window], np.array(curve[f"strain_{name}"])[window])
+    ax = "xyz"[gauge.ax]
+    return {
+        "material": mat.name,
+        "law": mat.law,
+        "lattice": sim.lattice.kind,
+        "r0": sim.lattice.r0,
+        "thickness": sim.lattice.thickness if sim.lattice.dim == 2 else None,
+        "test": spec.test,
+        "axis": ax,
+        "rate": spec.rate,
+        "ranks": sim.size,
+        "E": E,
+        "nu": nu,
+        "peak_stress": float(sig[i_pk]),
+        "strain_at_peak": float(eps[i_pk]),
+        "fractured": bool(broke),
+        "fit_window": [float(np.min(eps[window])), float(np.max(eps[window]))],
+        "theory": {
+            "E": theory["E"],
+            "nu": {k[-1]: v for k, v in theory.items() if k.startswith("nu_")},
+            "shear_coupling": theory["shear_coupling"],
+        },
+        "specimen": setup,
+        "curve": {k: [float(v) for v in vals] for k, vals in curve.items()},
+    }
+
+
+def table(res: dict) -> str:
+    """The results as a text table."""
+    th = res["theory"]
+    law = "linear" if res["law"] == "linear" else res["law"]
+    lines = [
+        f"{'quantity':<18} {'lab':>12} {'lattice theory':>15}  unit",
+        f"{'E':<18} {res['E']:>12.5g} {th['E']:>15.5g}  Pa",
+    ]
+    for b, v in res["nu"].items():
+        lines.append(f"{'nu_' + res['axis'] + b:<18} {v:>12.4f} {th['nu'][b]:>15.4f}  -")
+    pk = "peak stress" if res["fractured"] else "largest stress"
+    at = "strain at peak" if res["fractured"] else "strain there"
+    lines += [
+        f"{pk:<18} {res['peak_stress']:>12.5g} {'':>15}  Pa",
+        f"{at:<18} {res['strain_at_peak']:>12.5g} {'':>15}  -",
+        f"(lattice theory: the {law} law's small-strain bond stiffness S0 on the "
+        f"nearest-neighbour lattice; {'fractured' if res['fractured'] else 'no fracture'}, "
+        f"energy balance {100 * res['specimen']['balance_rel']:+.2f} %)",
+    ]
+    if th["shear_coupling"] > 1e-6:
+        lines.append(
+            f"warning: on this lattice a uniaxial stress along {res['axis']} also shears the "
+            f"planes that contain {res['axis']} ({th['shear_coupling']:.2f} per unit strain); "
+            "the clamped grips prevent that, so E and nu here are those of a constrained "
+            "specimen, not of uniaxial stress (docs/lab.md)"
+        )
+    return "\n".join(lines)
+
+
+def plot(res: dict, path: Path) -> None:
+    """Stress-strain curve with the fitted slope and the peak (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cv = res["curve"]
+    eps = np.array(cv["strain"])
+    sig = np.array(cv["stress"])
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), layout="constrained")
+    a1.plot(100 * eps, sig / 1e6, "-", color="C0", label="gauge strain, grip stress")
+    lo, hi = res["fit_window"]
+    e = np.linspace(0, res["strain_at_peak"] if res["fractured"] else eps.max(), 20)
+    i0 = np.argmin(np.abs(eps - lo))
+    a1.plot(100 * e, (sig[i0] + res["E"] * (e - eps[i0])) / 1e6, "--", color="0.4",
+            label=f"E = {res['E']:.4g} Pa (fit)")  # fmt: skip
+    a1.plot(100 * res["strain_at_peak"], res["peak_stress"] / 1e6, "o", color="C3",
+            label=f"peak {res['peak_stress']:.4g} Pa")  # fmt: skip
+    a1.set_xlabel("strain [%]")
+    a1.set_ylabel("stress [MPa]")
+    a1.grid(alpha=0.3)
+    a1.legend(fontsize=8)
+    for b in res["nu"]:
+        a2.plot(100 * eps, 100 * np.array(cv[f"strain_{b}"]), label=f"lateral {b}")
+    a2.set_xlabel("axial strain [%]")
+    a2.set_ylabel("lateral strain [%]")
+    a2.grid(alpha=0.3)
+    a2.legend(fontsize=8)
+    fig.suptitle(
+        f"pmpar lab: {res['test']} along {res['axis']} of {res['material']} "
+        f"({res['law']}, {res['lattice']})",
+        fontsize=10,
+    )
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise LabError(f"pmpar lab: {message} (see 'pmpar lab --help')")
+
+
+def main(argv=None) -> int:
+    from . import deck as deckmod
+    from .comm.launch import check_world
+    from .runner import warm_kernels
+    from .sim import excepthook_abort
+
+    ap = _Parser(prog="pmpar lab", description=__doc__.split("\n\n")[0])
+    ap.add_argument("deck", help="deck whose lattice and material are tested")
+    ap.add_argument("--material", required=True, help="name of a [[material]] of the deck")
+    ap.add_argument("--test", default="tension", help="tension (default) or compression")
+    ap.add_argument("--axis", default="x", help="load axis: x (default), y, z (3D)")
+    ap.add_argument(
+        "--size",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="R0",
+        help="specimen L W (H) in r0, L along the axis (default 72 24 / 36 10 10)",
+    )
+    ap.add_argument(
+        "--rate",
+        type=float,
+        default=1.0,
+        help="factor on the default strain rate (0.5: twice as slow)",
+    )
+    ap.add_argument(
+        "--strain",
+        type=float,
+        default=None,
+        help="largest nominal grip strain (default 2.5 x the law's failure strain)",
+    )
+    ap.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a key of the deck (repeatable)",
+    )
+    ap.add_argument(
+        "-o",
+        "--outdir",
+        default=None,
+        help="where lab.json and stress_strain.png go (default lab_MATERIAL_TEST_AXIS)",
+    )
+    ap.add_argument("--quiet", action="store_true", help="only the results table")  # fmt: skip
+    a = ap.parse_args(argv)
+    comm = MPI.COMM_WORLD
+    excepthook_abort(comm)
+    check_world(comm)
+    d = deckmod.load(a.deck, a.sets)
+    spec = Spec(d, a.material, a.test, a.axis, tuple(a.size) if a.size else None, a.rate, a.strain)
+    _check(spec)
+    outdir = Path(a.outdir or f"lab_{a.material}_{a.test}_{a.axis}")
+    warm_kernels(comm)
+    root = comm.Get_rank() == 0
+    res = run(spec, comm, log=None if a.quiet else print)
+    if root:
+        try:
+            outdir.mkdir(parents=True, exist_ok=True)
+            (outdir / "lab.json").write_text(json.dumps(res, indent=1))
+            plot(res, outdir / "stress_strain.png")
+        except OSError as e:
+            raise OutputError(f"-o: cannot write into {outdir}: {e.strerror or e}") from None
+        print(table(res))
+        print(f"results: {outdir / 'lab.json'}, {outdir / 'stress_strain.png'}", flush=True)
+    return 0
