@@ -1,4 +1,4 @@
-"""``pmpar lab``: quasi-static tension and compression tests of a material on its lattice.
+"""``pmpar lab``: quasi-static tension, compression and notched tests of a material on its lattice.
 
 A specimen of one material of a deck is built on the deck's lattice (kind,
 spacing, 2D thickness), a box ``L x W (x H)`` with ``L`` along the test axis.
@@ -8,35 +8,45 @@ lateral motion) that move apart (tension) or together (compression), each
 at ``V/2``, with a smooth start: ``V(t) = V_max (1 - cos(pi t / T_r)) / 2``
 for ``t < T_r``, then ``V_max``.
 
-* **Stress** from the grip reactions: ``sigma = (F_lo - F_hi) / (2 A)``,
-  ``F`` the axial sum of the bond (and contact) forces on the held particles
-  of each grip (the force the body exerts on it; the support's reaction is
-  its opposite: the grips barely accelerate), summed in global-id order.
+* **Stress** from the grip reactions: ``sigma = ((F_lo - D_lo) - (F_hi -
+  D_hi)) / (2 A)``, ``F`` the axial sum of the bond (and contact) forces on
+  the held particles of each grip (the force the body exerts on it; the
+  support's reaction is its opposite: the grips barely accelerate), ``D``
+  the axial damping force ``-m alpha v`` on the free particles between that
+  grip and the mid-plane: by the equilibrium of each half, the force
+  through the mid-plane. (Without ``D`` the grips would report the drag of
+  the specimen's own stretching motion, ``rho alpha eps_dot L^2 / 8``, and,
+  once a specimen has broken, that of each half moving with its grip.)
   ``A = N V_site / L_eff`` is the cross-section the particles stand for:
-  ``N`` particles of site volume ``V_site`` (docs/deck.md, ``[lattice]``) over
-  ``L_eff`` = the extent of the sites along the axis plus one plane spacing
-  (each plane of sites stands for one spacing of length).
+  ``N`` particles of site volume ``V_site`` (docs/deck.md, ``[lattice]``)
+  over ``L_eff`` = the extent of the sites along the axis plus one plane
+  spacing (each plane of sites stands for one spacing of length). Sums in
+  global-id order.
 * **Strain** from gauge particles away from the grips: the two lattice
   planes nearest ``L/3`` and ``2L/3`` are gauge marks, ``eps = (u_hi -
   u_lo) / (X_hi - X_lo)`` with ``u`` the mean axial displacement of a mark
   and ``X`` its mean reference coordinate. The lateral strain along each
-  other axis ``b`` is the same measure between the particles of the two
-  outer planes normal to ``b`` that lie between the marks; Poisson's ratio
+  other axis ``b`` is the same measure between the particles of the planes
+  normal to ``b`` nearest 1/4 and 3/4 of the width that lie between the
+  marks (inside: a free surface relaxes on its own); Poisson's ratio
   ``nu_ab = -d eps_b / d eps``.
 * **Quasi-static**: mass-proportional damping (``run.damping``,
   :mod:`pmpar.damping`) with ``alpha = pi c / L`` (half the critical damping
   of the first axial mode; ``c = r0 sqrt(S0/m)``, the bar wave speed of both
-  lattices), a ramp ``T_r = 4 L / c`` and a nominal strain rate of ``eps_ref
-  / (50 L / c)`` times ``--rate`` (``eps_ref``: the bond strain at which the
-  law breaks). The damping's drag on the specimen's own motion is a
-  constant stress offset while the rate is constant, below 1 % of the peak
-  at the default rate; halving the rate halves it.
-* **Reported**: Young's modulus and Poisson's ratio(s) from a least-squares
-  line through the samples at constant grip speed with ``|eps|`` up to half
-  the strain at the peak (or half the largest strain when there is no peak),
-  the peak stress and the gauge strain there, the whole curve; in a table on
-  stdout, ``OUTDIR/lab.json`` and ``OUTDIR/stress_strain.png``. In
-  compression, stress and strain are reported positive.
+  lattices), a ramp ``T_r = 4 L / c`` and a nominal strain rate of ``eps_t
+  / (50 L / c)`` times ``--rate`` (``eps_t = r_t - 1``: the bond strain at
+  which the law breaks in tension; the same rate in compression).
+* **Reported**: Young's modulus and Poisson's ratio(s), the initial slopes:
+  the linear terms of least-squares quadratics through the samples at
+  constant grip speed with ``eps`` up to a quarter of the strain at the peak
+  (half the largest strain when there is no peak), the peak stress and the
+  gauge strain there, the whole curve; in a table on stdout,
+  ``OUTDIR/lab.json`` and ``OUTDIR/stress_strain.png``. In compression,
+  stress and strain are reported positive.
+* **Notched** (``--test notched``): tension with an edge notch at mid-length
+  (one lattice plane emptied over a third of the width, through the
+  thickness); the test runs until the two halves are apart, and reports the
+  energy dissipated per unit of ligament area (:func:`_fracture`).
 
 Every sum is taken in global-id order from an ``allgather``, so the results
 are bitwise the same on any number of ranks.
@@ -67,8 +77,12 @@ DEFAULT_SIZE = {2: (72.0, 24.0), 3: (36.0, 10.0, 10.0)}
 TRANSITS = 50.0
 RAMP = 4.0
 #: thermo samples over a test (about)
-SAMPLES = 400
-TESTS = ("tension", "compression")
+SAMPLES = 1000
+TESTS = ("tension", "compression", "notched")
+#: notch depth of the notched test, share of the width
+NOTCH = 1.0 / 3.0
+#: samples in a row below 2 % of the peak stress that end a notched test (separated)
+QUIET = 20
 
 
 class LabError(PmparError):
@@ -152,9 +166,20 @@ def specimen_deck(spec: Spec):
     hi_min = [-r0] * dim
     hi_min[ax] = box[ax] - GRIP * r0 * (1 + 1e-9)
     zero = [0.0] * dim
+    regions = [{"material": mat.name}]
+    if spec.test == "notched":
+        # an edge notch at mid-length: one lattice plane normal to the axis emptied from the
+        # low face of the first lateral axis to NOTCH of the width, through the thickness
+        unit = body_unit(lat, dim)
+        mid = unit[ax] * round(0.5 * box[ax] / unit[ax])
+        nmin, nmax = [-r0] * dim, [v + r0 for v in box]
+        nmin[ax], nmax[ax] = mid - 0.25 * unit[ax], mid + 0.25 * unit[ax]
+        nmax[others[0]] = NOTCH * box[others[0]] + 0.25 * unit[others[0]]
+        regions.append({"material": "void", "shape": "box", "min": nmin, "max": nmax})
     raw = {
         "lattice": {"kind": lat.kind, "spacing": r0, "size": box},
         "material": [_material_table(mat)],
+        "region": regions,
         "boundary": [
             {
                 "kind": "velocity",
@@ -179,6 +204,24 @@ def specimen_deck(spec: Spec):
     if dim == 2:
         raw["lattice"]["thickness"] = lat.thickness
     return deckmod.parse(raw, source="pmpar lab"), box
+
+
+def body_unit(lat, dim: int) -> np.ndarray:
+    """Plane spacing per axis [m] of the deck's lattice (:attr:`pmpar.lattice.Lattice.unit`)."""
+    from .lattice import Lattice
+
+    t = lat.thickness if dim == 2 else 0.0
+    return Lattice(lat.kind, lat.spacing, (1.0,) * dim, (0.0,) * dim, t).unit
+
+
+def crack_bonds_per_area(lattice, axis: int) -> float:
+    """Bonds crossing a plane normal to ``axis`` per unit area [1/m^2].
+
+    Each bond direction ``b`` with ``b_axis > 0`` crosses the plane ``b_axis /
+    V_site`` times per unit area (one bond per site and direction).
+    """
+    b = lattice.offsets * lattice.unit
+    return float(np.sum(np.clip(b[:, axis], 0.0, None)) / lattice.site_volume)
 
 
 def lattice_theory(lattice, k: float, axis: int) -> dict:
@@ -238,6 +281,7 @@ class _Gauge:
         #: cross-section the particles stand for [m^2]
         self.area = sim.n_total * lat.site_volume / (length + unit[ax])
         self.length = length
+        self.mid = lo[ax] + 0.5 * length
 
     def _bits(self, x0: np.ndarray, bc: np.ndarray) -> np.ndarray:
         ax, tol = self.ax, self.tol
@@ -267,6 +311,18 @@ class _Gauge:
         sel = np.nonzero(bits)[0]
         u = st.x[sel] - x0[sel]
         mine = (st.gid[sel].astype(np.int64), bits[sel], sim.f[sel, self.ax], u, x0[sel])
+        # the damping force on the free particles of each half, -m alpha v_k (pmpar.damping)
+        free = np.nonzero(st.bc[:n] < 0)[0]
+        vk = sim.whole_step_velocity()[free, self.ax]
+        drag = -sim.damping * sim.mass_of_mat[st.mat[free]] * vk
+        xa = x0[free, self.ax]
+        w_hi = np.where(xa > self.mid + self.tol[self.ax], 1.0, 0.0)
+        w_hi[np.abs(xa - self.mid) <= self.tol[self.ax]] = 0.5  # on the mid plane: half each
+        drags = (st.gid[free].astype(np.int64), drag * w_hi, drag * (1.0 - w_hi))
+        got = sim.comm.allgather(drags)
+        g_d, d_hi, d_lo = (np.concatenate([p[c] for p in got]) for c in range(3))
+        od = np.argsort(g_d, kind="stable")
+        d_hi, d_lo = float(np.sum(d_hi[od])), float(np.sum(d_lo[od]))
         parts = sim.comm.allgather(mine)
         gid = np.concatenate([p[0] for p in parts])
         o = np.argsort(gid, kind="stable")
@@ -282,7 +338,11 @@ class _Gauge:
 
         f_lo = float(np.sum(fa[(bits & 1) != 0]))
         f_hi = float(np.sum(fa[(bits & 2) != 0]))
-        row = {"stress": 0.5 * (f_lo - f_hi) / self.area}
+        # the force through the mid-plane, from the equilibrium of each half: its grip's
+        # force less the drag of the damping on it (the drag of the specimen's own motion,
+        # which a grip would otherwise report as stress)
+        row = {"stress": 0.5 * ((f_lo - d_lo) - (f_hi - d_hi)) / self.area}
+        row["drag_stress"] = 0.5 * (d_hi - d_lo) / self.area
         u_lo, _ = mean(4, ax, u)
         u_hi, _ = mean(8, ax, u)
         x_lo, _ = mean(4, ax, x0)
@@ -325,8 +385,8 @@ def run(spec: Spec, comm=None, log=print) -> dict:
     length = box[ax]
     t_c = length / c
     alpha = math.pi * c / length
-    sign = 1.0 if spec.test == "tension" else -1.0
-    if spec.test == "tension":
+    sign = -1.0 if spec.test == "compression" else 1.0
+    if spec.test != "compression":
         eps_ref = law.r_t / r0 - 1.0
     else:
         # (a law that never breaks in compression: as far as tension would go)
@@ -357,11 +417,14 @@ def run(spec: Spec, comm=None, log=print) -> dict:
             f"{' x '.join(f'{s:g}' for s in size)} r0, {steps} steps of {dt:.3g} s, strain "
             f"rate {rate:.3g} 1/s, damping {alpha:.3g} 1/s, on {comm.Get_size()} rank(s)"
         )
-    curve: dict[str, list] = {"time": [], "strain": [], "stress": [], "grip_strain": []}
+    names = ["time", "strain", "stress", "drag_stress", "grip_strain", "broken_energy",
+             "damping_work", "external_work"]  # fmt: skip
+    curve: dict[str, list] = {k: [] for k in names}
     for b in gauge.others:
         curve[f"strain_{'xyz'[b]}"] = []
     peak = -math.inf
     last = None
+    quiet = 0  # samples in a row after the peak with |stress| below 2 % of it (notched)
     for k in range(steps + 1):
         t_half = (k + 0.5) * dt
         s = 0.5 * (1.0 - math.cos(math.pi * t_half / t_ramp)) if t_half < t_ramp else 1.0
@@ -377,24 +440,79 @@ def run(spec: Spec, comm=None, log=print) -> dict:
         curve["time"].append(k * dt)
         for key, v in row.items():
             curve[key].append(sign * v)
+        for key in ("broken_energy", "damping_work", "external_work"):
+            curve[key].append(float(last[key]))
         peak = max(peak, sign * row["stress"])
-        # a fractured specimen: past its peak and down to a tenth of it
-        if peak > 0 and sign * row["stress"] < 0.1 * peak and sign * row["strain"] > 0:
-            i_pk = int(np.argmax(curve["stress"]))
-            if len(curve["stress"]) > i_pk + 5:
+        i_pk = int(np.argmax(curve["stress"]))
+        past = len(curve["stress"]) > i_pk + 5 and peak > 0 and sign * row["strain"] > 0
+        if spec.test == "notched":
+            # the work of fracture needs the two halves apart: the grips feel nothing
+            quiet = quiet + 1 if past and abs(row["stress"]) < 0.02 * peak else 0
+            if quiet >= QUIET:
                 break
-    return _results(spec, mat, sim, gauge, curve, theory, t_ramp, setup={
+        elif past and sign * row["stress"] < 0.1 * peak:  # fractured: down to a tenth
+            break
+    res = _results(spec, mat, sim, gauge, curve, theory, t_ramp, setup={
         "steps_run": k, "steps": steps, "dt": dt, "damping": alpha, "strain_rate": rate,
         "grip_speed": v_max, "ramp_time": t_ramp, "wave_speed": c, "eps_ref": eps_ref,
         "balance_rel": float(last["balance_rel"]), "damping_work": float(last["damping_work"]),
         "boundary_work": float(last["boundary_work"]), "size_r0": list(size), "box": box,
         "area": gauge.area, "gauge_marks": gauge.marks, "particles": sim.n_total,
     })  # fmt: skip
+    if spec.test == "notched":
+        res["fracture"] = _fracture(sim, gauge, law, ax, curve, quiet >= QUIET, last)
+    return res
+
+
+def _fracture(sim, gauge, law, ax: int, curve: dict, separated: bool, last: dict) -> dict:
+    """Energy dissipated per unit of crack (ligament) area of the notched test [J/m^2].
+
+    ``work_of_fracture``: what the grips put in and the body no longer holds,
+    ``(W_ext - (E - E0)) / A_lig`` (RILEM TC-50's work-of-fracture definition),
+    which by the energy ledger is ``(broken_energy + damping_work) / A_lig``;
+    the damping work before the peak (the drag of quasi-static loading) and
+    after the separation (the drag of the halves moving with their grips) is
+    left out. ``bond_energy``: ``broken_energy / A_lig``, what the bonds themselves
+    took out. ``straight_crack``: a crack along the ligament plane that breaks
+    each bond crossing it once, in tension: ``n phi(r_t)``, ``n`` the bonds
+    crossing a plane normal to the axis per unit area.
+    """
+    lat = sim.lattice
+    others = [b for b in range(lat.dim) if b != ax]
+    depth = lat.thickness if lat.dim == 2 else gauge.hi[others[1]] - gauge.lo[others[1]]
+    # the ligament: the width left beside the notch, each plane standing for its spacing
+    unit = lat.unit
+    width = gauge.hi[others[0]] - gauge.lo[others[0]] + unit[others[0]]
+    if lat.dim == 3:
+        depth += unit[others[1]]
+    area = (1.0 - NOTCH) * width * depth
+    i_pk = int(np.argmax(curve["stress"]))
+    # up to the separation (the first of the quiet samples that ended the test): after it
+    # the damping only drags the two halves along with their grips
+    i_sep = len(curve["stress"]) - (QUIET if separated else 1)
+    d_end, d_pk = curve["damping_work"][i_sep], curve["damping_work"][i_pk]
+    e_b = curve["broken_energy"][-1]
+    n_bonds = crack_bonds_per_area(lat, ax)
+    return {
+        "separated": bool(separated),
+        "ligament_area": area,
+        "work_of_fracture": (e_b + d_end - d_pk) / area,
+        "bond_energy": e_b / area,
+        "straight_crack": n_bonds * float(law.phi(law.r_t)),
+        "damping_before_peak": d_pk,
+        "broken_bonds": int(last["broken_bonds"]),
+        "crack_bonds": n_bonds * area,
+    }
 
 
 def _fit(x: np.ndarray, y: np.ndarray) -> float:
-    """Least-squares slope of ``y`` on ``x`` (with an intercept)."""
-    a = np.vstack([x, np.ones_like(x)]).T
+    """Initial slope of ``y(x)``: the linear term of a least-squares quadratic.
+
+    The constant term takes the damping's drag offset; the quadratic one the
+    curvature of a nonlinear law (LJ softens by ~20 % per 1 % of strain), so
+    that the slope is the one at zero strain.
+    """
+    a = np.vstack([x, x * x, np.ones_like(x)]).T
     return float(np.linalg.lstsq(a, y, rcond=None)[0][0])
 
 
@@ -404,11 +522,11 @@ def _results(spec, mat, sim, gauge, curve, theory, t_ramp, setup) -> dict:
     sig = np.array(curve["stress"])
     i_pk = int(np.argmax(sig))
     broke = sig[i_pk] > 0 and i_pk < len(sig) - 1 and sig[-1] < 0.5 * sig[i_pk]
-    top = eps[i_pk] if broke else np.max(eps)
-    window = (t >= 1.5 * t_ramp) & (eps <= 0.5 * top) & (np.arange(len(t)) <= i_pk)
+    top = 0.25 * eps[i_pk] if broke else 0.5 * np.max(eps)
+    window = (t >= 1.5 * t_ramp) & (eps <= top) & (np.arange(len(t)) <= i_pk)
     if np.count_nonzero(window) < 5:
         raise LabError(
-            "--strain: too few samples at constant grip speed below half the peak strain "
+            "--strain: too few samples at constant grip speed below the fit's strain limit "
             f"({np.count_nonzero(window)}); give a larger --strain"
         )
     E = _fit(eps[window], sig[window])
@@ -458,6 +576,18 @@ def table(res: dict) -> str:
     lines += [
         f"{pk:<18} {res['peak_stress']:>12.5g} {'':>15}  Pa",
         f"{at:<18} {res['strain_at_peak']:>12.5g} {'':>15}  -",
+    ]
+    fr = res.get("fracture")
+    if fr:
+        lines += [
+            f"{'work of fracture':<18} {fr['work_of_fracture']:>12.5g} {'':>15}  J/m^2",
+            f"{'bond energy':<18} {fr['bond_energy']:>12.5g} {fr['straight_crack']:>15.5g}  "
+            "J/m^2 (theory: a straight crack)",
+            f"(per ligament area {fr['ligament_area']:.4g} m^2; {fr['broken_bonds']} bonds broke, "
+            f"{fr['crack_bonds']:.1f} cross the ligament; "
+            f"{'separated' if fr['separated'] else 'NOT separated: give a larger --strain'})",
+        ]
+    lines += [
         f"(lattice theory: the {law} law's small-strain bond stiffness S0 on the "
         f"nearest-neighbour lattice; {'fractured' if res['fractured'] else 'no fracture'}, "
         f"energy balance {100 * res['specimen']['balance_rel']:+.2f} %)",
@@ -524,7 +654,7 @@ def main(argv=None) -> int:
     ap = _Parser(prog="pmpar lab", description=__doc__.split("\n\n")[0])
     ap.add_argument("deck", help="deck whose lattice and material are tested")
     ap.add_argument("--material", required=True, help="name of a [[material]] of the deck")
-    ap.add_argument("--test", default="tension", help="tension (default) or compression")
+    ap.add_argument("--test", default="tension", help="tension (default), compression, notched")
     ap.add_argument("--axis", default="x", help="load axis: x (default), y, z (3D)")
     ap.add_argument(
         "--size",

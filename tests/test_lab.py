@@ -176,6 +176,27 @@ def test_compression_is_the_same_modulus():
     assert r["curve"]["strain"][-1] > 0.002  # reported positive in compression
 
 
+def test_notched_breaks_the_ligament_and_books_its_bonds():
+    """The notched test runs until the halves are apart; its energies per ligament area."""
+    r = _lab("triangular", "x", (48, 16), strain=None, test="notched")
+    fr = r["fracture"]
+    assert fr["separated"]
+    phi_t = 0.5 * K * ((1.01 - 1.0) * R0) ** 2  # Eq. 15's energy at r_t
+    # every break is in tension (no r_c): broken_energy is the broken bonds times phi(r_t)
+    assert fr["bond_energy"] * fr["ligament_area"] == pytest.approx(fr["broken_bonds"] * phi_t)
+    # a cut normal to the rows crosses 2 bonds per row (one along the row, one across) of
+    # height sqrt3/2 r0 and thickness t: a straight crack books 2 phi / (h t)
+    straight = 2 * phi_t / (math.sqrt(3) / 2 * R0 * T)
+    assert fr["straight_crack"] == pytest.approx(straight)
+    # the crack cuts at least the ligament's bonds; a rough crack a few more
+    assert fr["broken_bonds"] >= fr["crack_bonds"] - 1
+    assert straight <= 1.05 * fr["bond_energy"] < 2 * straight
+    # what the brittle snap releases beyond the bonds goes to the damping
+    assert fr["work_of_fracture"] > fr["bond_energy"]
+    assert r["peak_stress"] < _lab("triangular", "x", (48, 16), strain=0.003)["E"] * 0.01
+    assert abs(r["specimen"]["balance_rel"]) < 0.01
+
+
 # --- command line: files, ranks, bad input ------------------------------------------
 @pytest.mark.mpi
 def test_cli_writes_its_files_and_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
@@ -195,9 +216,15 @@ def test_cli_writes_its_files_and_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
             assert (out / "stress_strain.png").stat().st_size > 1000
             res[n] = json.loads((out / "lab.json").read_text())
             assert res[n]["ranks"] == n
+        #: the energies are Allreduce sums (to rounding); everything measured is bitwise
+        summed = ("broken_energy", "damping_work", "external_work")
         for n in (2, 3):
-            assert res[n]["curve"] == res[1]["curve"], (kind, n)
-            assert res[n]["E"] == res[1]["E"]
+            for key, want in res[1]["curve"].items():
+                if key in summed:
+                    np.testing.assert_allclose(res[n]["curve"][key], want, rtol=1e-9, atol=1e-12)
+                else:
+                    assert res[n]["curve"][key] == want, (kind, n, key)
+            assert res[n]["E"] == res[1]["E"] and res[n]["nu"] == res[1]["nu"]
 
 
 @pytest.mark.parametrize(
