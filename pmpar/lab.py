@@ -100,6 +100,7 @@ class Spec:
     size: tuple | None = None  # [r0], L first
     rate: float = 1.0
     strain: float | None = None  # largest nominal (grip) strain; None: from the law
+    table: dict | None = None  # the [[material]] table to test instead of the deck's
 
 
 def _material_table(m) -> dict:
@@ -178,7 +179,7 @@ def specimen_deck(spec: Spec):
         regions.append({"material": "void", "shape": "box", "min": nmin, "max": nmax})
     raw = {
         "lattice": {"kind": lat.kind, "spacing": r0, "size": box},
-        "material": [_material_table(mat)],
+        "material": [dict(spec.table) if spec.table else _material_table(mat)],
         "region": regions,
         "boundary": [
             {
@@ -690,6 +691,13 @@ def main(argv=None) -> int:
         default=None,
         help="where lab.json and stress_strain.png go (default lab_MATERIAL_TEST_AXIS)",
     )
+    ap.add_argument(
+        "--fit",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="fit the law to targets E, f_t, f_c [Pa] by lab runs (repeatable; pmpar.labfit)",
+    )
     ap.add_argument("--quiet", action="store_true", help="only the results table")  # fmt: skip
     a = ap.parse_args(argv)
     comm = MPI.COMM_WORLD
@@ -698,9 +706,11 @@ def main(argv=None) -> int:
     d = deckmod.load(a.deck, a.sets)
     spec = Spec(d, a.material, a.test, a.axis, tuple(a.size) if a.size else None, a.rate, a.strain)
     _check(spec)
+    root = comm.Get_rank() == 0
+    if a.fit:
+        return _main_fit(a, spec, comm, root)
     outdir = Path(a.outdir or f"lab_{a.material}_{a.test}_{a.axis}")
     warm_kernels(comm)
-    root = comm.Get_rank() == 0
     res = run(spec, comm, log=None if a.quiet else print)
     if root:
         try:
@@ -711,4 +721,31 @@ def main(argv=None) -> int:
             raise OutputError(f"-o: cannot write into {outdir}: {e.strerror or e}") from None
         print(table(res))
         print(f"results: {outdir / 'lab.json'}, {outdir / 'stress_strain.png'}", flush=True)
+    return 0
+
+
+def _main_fit(a, spec: Spec, comm, root: bool) -> int:
+    """``pmpar lab --fit``: print the fitted ``[[material]]`` block, write ``fit.json``."""
+    from . import labfit
+    from .runner import warm_kernels
+
+    if a.test != "tension" or a.strain is not None:
+        raise LabError(
+            "--fit: runs its own tension and compression tests; drop --test and --strain"
+        )
+    targets = labfit.parse_targets(a.fit)
+    outdir = Path(a.outdir or f"lab_{a.material}_fit")
+    warm_kernels(comm)
+    log = None if a.quiet or not root else print
+    if log:
+        log(f"pmpar lab --fit: {spec.material!r} to {targets} along {spec.axis}")
+    res = labfit.fit(spec, targets, comm, log=log)
+    if root:
+        try:
+            outdir.mkdir(parents=True, exist_ok=True)
+            (outdir / "fit.json").write_text(json.dumps(res, indent=1))
+        except OSError as e:
+            raise OutputError(f"-o: cannot write into {outdir}: {e.strerror or e}") from None
+        print(labfit.block(res))
+        print(f"results: {outdir / 'fit.json'}", flush=True)
     return 0

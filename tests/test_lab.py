@@ -254,3 +254,67 @@ def test_bad_lab_input_is_one_line_exit_2(tmp_path, capsys, args, needles):
     for s in needles:
         assert s in lines[0], (s, lines[0])
     assert not (tmp_path / "out").exists()
+
+
+# --- calibration to targets (pmpar lab --fit, pmpar/labfit.py) ------------------------
+FIT_DECK = """
+[lattice]
+kind = "triangular"
+spacing = 0.001
+size = [0.05, 0.05]
+[[material]]
+name = "stone"
+density = 2400.0
+law = "linear"
+E = 10.0e9
+r_t = 1.002
+r_c = 0.99
+[run]
+steps = 1
+"""
+
+
+def test_fit_reaches_its_targets_and_its_block_reproduces_them(tmp_path, capsys):
+    deck = tmp_path / "fit.toml"
+    deck.write_text(FIT_DECK)
+    targets = {"E": 20e9, "f_t": 30e6, "f_c": 150e6}
+    args = ["lab", str(deck), "--material", "stone", "--size", "36", "12", "-o", str(tmp_path)]
+    args += [a for k, v in targets.items() for a in ("--fit", f"{k}={v}")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    block = out[out.index("[[material]]") : out.index("results:")]
+    fit = json.loads((tmp_path / "fit.json").read_text())
+    for k, v in targets.items():
+        assert fit["measured"][k] == pytest.approx(v, rel=0.01), k
+    # the printed block, pasted into a deck, gives the targets in fresh lab runs
+    text = FIT_DECK[: FIT_DECK.index("[[material]]")] + block + "\n[run]\nsteps = 1\n"
+    d = deckmod.loads(text)
+    for test, key in (("tension", "f_t"), ("compression", "f_c")):
+        spec = lab.Spec(d, "stone", test, "x", (36, 12))
+        r = lab.run(spec, MPI.COMM_SELF, log=None)
+        assert r["peak_stress"] == pytest.approx(targets[key], rel=0.01), key
+        if test == "tension":
+            assert r["E"] == pytest.approx(targets["E"], rel=0.01)
+
+
+@pytest.mark.parametrize(
+    "fit, needles",
+    [
+        (["f_c=3e9"], ["--fit f_c", "reaches at most", "f_c/f_t", "% above"]),
+        (["G_f=100"], ["--fit G_f", "softening law is not built"]),
+        (["K=1e9"], ["--fit", "unknown target 'K'"]),
+        (["E=-1"], ["--fit E", "> 0"]),
+        (["E"], ["--fit E", "number"]),
+    ],
+)
+def test_fit_refuses_what_it_cannot_do_in_one_line(tmp_path, capsys, fit, needles):
+    deck = tmp_path / "fit.toml"
+    deck.write_text(FIT_DECK)
+    args = ["lab", str(deck), "--material", "stone", "--size", "24", "8", "-o", str(tmp_path / "o")]
+    status = main(args + [a for f in fit for a in ("--fit", f)])
+    err = capsys.readouterr().err
+    assert status == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("pmpar: error: "), err
+    for s in needles:
+        assert s in lines[0], (s, lines[0])
