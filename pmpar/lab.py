@@ -586,7 +586,8 @@ def table(res: dict) -> str:
             "J/m^2 (theory: a straight crack)",
             f"(per ligament area {fr['ligament_area']:.4g} m^2; {fr['broken_bonds']} bonds broke, "
             f"{fr['crack_bonds']:.1f} cross the ligament; "
-            f"{'separated' if fr['separated'] else 'NOT separated: give a larger --strain'})",
+            f"{'separated' if fr['separated'] else 'NOT separated: give a larger --strain'}; "
+            "E and nu are apparent values here: the gauge spans the notch)",
         ]
     lines += [
         f"(lattice theory: the {law} law's small-strain bond stiffness S0 on the "
