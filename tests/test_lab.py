@@ -318,3 +318,26 @@ def test_fit_refuses_what_it_cannot_do_in_one_line(tmp_path, capsys, fit, needle
     assert len(lines) == 1 and lines[0].startswith("pmpar: error: "), err
     for s in needles:
         assert s in lines[0], (s, lines[0])
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--axis", "z"], "pmpar: error: --axis: "),
+        (["--fit", "G_f=100"], "pmpar: error: --fit G_f: "),
+    ],
+)
+def test_bad_lab_input_under_mpirun_is_one_line_exit_2_no_hang(tmp_path, args, needle):
+    """Every rank finds the same error: no rank waits. (An out-of-reach target is found
+    after lab runs whose results are bitwise the same on every rank, so every rank
+    refuses it too; that case runs serially above: under mpirun it takes 2 minutes.)"""
+    deck = tmp_path / "d.toml"
+    deck.write_text(FIT_DECK)
+    cmd = ["-m", "pmpar", "lab", str(deck), "--material", "stone", "--size", "24", "8",
+           "-o", str(tmp_path / "o"), "--quiet", *args]  # fmt: skip
+    r = run_mpi(2, cmd, timeout=180)
+    assert r.returncode == 2, r.stderr[-2000:]
+    ours = [ln for ln in r.stderr.splitlines() if ln.startswith("pmpar: error:")]
+    assert len(ours) == 1 and ours[0].startswith(needle), r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
