@@ -86,9 +86,9 @@ def test_a_changing_step_keeps_leapfrog_second_order():
     assert drift[0] / drift[1] > 3.5 and drift[1] / drift[2] > 3.5, drift
 
 
-@pytest.mark.parametrize("name", ["blast", "indenter", "velocity_boundary"])
+@pytest.mark.parametrize("name", ["blast", "indenter", "velocity_boundary", "damped_tension"])
 def test_the_ledger_closes_across_step_changes(name):
-    """Loads, supports and rigid bodies: the step drops to 0.6 and comes back."""
+    """Loads, supports, rigid bodies and damping: the step drops to 0.6 and comes back."""
     errs = []
     for s in SAFETIES:
         r = run(name, s, dt_changes=((0.3, 0.6), (0.65, 1.0)))
