@@ -1,0 +1,659 @@
+r"""The time step from the body: the largest eigenvalue of ``M^-1 K`` as it is.
+
+Leapfrog is stable while ``omega_max dt < 2`` (Eq. 19), with ``omega_max^2``
+the largest eigenvalue of ``M^-1 K``, ``K`` the tangent stiffness of the body
+at its current positions. :func:`pmpar.sim.stability` bounds it from the
+lattice alone (stiffest law at its stiffest allowed length, lightest
+particle); here it is estimated from the body as it is: every intact bond
+with its own law and current length, the two masses it joins, the active
+contacts, rigid-body contacts.
+
+Sign conventions
+----------------
+A pair force law ``F(r)`` is positive when repulsive (Eq. 1, Eq. 15). With
+``d = x_i - x_j``, ``r = |d|``, ``n = d / r`` the force on ``i`` is
+``f_i = F(r) n`` (Eq. 5) and on ``j`` ``-F(r) n``. The pair's tangent
+stiffness is the Hessian of its potential ``phi`` (``F = -phi'``):
+
+.. math::
+
+    K_b = -\frac{\partial f_i}{\partial x_i}
+        = k_n\, n n^T + g\, (I - n n^T), \qquad
+    k_n = -\frac{dF}{dr} = \phi''(r), \qquad g = -\frac{F}{r} = \frac{\phi'(r)}{r},
+
+and ``K`` has the blocks ``K_ii += K_b``, ``K_jj += K_b``, ``K_ij = K_ji -= K_b``.
+A stretched bond (``F < 0``) stiffens transversally (``g > 0``, the tension
+of a string); a compressed one (``F > 0``) softens (``g < 0``). For the
+linear law ``k_n = S0`` (Eq. 15), for Eq. 1
+
+.. math::  k_n = -p\,G\,r^{-p-1} + q\,H\,r^{-q-1}.
+
+A contact between unbonded particles closer than ``d_c`` is the linear
+spring ``F = k (d_c - r)`` with ``k = factor * S0`` of the pair's law:
+``k_n = k``, ``g = -k (d_c - r) / r < 0``. A rigid body of radius ``R``
+(:mod:`pmpar.loads.rigid`) pushes particle ``i`` at distance ``rho`` from
+its centre (axis) with ``K delta^2 n``, ``delta = R - rho``: a diagonal block
+``2 K delta n n^T - (K delta^2 / rho) (P - n n^T)`` (``P`` the projection
+onto the plane normal to a cylinder's axis, ``I`` otherwise). A moving
+indenter is treated as held: its own degree of freedom (mass ``M``, much
+heavier than a particle) is not part of the estimate.
+
+Held particles
+--------------
+Particles on a boundary (``bc >= 0``) have their velocity prescribed: they
+do not take part in the dynamics, so their rows and columns are dropped. By
+Cauchy interlacing this can only lower the largest eigenvalue; the estimate
+is the one of the free particles.
+
+The estimate
+------------
+:func:`estimate` runs Lanczos on ``A = M^-1/2 K M^-1/2`` restricted to the
+free rows (matrix-free: one :func:`tangent_apply` per step, a force
+evaluation's worth of work) from a counter-based random start vector (the
+same on any number of ranks, :func:`pmpar.kernels.uniform`). Its largest
+Ritz value ``theta`` is never above ``lambda_max``; the returned value is
+
+.. math::  \lambda = \min\left(\theta + \|r\|,\ \lambda_{loc}\right), \qquad
+           \|r\| = \beta_{k+1} |e_k^T z|,
+
+``||r||`` the residual norm of the top Ritz pair (Parlett, *The Symmetric
+Eigenvalue Problem*, Sec. 13.2: an eigenvalue lies within ``||r||`` of
+``theta``), and ``lambda_loc`` the rigorous per-particle bound
+
+.. math::  \lambda_{max} \le \lambda_{loc} = \max_i \frac{1}{m_i}\,
+    \lambda_{max}\Big(\sum_{b \ni i} 2 A_b^+ + R_i^+\Big), \quad
+    A_b^+ = k_n^+ n n^T + g^+ (I - n n^T),
+
+(``x^+ = max(x, 0)``; from ``(a - b)^T A (a - b) <= 2 a^T A a + 2 b^T A b``
+for positive semi-definite ``A``; ``R_i^+`` the rigid-contact block without
+its negative geometric part), which for a bulk lattice of one material is
+the lattice bound of :func:`pmpar.sim.stability` at the current stiffness.
+``theta + ||r||`` is an upper bound in practice (tests/test_stability.py:
+never below the dense eigenvalue of small multi-material bodies, within 2 %
+above); ``lambda_loc`` caps it where Lanczos has not converged (the top of a
+large body's spectrum is dense).
+
+Determinism: ``K u`` of a row is summed in a fixed order (bonds in the
+simulation's slot order, contacts in partner global-id order), and global
+dot products are exact integer sums of fixed-point products
+(:func:`_fixed_point_sums`), so every Lanczos coefficient, and the result,
+is bitwise the same on any number of ranks.
+
+The compiled kernels below take plain arrays (no MPI); the functions after
+them do the exchanges and reductions.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+from numba import njit
+
+from .kernels import (
+    _G,
+    _H,
+    _KIND,
+    _P,
+    _Q,
+    _S0,
+    INTACT,
+    WRAP,
+    _force,
+    _pow_neg,
+    uniform,
+)
+
+#: counter-based random stream of the Lanczos start vector (pmpar.kernels.uniform)
+PURPOSE_START = 16
+
+
+# --------------------------------------------------------------------------
+# compiled kernels
+# --------------------------------------------------------------------------
+@njit(cache=True, inline="always", error_model="numpy")
+def _stiffness(law, r, laws):
+    """``k_n = -dF/dr`` [N/m] at length ``r``: ``S0`` (Eq. 15) or Eq. 1's derivative."""
+    if laws[law, _KIND] == 0.0:
+        return laws[law, _S0]
+    p = laws[law, _P]
+    q = laws[law, _Q]
+    return -p * laws[law, _G] * _pow_neg(r, p + 1.0) + q * laws[law, _H] * _pow_neg(r, q + 1.0)
+
+
+@njit(cache=True, error_model="numpy")
+def bond_tangent(x, mat, n_owned, nbr, state, pair_law, laws, order, per, u, out):
+    """``out[i] = sum_b K_b (u_i - u_j)`` over the intact bonds of owned rows ``i``.
+
+    Parameters
+    ----------
+    x : (n, d) float64
+        Positions of owned and ghost rows [m] (ghosts current).
+    mat : (n,) int32
+        Material index.
+    n_owned : int
+        Rows to compute.
+    nbr, state : (n_owned, z)
+        Partner rows and bond states (INTACT and WRAP count; WRAP with the
+        nearest-image separation ``d_c - per_c rint(d_c / per_c)``).
+    pair_law, laws
+        Pair-law and law tables (:func:`pmpar.materials.build`).
+    order : (z,) int64
+        Slots in summation order.
+    per : (d,) float64
+        Period along each axis [m], 0 where not periodic.
+    u : (n, d) float64
+        Displacement-like vector on owned and ghost rows [m].
+    out : (n_owned, d) float64
+        Overwritten with ``K u`` [N] (bond part).
+    """
+    d = x.shape[1]
+    z = state.shape[1]
+    dd = np.empty(3)
+    for i in range(n_owned):
+        for c in range(d):
+            out[i, c] = 0.0
+        for t in range(z):
+            s = order[t]
+            st = state[i, s]
+            if st != INTACT and st != WRAP:
+                continue
+            j = nbr[i, s]
+            r2 = 0.0
+            for c in range(d):
+                a = x[i, c] - x[j, c]
+                if st == WRAP and per[c] > 0.0:
+                    a -= per[c] * np.rint(a / per[c])
+                dd[c] = a
+                r2 += a * a
+            r = math.sqrt(r2)
+            law = pair_law[mat[i], mat[j]]
+            g = -_force(law, r, laws) / r
+            kg = (_stiffness(law, r, laws) - g) / r2
+            nd = 0.0
+            for c in range(d):
+                nd += dd[c] * (u[i, c] - u[j, c])
+            for c in range(d):
+                out[i, c] += g * (u[i, c] - u[j, c]) + kg * nd * dd[c]
+
+
+@njit(cache=True)
+def active_contacts(x, gid, rows, start, cand, ex_row, ex_j, distance, per):
+    """Pairs (owned row, partner row) of the contact lists closer than ``distance`` now.
+
+    The lists as :func:`pmpar.kernels.contact_forces` merges them (rows
+    increasing, partners in global-id order within a row).
+    """
+    d = x.shape[1]
+    big = np.iinfo(np.int64).max
+    n_rows = rows.shape[0]
+    n_ex = ex_row.shape[0]
+    cap = 16 + (cand.shape[0] + n_ex) // 8
+    pi = np.empty(cap, dtype=np.int64)
+    pj = np.empty(cap, dtype=np.int64)
+    m = 0
+    a = 0
+    q = 0
+    while a < n_rows or q < n_ex:
+        ra = rows[a] if a < n_rows else big
+        rq = ex_row[q] if q < n_ex else big
+        i = min(ra, rq)
+        p, p_end = 0, 0
+        if ra == i:
+            p, p_end = start[a], start[a + 1]
+            a += 1
+        while p < p_end or (q < n_ex and ex_row[q] == i):
+            take_ex = q < n_ex and ex_row[q] == i
+            if take_ex and p < p_end:
+                take_ex = gid[ex_j[q]] < gid[cand[p]]
+            if take_ex:
+                j = ex_j[q]
+                q += 1
+            else:
+                j = cand[p]
+                p += 1
+            r2 = 0.0
+            for c in range(d):
+                dc = x[i, c] - x[j, c]
+                if per[c] > 0.0:
+                    dc -= per[c] * np.rint(dc / per[c])
+                r2 += dc * dc
+            if r2 >= distance * distance or r2 == 0.0:
+                continue
+            if m == cap:
+                cap *= 2
+                gi = np.empty(cap, dtype=np.int64)
+                gj = np.empty(cap, dtype=np.int64)
+                gi[:m] = pi[:m]
+                gj[:m] = pj[:m]
+                pi, pj = gi, gj
+            pi[m] = i
+            pj[m] = j
+            m += 1
+    return pi[:m].copy(), pj[:m].copy()
+
+
+@njit(cache=True, error_model="numpy")
+def contact_tangent(x, mat, pi, pj, pair_law, laws, distance, factor, per, u, out):
+    """Add ``K_c (u_i - u_j)`` of the active contact pairs ``(pi, pj)`` to ``out[pi]``.
+
+    ``K_c = k n n^T - (k (d_c - r) / r) (I - n n^T)``, ``k = factor * S0``.
+    """
+    d = x.shape[1]
+    dd = np.empty(3)
+    for e in range(pi.shape[0]):
+        i = pi[e]
+        j = pj[e]
+        r2 = 0.0
+        for c in range(d):
+            a = x[i, c] - x[j, c]
+            if per[c] > 0.0:
+                a -= per[c] * np.rint(a / per[c])
+            dd[c] = a
+            r2 += a * a
+        r = math.sqrt(r2)
+        k = factor * laws[pair_law[mat[i], mat[j]], _S0]
+        g = -k * (distance - r) / r
+        kg = (k - g) / r2
+        nd = 0.0
+        for c in range(d):
+            nd += dd[c] * (u[i, c] - u[j, c])
+        for c in range(d):
+            out[i, c] += g * (u[i, c] - u[j, c]) + kg * nd * dd[c]
+
+
+@njit(cache=True, error_model="numpy")
+def _add_positive_block(D, i, dd, r2, kn, g, w):
+    """``D[i] += w (kn^+ n n^T + g^+ (I - n n^T))`` with ``n = dd / sqrt(r2)``."""
+    d = D.shape[1]
+    kp = max(kn, 0.0)
+    gp = max(g, 0.0)
+    for a in range(d):
+        D[i, a, a] += w * gp
+        for b in range(d):
+            D[i, a, b] += w * (kp - gp) * dd[a] * dd[b] / r2
+
+
+@njit(cache=True, error_model="numpy")
+def local_blocks(x, mat, n_owned, nbr, state, pair_law, laws, per, pi, pj, distance, factor, D):
+    """Add ``2 A_b^+`` of every bond and active contact of the owned rows to ``D[i]``."""
+    d = x.shape[1]
+    z = state.shape[1]
+    dd = np.empty(3)
+    for i in range(n_owned):
+        for s in range(z):
+            st = state[i, s]
+            if st != INTACT and st != WRAP:
+                continue
+            j = nbr[i, s]
+            r2 = 0.0
+            for c in range(d):
+                a = x[i, c] - x[j, c]
+                if st == WRAP and per[c] > 0.0:
+                    a -= per[c] * np.rint(a / per[c])
+                dd[c] = a
+                r2 += a * a
+            r = math.sqrt(r2)
+            law = pair_law[mat[i], mat[j]]
+            _add_positive_block(
+                D, i, dd, r2, _stiffness(law, r, laws), -_force(law, r, laws) / r, 2.0
+            )
+    for e in range(pi.shape[0]):
+        i = pi[e]
+        j = pj[e]
+        r2 = 0.0
+        for c in range(d):
+            a = x[i, c] - x[j, c]
+            if per[c] > 0.0:
+                a -= per[c] * np.rint(a / per[c])
+            dd[c] = a
+            r2 += a * a
+        r = math.sqrt(r2)
+        k = factor * laws[pair_law[mat[i], mat[j]], _S0]
+        _add_positive_block(D, i, dd, r2, k, -k * (distance - r) / r, 2.0)
+
+
+@njit(cache=True, error_model="numpy")
+def max_block_eig_over_mass(D, mass, free):
+    """``max_i lambda_max(D[i]) / mass[i]`` over rows with ``free[i]`` (2x2 or 3x3, closed form).
+
+    The symmetric 3x3 eigenvalue by the trigonometric formula (Smith 1961),
+    raised by ``1e-12`` of the block's norm for its rounding.
+    """
+    d = D.shape[1]
+    best = 0.0
+    for i in range(D.shape[0]):
+        if not free[i]:
+            continue
+        if d == 2:
+            a, b, c = D[i, 0, 0], D[i, 0, 1], D[i, 1, 1]
+            h = 0.5 * (a + c)
+            lam = h + math.sqrt(0.25 * (a - c) * (a - c) + b * b)
+            scale = abs(a) + abs(c) + 2.0 * abs(b)
+        else:
+            a00, a11, a22 = D[i, 0, 0], D[i, 1, 1], D[i, 2, 2]
+            a01, a02, a12 = D[i, 0, 1], D[i, 0, 2], D[i, 1, 2]
+            p1 = a01 * a01 + a02 * a02 + a12 * a12
+            qq = (a00 + a11 + a22) / 3.0
+            scale = abs(a00) + abs(a11) + abs(a22) + 2.0 * (abs(a01) + abs(a02) + abs(a12))
+            b00, b11, b22 = a00 - qq, a11 - qq, a22 - qq
+            p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+            if p2 <= 0.0:
+                lam = qq
+            else:
+                pp = math.sqrt(p2 / 6.0)
+                det = (
+                    b00 * (b11 * b22 - a12 * a12)
+                    - a01 * (a01 * b22 - a12 * a02)
+                    + a02 * (a01 * a12 - b11 * a02)
+                )
+                rr = det / (2.0 * pp * pp * pp)
+                rr = min(max(rr, -1.0), 1.0)
+                lam = qq + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
+        lam = (lam + 1e-12 * scale) / mass[i]
+        if lam > best:
+            best = lam
+    return best
+
+
+@njit(cache=True)
+def _fixed_point_sums(p, e, out, k):
+    """Add ``sum floor(ldexp(p, e))`` and the next 32 bits of ``ldexp(p, e)`` to ``out[2k:2k+2]``.
+
+    Every term is split as ``t = ldexp(p_m, e) = h + l 2^-32 + rest`` with
+    ``h = floor(t)``, ``l = floor((t - h) 2^32)`` (exact operations) and the
+    rest dropped: a rank-independent rounding of each term, then exact integer
+    sums (associative), so the total does not depend on how terms are split
+    over ranks. The caller chooses ``e`` so that ``|sum h| < 2^62``.
+    """
+    hi = 0
+    lo = 0
+    for m in range(p.shape[0]):
+        t = math.ldexp(p[m], e)
+        h = math.floor(t)
+        lo += np.int64(math.floor((t - h) * 4294967296.0))
+        hi += np.int64(h)
+    out[2 * k] += hi
+    out[2 * k + 1] += lo
+
+
+# --------------------------------------------------------------------------
+# the operator and Lanczos (collective)
+# --------------------------------------------------------------------------
+def _dots(comm, pairs, n_terms: int) -> np.ndarray:
+    """Global dot products of ``(a, b)`` pairs of owned-row arrays, bitwise on any rank count.
+
+    ``n_terms``: the global number of terms of one product (sets the
+    fixed-point exponent so that no integer sum can overflow).
+    """
+    prods = [np.multiply(a, b).ravel() for a, b in pairs]
+    top = np.array([float(np.max(np.abs(p))) if p.size else 0.0 for p in prods])
+    comm.Allreduce(MPI.IN_PLACE, top, op=MPI.MAX)
+    sums = np.zeros(2 * len(prods), dtype=np.int64)
+    exps = []
+    headroom = max(1, math.ceil(math.log2(n_terms + 1))) + 2
+    for k, p in enumerate(prods):
+        if top[k] == 0.0 or not math.isfinite(top[k]):
+            exps.append(None)
+            continue
+        e = 62 - headroom - math.frexp(top[k])[1]
+        exps.append(e)
+        _fixed_point_sums(p, e, sums, k)
+    comm.Allreduce(MPI.IN_PLACE, sums, op=MPI.SUM)
+    out = np.empty(len(prods))
+    for k, e in enumerate(exps):
+        if e is None:
+            out[k] = top[k] if not math.isfinite(top[k]) else 0.0
+        else:
+            hi, lo = float(sums[2 * k]), float(sums[2 * k + 1])
+            out[k] = math.ldexp(hi, -e) + math.ldexp(lo, -e - 32)
+    return out
+
+
+class Tangent:
+    """The tangent stiffness of ``sim``'s body at its current positions (collective).
+
+    Takes a copy of the positions with current ghosts (``sim.store.x`` is not
+    touched; a pending rebuild is done first: the partner rows and contact
+    lists must be current), the active contact pairs and the rigid-contact
+    blocks; :meth:`apply` then computes ``K u`` any number of times.
+
+    Parameters
+    ----------
+    sim : pmpar.sim.Simulation
+    """
+
+    def __init__(self, sim):
+        if sim._need_rebuild:
+            sim.rebuild()
+        self.sim = sim
+        st = sim.store
+        self.n = n = st.n_owned
+        self.d = d = st.x.shape[1]
+        self.x = st.x.copy()
+        sim.halo.update(self.x)
+        self._u = np.zeros_like(self.x)
+        self.per = np.ascontiguousarray(sim.period, dtype=np.float64)
+        self.order = np.ascontiguousarray(sim.sum_order, dtype=np.int64)
+        if sim.contact.enabled:
+            self.pi, self.pj = active_contacts(
+                self.x, st.gid, sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j,
+                sim.contact_distance, self.per,
+            )  # fmt: skip
+        else:
+            self.pi = self.pj = np.zeros(0, dtype=np.int64)
+        self.factor = float(sim.contact.stiffness)
+        # rigid bodies: one diagonal block per particle in contact
+        from .loads.rigid import Rigid
+
+        rows, blocks, plus = [], [], []
+        for ld in sim.loads:
+            if not isinstance(ld, Rigid):
+                continue
+            dv = self.x[:n] - ld.X
+            if sim.lattice.periodic:
+                dv = sim.lattice.min_image(dv)
+            dv[:, ~ld.mask] = 0.0
+            r2 = np.einsum("ij,ij->i", dv, dv)
+            hit = np.nonzero((r2 < ld.R * ld.R) & (r2 > 0.0))[0]
+            rho = np.sqrt(r2[hit])
+            nv = dv[hit] / rho[:, None]
+            delta = ld.R - rho
+            nn = np.einsum("ia,ib->iab", nv, nv)
+            proj = np.diag(ld.mask.astype(np.float64))[None] - nn
+            kn = 2.0 * ld.K * delta
+            geo = ld.K * delta * delta / rho
+            rows.append(hit)
+            blocks.append(kn[:, None, None] * nn - geo[:, None, None] * proj)
+            plus.append(kn[:, None, None] * nn)
+        self.r_rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
+        self.r_blocks = np.concatenate(blocks) if blocks else np.zeros((0, d, d))
+        self.r_plus = np.concatenate(plus) if plus else np.zeros((0, d, d))
+        self.products = 0
+
+    def apply(self, u: np.ndarray, out: np.ndarray) -> None:
+        """``out = K u`` on the owned rows [N] for ``u`` on the owned rows [m].
+
+        Ghost values of ``u`` are exchanged on an internal copy (collective).
+        """
+        sim, st, n = self.sim, self.sim.store, self.n
+        w = self._u
+        w[:n] = u
+        sim.halo.update(w)
+        bond_tangent(
+            self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.order,
+            self.per, w, out,
+        )  # fmt: skip
+        if len(self.pi):
+            contact_tangent(
+                self.x, st.mat, self.pi, self.pj, sim.pair_law, sim.law_table,
+                sim.contact_distance, self.factor, self.per, w, out,
+            )  # fmt: skip
+        if len(self.r_rows):
+            np.add.at(out, self.r_rows, np.einsum("iab,ib->ia", self.r_blocks, w[self.r_rows]))
+        self.products += 1
+
+    def local_bound(self, free: np.ndarray) -> float:
+        """``lambda_loc`` of the module docstring over the rows with ``free`` [1/s^2] (global)."""
+        sim, st, n = self.sim, self.sim.store, self.n
+        D = np.zeros((n, self.d, self.d))
+        local_blocks(
+            self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per,
+            self.pi, self.pj, sim.contact_distance, self.factor, D,
+        )  # fmt: skip
+        if len(self.r_rows):
+            np.add.at(D, self.r_rows, self.r_plus)
+        mass = sim.mass_of_mat[st.mat[:n]]
+        lam = max_block_eig_over_mass(D, mass, free)
+        return sim.comm.allreduce(lam, op=MPI.MAX)
+
+
+def tangent_apply(sim, u: np.ndarray, out: np.ndarray) -> None:
+    """``out = K u``: the body's tangent stiffness at ``sim.store.x`` times ``u`` (collective).
+
+    Parameters
+    ----------
+    sim : pmpar.sim.Simulation
+    u : (n_owned, d) float64
+        Values on the owned rows [m].
+    out : (n_owned, d) float64
+        Overwritten with ``K u`` [N]: bonds (INTACT and WRAP), active contacts
+        and rigid-body contacts, with the blocks of the module docstring.
+
+    For many products build one :class:`Tangent` and call its ``apply``.
+    """
+    Tangent(sim).apply(u, out)
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    """Result of :func:`estimate`.
+
+    Attributes
+    ----------
+    lam : float
+        The upper estimate ``min(ritz + residual, local)`` of ``lambda_max(M^-1 K)`` [1/s^2].
+    ritz : float
+        Largest Ritz value (a lower bound) [1/s^2].
+    residual : float
+        Residual norm of the top Ritz pair [1/s^2].
+    local : float
+        Rigorous per-particle bound ``lambda_loc`` [1/s^2].
+    products : int
+        Products ``K u`` done (each about one force evaluation).
+    seconds : float
+        Wall time of the estimate [s].
+    converged : bool
+        The residual fell below ``tol * ritz``.
+    """
+
+    lam: float
+    ritz: float
+    residual: float
+    local: float
+    products: int
+    seconds: float
+    converged: bool
+
+    @property
+    def dt_limit(self) -> float:
+        """``2 / sqrt(lam)`` [s] (Eq. 19)."""
+        return 2.0 / math.sqrt(self.lam) if self.lam > 0 else math.inf
+
+
+def estimate(
+    sim, max_steps: int = 60, tol: float = 2e-3, min_steps: int = 8, seed: int = 0
+) -> Spectrum:
+    """Largest eigenvalue of ``M^-1 K`` of the free particles, from above (collective).
+
+    Lanczos on ``M^-1/2 K M^-1/2`` (three-term recurrence with a second
+    Gram-Schmidt pass against the last two vectors) from the start vector
+    ``uniform(seed, PURPOSE_START, gid, c) - 1/2`` on free rows; stops when
+    the residual of the top Ritz pair is below ``tol`` times its value (at
+    least ``min_steps``, at most ``max_steps`` products). Bitwise the same
+    on any number of ranks.
+
+    Parameters
+    ----------
+    sim : pmpar.sim.Simulation
+    max_steps, min_steps : int
+        Bounds on the number of products ``K u``.
+    tol : float
+        Relative residual at which to stop (the estimate is then at most
+        ``1 + tol`` times the Ritz value, unless capped lower).
+    seed : int
+        Key of the start vector.
+
+    Returns
+    -------
+    Spectrum
+    """
+    t0 = time.perf_counter()
+    comm = sim.comm
+    op = Tangent(sim)
+    st = sim.store
+    n, d = op.n, op.d
+    free = st.bc[:n] < 0
+    s = np.where(free, 1.0 / np.sqrt(sim.mass_of_mat[st.mat[:n]]), 0.0)[:, None]
+    n_terms = comm.allreduce(n * d)
+    local = op.local_bound(free)
+
+    v = np.empty((n, d))
+    for c in range(d):
+        v[:, c] = uniform(seed, PURPOSE_START, st.gid[:n], c) - 0.5
+    v *= free[:, None]
+    nrm = math.sqrt(_dots(comm, [(v, v)], n_terms)[0])
+    if nrm == 0.0:  # nothing free
+        return Spectrum(0.0, 0.0, 0.0, local, 0, time.perf_counter() - t0, True)
+    v /= nrm
+    v_old = np.zeros_like(v)
+    w = np.empty_like(v)
+    alphas, betas = [], []
+    beta = 0.0
+    ritz = resid = 0.0
+    converged = False
+    for k in range(max_steps):
+        op.apply(s * v, w)
+        w *= s
+        alpha = _dots(comm, [(w, v)], n_terms)[0]
+        w -= alpha * v
+        w -= beta * v_old
+        h1, h2 = _dots(comm, [(w, v), (w, v_old)], n_terms)
+        w -= h1 * v
+        w -= h2 * v_old
+        alpha += h1
+        beta_next = math.sqrt(max(_dots(comm, [(w, w)], n_terms)[0], 0.0))
+        alphas.append(alpha)
+        T = np.diag(alphas) + np.diag(betas, 1) + np.diag(betas, -1)
+        vals, vecs = np.linalg.eigh(T)
+        ritz, resid = float(vals[-1]), beta_next * abs(float(vecs[-1, -1]))
+        # one decision for all ranks (LAPACK need not be bitwise across nodes)
+        ritz, resid = comm.bcast((ritz, resid), root=0)
+        if k + 1 >= min_steps and resid <= tol * abs(ritz):
+            converged = True
+            break
+        if beta_next <= 1e-14 * abs(ritz):  # invariant subspace: exact
+            converged = True
+            break
+        betas.append(beta_next)
+        v_old, v = v, w / beta_next
+        w = np.empty_like(v)
+        beta = beta_next
+    lam = min(ritz + resid, local)
+    return Spectrum(lam, ritz, resid, local, op.products, time.perf_counter() - t0, converged)
+
+
+def lambda_max(sim, **kw) -> float:
+    """Upper estimate of the largest eigenvalue of ``M^-1 K`` [1/s^2] (see :func:`estimate`)."""
+    return estimate(sim, **kw).lam
+
+
+def dt_limit_from_body(sim, **kw) -> float:
+    """Leapfrog's stability limit of the body as it is, ``2 / sqrt(lambda_max)`` [s] (Eq. 19).
+
+    Collective; the same value on every rank and on any number of ranks.
+    """
+    return estimate(sim, **kw).dt_limit

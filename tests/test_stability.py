@@ -1,0 +1,359 @@
+"""The time step from the body (pmpar.stability) against dense eigensolves.
+
+The dense tangent stiffness is assembled here independently of the code's
+kernels: bonds found by a brute-force (nearest-image) search of the lattice
+sites, forces and stiffnesses from the numpy law formulas of
+:class:`pmpar.materials.BondLaw` (``-dF/dr`` by its own formula and checked
+against a finite difference of ``F``), contacts and rigid-body contacts from
+their definitions, each pair's block the Hessian of its potential. Its
+largest eigenvalue (``numpy.linalg.eigvalsh`` of ``M^-1/2 K M^-1/2`` over the
+free particles) is what :func:`pmpar.stability.lambda_max` must bound from
+above, within 2 %.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import SCRIPTS, run_mpi
+from helpers import make_sim
+
+from pmpar import kernels, stability
+
+R0 = 0.01
+D_FCC = R0 * math.sqrt(2.0 / 3.0)
+
+MATERIALS = """
+[[material]]
+name = "stiff"
+density = 2400.0
+law = "linear"
+E = 3.0e10
+r_t = 1.5
+r_c = 0.5
+[[material]]
+name = "gfrp"
+density = 1900.0
+law = "lj"
+p = 7
+q = 14
+E = 2.0e10
+r_c = 0.5
+[[material]]
+name = "soft"
+density = 1100.0
+law = "lj"
+p = 3
+q = 5
+E = 3.0e8
+"""
+
+
+def _deck(kind, size, periodic="[]", extra=""):
+    """Three layers across x: linear (45 %), Eq. 1 (7, 14) (30 %), Eq. 1 (3, 5) (the rest)."""
+    tail = ", -1.0" * (2 if kind == "fcc" else 1)
+    w = size[0]
+    regions = "".join(
+        f'[[region]]\nmaterial = "{m}"\nshape = "box"\n'
+        f"min = [{a!r}{tail}]\nmax = [{b!r}{tail.replace('-', '')}]\n"
+        for m, a, b in (
+            ("stiff", 0.0, 0.45 * w),
+            ("gfrp", 0.45 * w, 0.75 * w),
+            ("soft", 0.75 * w, 2.0),
+        )
+    )
+    return f"""
+[lattice]
+kind = "{kind}"
+spacing = {R0}
+size = {list(size)}
+periodic = {periodic}
+{MATERIALS}
+{regions}
+[contact]
+enabled = true
+[run]
+steps = 1
+{extra}
+"""
+
+
+def _bonds(sim):
+    """Bonded pairs (a < b, positions' rows) by brute force on the reference sites."""
+    st = sim.store
+    x0 = st.x0
+    dx = x0[:, None, :] - x0[None, :, :]
+    dx = sim.lattice.min_image(dx)
+    r = np.linalg.norm(dx, axis=2)
+    a, b = np.nonzero(np.triu(np.abs(r - R0) < 1e-6 * R0, 1))
+    return a, b
+
+
+def _min_image(sim, d):
+    return sim.lattice.min_image(d) if sim.lattice.periodic else d
+
+
+def _pair_block(n, kn, g):
+    """Hessian of a pair potential: ``kn n n^T + g (I - n n^T)``, ``g = -F/r``."""
+    nn = np.outer(n, n)
+    return kn * nn + g * (np.eye(len(n)) - nn)
+
+
+def _stiffness_checked(law, r):
+    k = float(law.stiffness(r))
+    h = 1e-6 * r
+    fd = -(float(law.force(r + h)) - float(law.force(r - h))) / (2 * h)
+    assert k == pytest.approx(fd, rel=1e-5, abs=1e-6 * law.S0)
+    return k
+
+
+def dense_K(sim, broken=frozenset()):
+    """The tangent stiffness (n d x n d) [N/m], the active contacts and rigid contacts."""
+    st = sim.store
+    n, d = st.n_owned, st.x.shape[1]
+    x = st.x[:n]
+    gid = st.gid[:n]
+    K = np.zeros((n * d, n * d))
+
+    def add(i, j, blk):
+        si, sj = slice(i * d, i * d + d), slice(j * d, j * d + d)
+        K[si, si] += blk
+        K[sj, sj] += blk
+        K[si, sj] -= blk
+        K[sj, si] -= blk
+
+    a, b = _bonds(sim)
+    bonded = set()
+    for i, j in zip(a, b, strict=True):
+        key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
+        if key in broken:
+            continue
+        bonded.add(key)
+        dv = _min_image(sim, x[i] - x[j])
+        r = float(np.linalg.norm(dv))
+        law = sim.laws[sim.pair_law[st.mat[i], st.mat[j]]]
+        add(i, j, _pair_block(dv / r, _stiffness_checked(law, r), -float(law.force(r)) / r))
+    n_contacts = 0
+    if sim.contact.enabled:
+        dc = sim.contact.distance * R0
+        for i in range(n):
+            for j in range(i + 1, n):
+                key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
+                if key in bonded:
+                    continue
+                dv = _min_image(sim, x[i] - x[j])
+                r = float(np.linalg.norm(dv))
+                if r < dc:
+                    k = sim.contact.stiffness * sim.laws[sim.pair_law[st.mat[i], st.mat[j]]].S0
+                    add(i, j, _pair_block(dv / r, k, -k * (dc - r) / r))  # F = k (dc - r)
+                    n_contacts += 1
+    n_rigid = 0
+    for ld in sim.loads:
+        if not hasattr(ld, "R"):
+            continue
+        for i in range(n):
+            dv = _min_image(sim, x[i] - ld.X) * ld.mask
+            rho = float(np.linalg.norm(dv))
+            if 0 < rho < ld.R:
+                # phi = K delta^3 / 3, delta = R - rho: phi' = -K delta^2, phi'' = 2 K delta
+                nv = dv / rho
+                delta = ld.R - rho
+                nn = np.outer(nv, nv)
+                blk = 2 * ld.K * delta * nn - ld.K * delta**2 / rho * (np.diag(ld.mask * 1.0) - nn)
+                K[i * d : i * d + d, i * d : i * d + d] += blk
+                n_rigid += 1
+    return K, n_contacts, n_rigid
+
+
+def dense_lambda(sim, broken=frozenset()):
+    """Largest eigenvalue of M^-1 K over the free particles, assembled independently."""
+    st = sim.store
+    n, d = st.n_owned, st.x.shape[1]
+    K, n_contacts, n_rigid = dense_K(sim, broken)
+    free = np.repeat(st.bc[:n] < 0, d)
+    s = 1.0 / np.sqrt(np.repeat(sim.mass_of_mat[st.mat[:n]], d))
+    A = (s[:, None] * K * s[None, :])[np.ix_(free, free)]
+    assert np.allclose(A, A.T, rtol=0, atol=1e-9 * np.abs(A).max())
+    return float(np.linalg.eigvalsh(A)[-1]), n_contacts, n_rigid
+
+
+def _break_across(sim, axis, at):
+    """Break every bond crossing the plane ``x[axis] = at`` (both ends); return their gid pairs."""
+    st = sim.store
+    n = st.n_owned
+    y = st.x[:, axis]  # (before any displacement: the sites, ghosts too)
+    broken = set()
+    for i in range(n):
+        for s in range(st.state.shape[1]):
+            if st.state[i, s] != kernels.INTACT:
+                continue
+            j = st.nbr[i, s]
+            if (y[i] - at) * (y[j] - at) < 0:
+                st.state[i, s] = kernels.BROKEN
+                broken.add((min(st.gid[i], st.gid[j]), max(st.gid[i], st.gid[j])))
+    return broken
+
+
+def _prepare(sim, compress=1.0, axis=1, jitter=0.0, cut=None):
+    """Rebuild, break bonds across a plane, compress along ``axis`` and jitter (serial)."""
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    broken = _break_across(sim, axis, cut) if cut is not None else frozenset()
+    x = st.x[:n]
+    c = x[:, axis].mean()
+    x[:, axis] = c + compress * (x[:, axis] - c)
+    if jitter:
+        rng = np.random.default_rng(7)
+        x += jitter * R0 * rng.uniform(-1, 1, size=x.shape)
+    sim._need_rebuild = True
+    return broken
+
+
+FIXED_BOTTOM = """
+[[boundary]]
+kind = "fixed"
+shape = "box"
+min = [-1.0, -1.0{z0}]
+max = [1.0, 0.004{z1}]
+"""
+FIXED_BOTTOM_2D = FIXED_BOTTOM.format(z0="", z1="")
+FIXED_BOTTOM_3D = FIXED_BOTTOM.format(z0=", -1.0", z1=", 1.0")
+
+SUPPORT = """
+[[load]]
+kind = "support"
+shape = "circle"
+radius = 0.03
+position = [0.05, 0.1045]
+"""
+
+CASES = {
+    # name: (kind, size, periodic, extra, prepare kwargs)
+    "tri_rest": ("triangular", (0.12, 0.08), "[]", "", {}),
+    "tri_compressed_contacts": (
+        "triangular", (0.12, 0.08), "[]", FIXED_BOTTOM_2D,
+        dict(compress=0.95, jitter=0.02, cut=0.04),
+    ),
+    "tri_stretched": ("triangular", (0.12, 0.08), "[]", "", dict(compress=1.03, jitter=0.01)),
+    "tri_support": (
+        "triangular", (0.12, 0.08), "[]", SUPPORT, dict(compress=0.98, jitter=0.01, cut=0.03)
+    ),
+    "tri_periodic_x": (
+        "triangular", (0.2, 0.06), '["x"]', "", dict(compress=0.96, jitter=0.02, cut=0.03)
+    ),
+    "fcc_rest": ("fcc", (0.05, 0.05, 0.05), "[]", "", {}),
+    "fcc_compressed_contacts": (
+        "fcc", (0.05, 0.05, 0.05), "[]", FIXED_BOTTOM_3D,
+        dict(compress=0.95, jitter=0.02, cut=0.025),
+    ),
+    "fcc_periodic_z": (
+        "fcc", (0.05, 0.05, 12 * D_FCC), '["z"]', "", dict(compress=0.96, jitter=0.02, cut=0.025)
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_lambda_max_bounds_the_dense_eigenvalue_within_two_percent(case):
+    kind, size, periodic, extra, prep = CASES[case]
+    sim = make_sim(_deck(kind, size, periodic, extra))
+    assert len(set(sim.store.mat.tolist())) == 3  # linear + two Eq. 1 layers
+    broken = _prepare(sim, **prep)
+    est = stability.estimate(sim)
+    lam, n_contacts, n_rigid = dense_lambda(sim, broken)
+    if prep.get("cut") is not None and prep.get("compress", 1.0) < 1.0:
+        assert n_contacts > 0  # the broken pairs closed into contact
+    if "support" in case:
+        assert n_rigid > 0
+    if "fixed" in extra:
+        assert np.count_nonzero(sim.store.bc >= 0) > 5  # held rows, dropped
+    assert est.ritz <= lam * (1 + 1e-9)  # Ritz values are inside the spectrum
+    assert est.local >= lam * (1 - 1e-12)  # the per-particle bound is rigorous
+    assert lam <= est.lam <= 1.02 * lam, (est, lam)
+    assert est.products <= 60
+
+
+def test_tangent_apply_is_the_dense_matrix():
+    """K u of the kernel equals the dense assembly's, row by row (a body with contacts)."""
+    kind, size, periodic, extra, prep = CASES["tri_periodic_x"]
+    sim = make_sim(_deck(kind, size, periodic, SUPPORT.replace("0.05, 0.1045", "0.1, 0.0745")))
+    _prepare(sim, **prep)
+    op = stability.Tangent(sim)
+    st = sim.store
+    n, d = st.n_owned, 2
+    u = np.random.default_rng(1).normal(size=(n, d)) * R0
+    out = np.empty((n, d))
+    op.apply(u, out)
+    assert len(op.pi) > 0 and len(op.r_rows) > 0
+    K, _, _ = dense_K(sim, _broken_pairs(sim))
+    np.testing.assert_allclose(out.ravel(), K @ u.ravel(), rtol=1e-9, atol=1e-9 * np.abs(out).max())
+
+
+def _broken_pairs(sim):
+    st = sim.store
+    rows, slots = np.nonzero(st.state[: st.n_owned] == kernels.BROKEN)
+    j = st.nbr[rows, slots]
+    g = st.gid
+    return {(min(g[a], g[b]), max(g[a], g[b])) for a, b in zip(rows, j, strict=True)}
+
+
+LINEAR = """
+[lattice]
+kind = "triangular"
+spacing = 0.01
+size = [0.2, 0.15]
+[[material]]
+name = "m"
+density = 1000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.5
+[[material]]
+name = "light"
+density = 400.0
+law = "linear"
+E = 1.0e9
+r_t = 1.5
+[[region]]
+material = "light"
+shape = "box"
+min = [0.0, 0.0]
+max = [0.05, 1.0]
+[initial]
+random_velocity = 1e-3
+seed = 3
+[run]
+steps = 1
+"""
+
+
+def test_leapfrog_stability_at_the_body_limit():
+    """0.95 of the body's limit stays bounded, 1.1 of it blows up (linear: K is constant)."""
+
+    def run(factor):
+        sim = make_sim(LINEAR)
+        sim.dt = factor * stability.dt_limit_from_body(sim)
+        for _ in range(400):
+            sim.step()
+        return np.abs(sim.store.v).max()
+
+    sim = make_sim(LINEAR)
+    est = stability.estimate(sim)
+    lam, _, _ = dense_lambda(sim)
+    assert lam <= est.lam <= 1.02 * lam
+    assert run(0.95) < 1e-2
+    assert run(1.1) > 1e3
+
+
+@pytest.mark.mpi
+def test_lambda_max_bitwise_on_1_2_3_ranks():
+    values = []
+    for n in (1, 2, 3):
+        r = run_mpi(n, [str(SCRIPTS / "stability_ranks.py")], timeout=240)
+        assert r.returncode == 0, r.stderr[-3000:]
+        line = [ln for ln in r.stdout.splitlines() if ln.startswith("lam ")]
+        assert len(line) == 1, r.stdout
+        values.append(line[0])
+    assert values[0] == values[1] == values[2], values
