@@ -125,8 +125,8 @@ def _stiffness(law, r, laws):
 
 
 @njit(cache=True, error_model="numpy")
-def bond_tangent(x, mat, n_owned, nbr, state, pair_law, laws, order, per, u, out):
-    """``out[i] = sum_b K_b (u_i - u_j)`` over the intact bonds of owned rows ``i``.
+def bond_coefficients(x, mat, n_owned, nbr, state, pair_law, laws, per, coef):
+    """Coefficients of every intact bond's block: ``g = -F/r`` and ``(k_n - g) / r^2``.
 
     Parameters
     ----------
@@ -141,23 +141,17 @@ def bond_tangent(x, mat, n_owned, nbr, state, pair_law, laws, order, per, u, out
         nearest-image separation ``d_c - per_c rint(d_c / per_c)``).
     pair_law, laws
         Pair-law and law tables (:func:`pmpar.materials.build`).
-    order : (z,) int64
-        Slots in summation order.
     per : (d,) float64
         Period along each axis [m], 0 where not periodic.
-    u : (n, d) float64
-        Displacement-like vector on owned and ghost rows [m].
-    out : (n_owned, d) float64
-        Overwritten with ``K u`` [N] (bond part).
+    coef : (n_owned, z, 2) float64
+        Overwritten: ``g`` [N/m] and ``(k_n - g) / r^2`` [N/m^3] per slot (0 if no bond).
     """
     d = x.shape[1]
     z = state.shape[1]
-    dd = np.empty(3)
     for i in range(n_owned):
-        for c in range(d):
-            out[i, c] = 0.0
-        for t in range(z):
-            s = order[t]
+        for s in range(z):
+            coef[i, s, 0] = 0.0
+            coef[i, s, 1] = 0.0
             st = state[i, s]
             if st != INTACT and st != WRAP:
                 continue
@@ -167,17 +161,54 @@ def bond_tangent(x, mat, n_owned, nbr, state, pair_law, laws, order, per, u, out
                 a = x[i, c] - x[j, c]
                 if st == WRAP and per[c] > 0.0:
                     a -= per[c] * np.rint(a / per[c])
-                dd[c] = a
                 r2 += a * a
             r = math.sqrt(r2)
             law = pair_law[mat[i], mat[j]]
             g = -_force(law, r, laws) / r
-            kg = (_stiffness(law, r, laws) - g) / r2
+            coef[i, s, 0] = g
+            coef[i, s, 1] = (_stiffness(law, r, laws) - g) / r2
+
+
+@njit(cache=True, error_model="numpy")
+def bond_tangent(x, n_owned, nbr, state, order, per, coef, u, out):
+    """``out[i] = sum_b K_b (u_i - u_j)`` over the intact bonds of owned rows ``i``.
+
+    ``K_b (u_i - u_j) = g du + ((k_n - g) / r^2) (d . du) d`` with ``du = u_i - u_j``,
+    ``d = x_i - x_j`` (nearest image for WRAP) and the coefficients of
+    :func:`bond_coefficients`; summed in the slot order ``order``.
+
+    Parameters
+    ----------
+    u : (n, d) float64
+        Displacement-like vector on owned and ghost rows [m].
+    out : (n_owned, d) float64
+        Overwritten with the bond part of ``K u`` [N].
+    """
+    d = x.shape[1]
+    z = state.shape[1]
+    dd = np.empty(3)
+    du = np.empty(3)
+    for i in range(n_owned):
+        for c in range(d):
+            out[i, c] = 0.0
+        for t in range(z):
+            s = order[t]
+            st = state[i, s]
+            if st != INTACT and st != WRAP:
+                continue
+            j = nbr[i, s]
             nd = 0.0
             for c in range(d):
-                nd += dd[c] * (u[i, c] - u[j, c])
+                a = x[i, c] - x[j, c]
+                if st == WRAP and per[c] > 0.0:
+                    a -= per[c] * np.rint(a / per[c])
+                dd[c] = a
+                du[c] = u[i, c] - u[j, c]
+                nd += a * du[c]
+            g = coef[i, s, 0]
+            kg = coef[i, s, 1] * nd
             for c in range(d):
-                out[i, c] += g * (u[i, c] - u[j, c]) + kg * nd * dd[c]
+                out[i, c] += g * du[c] + kg * dd[c]
 
 
 @njit(cache=True)
@@ -360,24 +391,117 @@ def max_block_eig_over_mass(D, mass, free):
 
 
 @njit(cache=True)
-def _fixed_point_sums(p, e, out, k):
-    """Add ``sum floor(ldexp(p, e))`` and the next 32 bits of ``ldexp(p, e)`` to ``out[2k:2k+2]``.
+def _max_abs_product(a, b):
+    """``max |a_m b_m|`` over the flattened arrays."""
+    top = 0.0
+    for m in range(a.shape[0]):
+        top = max(top, abs(a[m] * b[m]))
+    return top
 
-    Every term is split as ``t = ldexp(p_m, e) = h + l 2^-32 + rest`` with
-    ``h = floor(t)``, ``l = floor((t - h) 2^32)`` (exact operations) and the
-    rest dropped: a rank-independent rounding of each term, then exact integer
-    sums (associative), so the total does not depend on how terms are split
+
+@njit(cache=True)
+def _fixed_point_dot(a, b, e, out, k):
+    """Add the fixed-point sum of the products ``a_m b_m`` scaled by ``2^e`` to ``out[2k:2k+2]``.
+
+    Every term ``t = ldexp(a_m b_m, e)`` is split as ``h + l 2^-32 + rest``
+    with ``h = floor(t)``, ``l = floor((t - h) 2^32)`` and the rest dropped: a
+    rank-independent rounding of each term, then exact integer sums
+    (associative), so the total does not depend on how the terms are split
     over ranks. The caller chooses ``e`` so that ``|sum h| < 2^62``.
     """
     hi = 0
     lo = 0
-    for m in range(p.shape[0]):
-        t = math.ldexp(p[m], e)
+    scale = math.ldexp(1.0, e) if -1000 < e < 1000 else 0.0
+    for m in range(a.shape[0]):
+        p = a[m] * b[m]
+        t = p * scale if scale != 0.0 else math.ldexp(p, e)  # exact: a power of two
         h = math.floor(t)
         lo += np.int64(math.floor((t - h) * 4294967296.0))
         hi += np.int64(h)
     out[2 * k] += hi
     out[2 * k + 1] += lo
+
+
+@njit(cache=True, error_model="numpy")
+def tridiagonal_top(alpha, beta):
+    """Largest eigenvalue of a symmetric tridiagonal matrix, last component of its eigenvector.
+
+    Implicit QL with Wilkinson shifts (``tqli``, Numerical Recipes 11.4)
+    carrying only the last row of the eigenvector matrix (the Golub-Welsch
+    device): ``O(k^2)``, plain arithmetic, no LAPACK.
+
+    Parameters
+    ----------
+    alpha : (k,) float64
+        Diagonal.
+    beta : (k-1,) float64
+        Off-diagonal.
+
+    Returns
+    -------
+    theta : float
+        Largest eigenvalue.
+    z_last : float
+        ``|e_k^T z|`` of its unit eigenvector ``z``.
+    """
+    n = alpha.shape[0]
+    d = alpha.copy()
+    e = np.zeros(n)
+    e[: n - 1] = beta
+    z = np.zeros(n)
+    z[n - 1] = 1.0
+    eps = 2.220446049250313e-16
+    for m0 in range(n):
+        it = 0
+        while True:
+            m = m0
+            while m < n - 1:
+                dd = abs(d[m]) + abs(d[m + 1])
+                if abs(e[m]) <= eps * dd:
+                    break
+                m += 1
+            if m == m0 or it >= 60:
+                break
+            it += 1
+            g = (d[m0 + 1] - d[m0]) / (2.0 * e[m0])
+            r = math.hypot(g, 1.0)
+            g = d[m] - d[m0] + e[m0] / (g + (r if g >= 0.0 else -r))
+            s = 1.0
+            c = 1.0
+            p = 0.0
+            i = m - 1
+            early = False
+            while i >= m0:
+                f = s * e[i]
+                b = c * e[i]
+                r = math.hypot(f, g)
+                e[i + 1] = r
+                if r == 0.0:
+                    d[i + 1] -= p
+                    e[m] = 0.0
+                    early = True
+                    break
+                s = f / r
+                c = g / r
+                g = d[i + 1] - p
+                r = (d[i] - g) * s + 2.0 * c * b
+                p = s * r
+                d[i + 1] = g + p
+                g = c * r - b
+                f = z[i + 1]
+                z[i + 1] = s * z[i] + c * f
+                z[i] = c * z[i] - s * f
+                i -= 1
+            if early:
+                continue
+            d[m0] -= p
+            e[m0] = g
+            e[m] = 0.0
+    top = 0
+    for i in range(1, n):
+        if d[i] > d[top]:
+            top = i
+    return d[top], abs(z[top])
 
 
 # --------------------------------------------------------------------------
@@ -387,23 +511,24 @@ def _dots(comm, pairs, n_terms: int) -> np.ndarray:
     """Global dot products of ``(a, b)`` pairs of owned-row arrays, bitwise on any rank count.
 
     ``n_terms``: the global number of terms of one product (sets the
-    fixed-point exponent so that no integer sum can overflow).
+    fixed-point exponent so that no integer sum can overflow). Two
+    all-reduces for all the pairs.
     """
-    prods = [np.multiply(a, b).ravel() for a, b in pairs]
-    top = np.array([float(np.max(np.abs(p))) if p.size else 0.0 for p in prods])
+    flat = [(a.reshape(-1), b.reshape(-1)) for a, b in pairs]
+    top = np.array([_max_abs_product(a, b) for a, b in flat])
     comm.Allreduce(MPI.IN_PLACE, top, op=MPI.MAX)
-    sums = np.zeros(2 * len(prods), dtype=np.int64)
+    sums = np.zeros(2 * len(flat), dtype=np.int64)
     exps = []
     headroom = max(1, math.ceil(math.log2(n_terms + 1))) + 2
-    for k, p in enumerate(prods):
+    for k, (a, b) in enumerate(flat):
         if top[k] == 0.0 or not math.isfinite(top[k]):
             exps.append(None)
             continue
         e = 62 - headroom - math.frexp(top[k])[1]
         exps.append(e)
-        _fixed_point_sums(p, e, sums, k)
+        _fixed_point_dot(a, b, e, sums, k)
     comm.Allreduce(MPI.IN_PLACE, sums, op=MPI.SUM)
-    out = np.empty(len(prods))
+    out = np.empty(len(flat))
     for k, e in enumerate(exps):
         if e is None:
             out[k] = top[k] if not math.isfinite(top[k]) else 0.0
@@ -438,6 +563,11 @@ class Tangent:
         self._u = np.zeros_like(self.x)
         self.per = np.ascontiguousarray(sim.period, dtype=np.float64)
         self.order = np.ascontiguousarray(sim.sum_order, dtype=np.int64)
+        #: per bond slot: g and (k_n - g)/r^2 (n_owned z 16 B while the estimate lives)
+        self.coef = np.empty(st.state.shape + (2,))
+        bond_coefficients(
+            self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per, self.coef
+        )
         if sim.contact.enabled:
             self.pi, self.pj = active_contacts(
                 self.x, st.gid, sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j,
@@ -483,10 +613,7 @@ class Tangent:
         w = self._u
         w[:n] = u
         sim.halo.update(w)
-        bond_tangent(
-            self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.order,
-            self.per, w, out,
-        )  # fmt: skip
+        bond_tangent(self.x, n, st.nbr, st.state, self.order, self.per, self.coef, w, out)
         if len(self.pi):
             contact_tangent(
                 self.x, st.mat, self.pi, self.pj, sim.pair_law, sim.law_table,
@@ -627,11 +754,9 @@ def estimate(
         alpha += h1
         beta_next = math.sqrt(max(_dots(comm, [(w, w)], n_terms)[0], 0.0))
         alphas.append(alpha)
-        T = np.diag(alphas) + np.diag(betas, 1) + np.diag(betas, -1)
-        vals, vecs = np.linalg.eigh(T)
-        ritz, resid = float(vals[-1]), beta_next * abs(float(vecs[-1, -1]))
-        # one decision for all ranks (LAPACK need not be bitwise across nodes)
-        ritz, resid = comm.bcast((ritz, resid), root=0)
+        theta, z_last = tridiagonal_top(np.array(alphas), np.array(betas))
+        # one decision for all ranks (compiled code need not be bitwise across nodes)
+        ritz, resid = comm.bcast((float(theta), beta_next * float(z_last)), root=0)
         if k + 1 >= min_steps and resid <= tol * abs(ritz):
             converged = True
             break

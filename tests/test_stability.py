@@ -357,3 +357,18 @@ def test_lambda_max_bitwise_on_1_2_3_ranks():
         assert len(line) == 1, r.stdout
         values.append(line[0])
     assert values[0] == values[1] == values[2], values
+
+
+def test_tridiagonal_top_is_lapack():
+    """The QL solver of the Lanczos matrix against numpy's eigh (random, split and graded)."""
+    rng = np.random.default_rng(0)
+    for k in (1, 2, 3, 10, 60):
+        for case in range(6):
+            a = rng.normal(size=k) * 10.0 ** (case - 2)
+            b = np.abs(rng.normal(size=k - 1)) * (0.0 if case == 4 else 10.0 ** (case - 2))
+            T = np.diag(a) + np.diag(b, 1) + np.diag(b, -1)
+            w, V = np.linalg.eigh(T)
+            theta, z_last = stability.tridiagonal_top(a, b)
+            assert theta == pytest.approx(w[-1], rel=1e-13, abs=1e-13 * np.abs(w).max())
+            if k == 1 or w[-1] - w[-2] > 1e-6 * np.abs(w).max():
+                assert z_last == pytest.approx(abs(V[-1, -1]), rel=1e-8, abs=1e-12)
