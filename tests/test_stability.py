@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import SCRIPTS, run_mpi
+from conftest import ROOT, SCRIPTS, run_mpi
 from helpers import make_sim
 
 from pmpar import kernels, stability
@@ -87,7 +87,8 @@ def _bonds(sim):
     dx = x0[:, None, :] - x0[None, :, :]
     dx = sim.lattice.min_image(dx)
     r = np.linalg.norm(dx, axis=2)
-    a, b = np.nonzero(np.triu(np.abs(r - R0) < 1e-6 * R0, 1))
+    r0 = sim.lattice.r0
+    a, b = np.nonzero(np.triu(np.abs(r - r0) < 1e-6 * r0, 1))
     return a, b
 
 
@@ -137,7 +138,7 @@ def dense_K(sim, broken=frozenset()):
         add(i, j, _pair_block(dv / r, _stiffness_checked(law, r), -float(law.force(r)) / r))
     n_contacts = 0
     if sim.contact.enabled:
-        dc = sim.contact.distance * R0
+        dc = sim.contact.distance * sim.lattice.r0
         for i in range(n):
             for j in range(i + 1, n):
                 key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
@@ -297,6 +298,33 @@ def _broken_pairs(sim):
     j = st.nbr[rows, slots]
     g = st.gid
     return {(min(g[a], g[b]), max(g[a], g[b])) for a, b in zip(rows, j, strict=True)}
+
+
+def test_retrofit_wall_reduced_copy_against_dense():
+    """jobs/wall_retrofit.toml, 0.3 m high at r0 = 1 cm (1278 particles, all four materials).
+
+    At t = 0 the body's limit is more than 2.5x the lattice bound (the issue's
+    target); compressed by 5 % through the thickness (Eq. 1 layers stiffen) the
+    estimate still bounds the dense eigenvalue within 2 %.
+    """
+    from mpi4py import MPI
+
+    from pmpar import deck as deckmod
+    from pmpar.sim import Simulation
+
+    d = deckmod.load(
+        ROOT / "jobs" / "wall_retrofit.toml", ["lattice.size=[0.36, 0.3]", "lattice.spacing=0.01"]
+    )
+    sim = Simulation(d, MPI.COMM_SELF, log=None)
+    assert len(np.unique(sim.store.mat)) == 4
+    assert stability.dt_limit_from_body(sim) > 2.5 * sim.dt_limit
+    sim = Simulation(d, MPI.COMM_SELF, log=None)
+    x = sim.store.x
+    x[:, 0] = 0.18 + 0.95 * (x[:, 0] - 0.18)
+    est = stability.estimate(sim)
+    lam, _, _ = dense_lambda(sim)
+    assert lam <= est.lam <= 1.02 * lam
+    assert est.dt_limit > 2.5 * sim.dt_limit
 
 
 LINEAR = """
