@@ -68,15 +68,26 @@ Eigenvalue Problem*, Sec. 13.2: an eigenvalue lies within ``||r||`` of
 for positive semi-definite ``A``; ``R_i^+`` the rigid-contact block without
 its negative geometric part), which for a bulk lattice of one material is
 the lattice bound of :func:`pmpar.sim.stability` at the current stiffness.
-``theta + ||r||`` is an upper bound in practice (tests/test_stability.py:
-never below the dense eigenvalue of small multi-material bodies, within 2 %
-above); ``lambda_loc`` caps it where Lanczos has not converged (the top of a
-large body's spectrum is dense).
+``lambda_loc`` caps the estimate where Lanczos has not converged.
+
+``theta + ||r||`` bounds *some* eigenvalue, not necessarily the largest: a
+start vector with little weight on the top mode (a mode localised at an
+interface or a contact, above a band of others) lets ``theta`` settle near
+the next eigenvalue with a small residual for a while, and then jump when
+the top mode emerges. Measured on the small bodies of
+tests/test_stability.py over 24 start vectors each: stopping as soon as
+``||r|| <= 0.005 theta`` gave 6 estimates of 96 below the dense
+eigenvalue (by up to 0.9 %); continuing for as many steps again after that
+(``extra = 1``, the default) gave none of 192 below, at most 0.42 % above,
+at about twice the cost. On the retrofit walls (2e4 and 7.6e4 particles) the
+default estimate is 0.12-0.22 % above the Ritz value of a 440-500 step run.
+So the value is an upper bound *in practice*, tested, not proven; the proven
+bound is ``lambda_loc`` (4-45 % higher on those bodies).
 
 Determinism: ``K u`` of a row is summed in a fixed order (bonds in the
 simulation's slot order, contacts in partner global-id order), and global
 dot products are exact integer sums of fixed-point products
-(:func:`_fixed_point_sums`), so every Lanczos coefficient, and the result,
+(:func:`_fixed_point_dot`), so every Lanczos coefficient, and the result,
 is bitwise the same on any number of ranks.
 
 The compiled kernels below take plain arrays (no MPI); the functions after
@@ -348,15 +359,17 @@ def local_blocks(x, mat, n_owned, nbr, state, pair_law, laws, per, pi, pj, dista
 
 
 @njit(cache=True, error_model="numpy")
-def max_block_eig_over_mass(D, mass, free):
+def max_block_eig_over_mass(D, mass, free, each):
     """``max_i lambda_max(D[i]) / mass[i]`` over rows with ``free[i]`` (2x2 or 3x3, closed form).
 
-    The symmetric 3x3 eigenvalue by the trigonometric formula (Smith 1961),
-    raised by ``1e-12`` of the block's norm for its rounding.
+    ``each[i]`` receives the row's value (0 where not free). The symmetric 3x3
+    eigenvalue by the trigonometric formula (Smith 1961), raised by ``1e-12``
+    of the block's norm for its rounding.
     """
     d = D.shape[1]
     best = 0.0
     for i in range(D.shape[0]):
+        each[i] = 0.0
         if not free[i]:
             continue
         if d == 2:
@@ -385,6 +398,7 @@ def max_block_eig_over_mass(D, mass, free):
                 rr = min(max(rr, -1.0), 1.0)
                 lam = qq + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
         lam = (lam + 1e-12 * scale) / mass[i]
+        each[i] = lam
         if lam > best:
             best = lam
     return best
@@ -624,7 +638,10 @@ class Tangent:
         self.products += 1
 
     def local_bound(self, free: np.ndarray) -> float:
-        """``lambda_loc`` of the module docstring over the rows with ``free`` [1/s^2] (global)."""
+        """``lambda_loc`` of the module docstring over the rows with ``free`` [1/s^2] (global).
+
+        Sets :attr:`each`: every owned row's own term of the maximum [1/s^2].
+        """
         sim, st, n = self.sim, self.sim.store, self.n
         D = np.zeros((n, self.d, self.d))
         local_blocks(
@@ -634,7 +651,8 @@ class Tangent:
         if len(self.r_rows):
             np.add.at(D, self.r_rows, self.r_plus)
         mass = sim.mass_of_mat[st.mat[:n]]
-        lam = max_block_eig_over_mass(D, mass, free)
+        self.each = np.empty(n)
+        lam = max_block_eig_over_mass(D, mass, free, self.each)
         return sim.comm.allreduce(lam, op=MPI.MAX)
 
 
@@ -692,16 +710,23 @@ class Spectrum:
 
 
 def estimate(
-    sim, max_steps: int = 60, tol: float = 2e-3, min_steps: int = 8, seed: int = 0
+    sim,
+    max_steps: int = 100,
+    tol: float = 5e-3,
+    min_steps: int = 10,
+    seed: int = 0,
+    extra: float = 1.0,
 ) -> Spectrum:
     """Largest eigenvalue of ``M^-1 K`` of the free particles, from above (collective).
 
     Lanczos on ``M^-1/2 K M^-1/2`` (three-term recurrence with a second
     Gram-Schmidt pass against the last two vectors) from the start vector
-    ``uniform(seed, PURPOSE_START, gid, c) - 1/2`` on free rows; stops when
-    the residual of the top Ritz pair is below ``tol`` times its value (at
-    least ``min_steps``, at most ``max_steps`` products). Bitwise the same
-    on any number of ranks.
+    ``uniform(seed, PURPOSE_START, gid, c) - 1/2`` on free rows. Once the
+    residual of the top Ritz pair first falls below ``tol`` times its value
+    (after ``k >= min_steps`` products), it goes on to ``k (1 + extra)``
+    products and stops at the first step from there on where the residual
+    is again below (at most ``max_steps`` products; see the module docstring
+    for why). Bitwise the same on any number of ranks.
 
     Parameters
     ----------
@@ -713,6 +738,8 @@ def estimate(
         ``1 + tol`` times the Ritz value, unless capped lower).
     seed : int
         Key of the start vector.
+    extra : float
+        Steps after the first convergence, as a share of the steps it took.
 
     Returns
     -------
@@ -742,6 +769,7 @@ def estimate(
     beta = 0.0
     ritz = resid = 0.0
     converged = False
+    stop_at = None
     for k in range(max_steps):
         op.apply(s * v, w)
         w *= s
@@ -757,7 +785,10 @@ def estimate(
         theta, z_last = tridiagonal_top(np.array(alphas), np.array(betas))
         # one decision for all ranks (compiled code need not be bitwise across nodes)
         ritz, resid = comm.bcast((float(theta), beta_next * float(z_last)), root=0)
-        if k + 1 >= min_steps and resid <= tol * abs(ritz):
+        ok = k + 1 >= min_steps and resid <= tol * abs(ritz)
+        if ok and stop_at is None:
+            stop_at = k + 1 + math.ceil(extra * (k + 1))
+        if ok and k + 1 >= stop_at:
             converged = True
             break
         if beta_next <= 1e-14 * abs(ritz):  # invariant subspace: exact

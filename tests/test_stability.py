@@ -262,8 +262,8 @@ def test_lambda_max_bounds_the_dense_eigenvalue_within_two_percent(case):
     sim = make_sim(_deck(kind, size, periodic, extra))
     assert len(set(sim.store.mat.tolist())) == 3  # linear + two Eq. 1 layers
     broken = _prepare(sim, **prep)
-    est = stability.estimate(sim)
     lam, n_contacts, n_rigid = dense_lambda(sim, broken)
+    est = stability.estimate(sim)
     if prep.get("cut") is not None and prep.get("compress", 1.0) < 1.0:
         assert n_contacts > 0  # the broken pairs closed into contact
     if "support" in case:
@@ -273,7 +273,11 @@ def test_lambda_max_bounds_the_dense_eigenvalue_within_two_percent(case):
     assert est.ritz <= lam * (1 + 1e-9)  # Ritz values are inside the spectrum
     assert est.local >= lam * (1 - 1e-12)  # the per-particle bound is rigorous
     assert lam <= est.lam <= 1.02 * lam, (est, lam)
-    assert est.products <= 60
+    assert est.converged and est.products <= 100
+    # other start vectors (a premature stop is what could put it below)
+    for seed in range(1, 6):
+        est = stability.estimate(sim, seed=seed)
+        assert lam <= est.lam <= 1.02 * lam, (seed, est, lam)
 
 
 def test_tangent_apply_is_the_dense_matrix():
