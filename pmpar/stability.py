@@ -359,17 +359,15 @@ def local_blocks(x, mat, n_owned, nbr, state, pair_law, laws, per, pi, pj, dista
 
 
 @njit(cache=True, error_model="numpy")
-def max_block_eig_over_mass(D, mass, free, each):
+def max_block_eig_over_mass(D, mass, free):
     """``max_i lambda_max(D[i]) / mass[i]`` over rows with ``free[i]`` (2x2 or 3x3, closed form).
 
-    ``each[i]`` receives the row's value (0 where not free). The symmetric 3x3
-    eigenvalue by the trigonometric formula (Smith 1961), raised by ``1e-12``
-    of the block's norm for its rounding.
+    The symmetric 3x3 eigenvalue by the trigonometric formula (Smith 1961),
+    raised by ``1e-12`` of the block's norm for its rounding.
     """
     d = D.shape[1]
     best = 0.0
     for i in range(D.shape[0]):
-        each[i] = 0.0
         if not free[i]:
             continue
         if d == 2:
@@ -398,7 +396,6 @@ def max_block_eig_over_mass(D, mass, free, each):
                 rr = min(max(rr, -1.0), 1.0)
                 lam = qq + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
         lam = (lam + 1e-12 * scale) / mass[i]
-        each[i] = lam
         if lam > best:
             best = lam
     return best
@@ -638,10 +635,7 @@ class Tangent:
         self.products += 1
 
     def local_bound(self, free: np.ndarray) -> float:
-        """``lambda_loc`` of the module docstring over the rows with ``free`` [1/s^2] (global).
-
-        Sets :attr:`each`: every owned row's own term of the maximum [1/s^2].
-        """
+        """``lambda_loc`` of the module docstring over the rows with ``free`` [1/s^2] (global)."""
         sim, st, n = self.sim, self.sim.store, self.n
         D = np.zeros((n, self.d, self.d))
         local_blocks(
@@ -651,8 +645,7 @@ class Tangent:
         if len(self.r_rows):
             np.add.at(D, self.r_rows, self.r_plus)
         mass = sim.mass_of_mat[st.mat[:n]]
-        self.each = np.empty(n)
-        lam = max_block_eig_over_mass(D, mass, free, self.each)
+        lam = max_block_eig_over_mass(D, mass, free)
         return sim.comm.allreduce(lam, op=MPI.MAX)
 
 
@@ -800,6 +793,17 @@ def estimate(
         beta = beta_next
     lam = min(ritz + resid, local)
     return Spectrum(lam, ritz, resid, local, op.products, time.perf_counter() - t0, converged)
+
+
+def local_bound(sim) -> float:
+    """The rigorous per-particle bound ``lambda_loc`` of ``lambda_max(M^-1 K)`` [1/s^2].
+
+    Collective. One pass over the bonds and contacts (about one force evaluation): a
+    cheap check between full estimates. Never below the true value; on the
+    retrofit walls 4-10 % above it at rest, up to 35 % when compressed.
+    """
+    op = Tangent(sim)
+    return op.local_bound(sim.store.bc[: op.n] < 0)
 
 
 def lambda_max(sim, **kw) -> float:

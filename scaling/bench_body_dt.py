@@ -64,6 +64,8 @@ def main() -> None:
             c = 0.5 * (lo + hi)
             x[:, axis] = c + factor * (x[:, axis] - c)
         sim.rebuild()  # (the first build: not part of the estimate's cost)
+        if factor == a.compress[0]:
+            stability.estimate(sim, max_steps=2, min_steps=1)  # compile (numba cache)
         est = stability.estimate(sim)
         t_force = _force_seconds(sim)
         rec = {

@@ -272,6 +272,7 @@ def test_lambda_max_bounds_the_dense_eigenvalue_within_two_percent(case):
         assert np.count_nonzero(sim.store.bc >= 0) > 5  # held rows, dropped
     assert est.ritz <= lam * (1 + 1e-9)  # Ritz values are inside the spectrum
     assert est.local >= lam * (1 - 1e-12)  # the per-particle bound is rigorous
+    assert stability.local_bound(sim) == est.local
     assert lam <= est.lam <= 1.02 * lam, (est, lam)
     assert est.converged and est.products <= 100
     # other start vectors (a premature stop is what could put it below)
