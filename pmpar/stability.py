@@ -82,7 +82,7 @@ eigenvalue (by up to 0.9 %); continuing for as many steps again after that
 at about twice the cost. On the retrofit walls (2e4 and 7.6e4 particles) the
 default estimate is 0.12-0.22 % above the Ritz value of a 440-500 step run.
 So the value is an upper bound *in practice*, tested, not proven; the proven
-bound is ``lambda_loc`` (4-45 % higher on those bodies).
+bound is ``lambda_loc`` (9-39 % higher on those walls).
 
 Determinism: ``K u`` of a row is summed in a fixed order (bonds in the
 simulation's slot order, contacts in partner global-id order), and global
@@ -800,7 +800,7 @@ def local_bound(sim) -> float:
 
     Collective. One pass over the bonds and contacts (about one force evaluation): a
     cheap check between full estimates. Never below the true value; on the
-    retrofit walls 4-10 % above it at rest, up to 35 % when compressed.
+    retrofit walls 9 % above it at rest, 15-39 % above when compressed by 5-10 %.
     """
     op = Tangent(sim)
     return op.local_bound(sim.store.bc[: op.n] < 0)

@@ -362,20 +362,32 @@ steps = 1
 """
 
 
-def test_leapfrog_stability_at_the_body_limit():
-    """0.95 of the body's limit stays bounded, 1.1 of it blows up (linear: K is constant)."""
+LAYERS = _deck("triangular", (0.12, 0.08), extra="[initial]\nrandom_velocity = 1e-3\nseed = 3")
+
+
+@pytest.mark.parametrize("text", [LINEAR, LAYERS], ids=["linear", "linear_lj_layers"])
+def test_leapfrog_stability_at_the_body_limit(text):
+    """0.95 of the body's limit stays bounded, 1.1 of it blows up.
+
+    Two linear materials of different mass, or the three layers (linear and
+    two Eq. 1 laws, interface bonds), at amplitudes where K is constant. On
+    the layers the lattice bound of :func:`pmpar.sim.stability` is more than
+    twice as strict: the body limit is the real one.
+    """
 
     def run(factor):
-        sim = make_sim(LINEAR)
+        sim = make_sim(text)
         sim.dt = factor * stability.dt_limit_from_body(sim)
         for _ in range(400):
             sim.step()
         return np.abs(sim.store.v).max()
 
-    sim = make_sim(LINEAR)
+    sim = make_sim(text)
     est = stability.estimate(sim)
     lam, _, _ = dense_lambda(sim)
     assert lam <= est.lam <= 1.02 * lam
+    if text is LAYERS:
+        assert est.dt_limit > 2.0 * sim.dt_limit
     assert run(0.95) < 1e-2
     assert run(1.1) > 1e3
 
@@ -405,3 +417,26 @@ def test_tridiagonal_top_is_lapack():
             assert theta == pytest.approx(w[-1], rel=1e-13, abs=1e-13 * np.abs(w).max())
             if k == 1 or w[-1] - w[-2] > 1e-6 * np.abs(w).max():
                 assert z_last == pytest.approx(abs(V[-1, -1]), rel=1e-8, abs=1e-12)
+
+
+def test_estimate_leaves_the_run_unchanged():
+    """Estimates at the start and between rebuilds do not change a run by a bit."""
+
+    text = LAYERS.replace("random_velocity = 1e-3", "random_velocity = 200.0")
+    dt = 0.5 * stability.dt_limit_from_body(make_sim(text))
+
+    def run(estimate_at):
+        sim = make_sim(text)
+        sim.dt = dt
+        for k in range(60):
+            if k in estimate_at:
+                x = sim.store.x[: sim.store.n_owned].copy()
+                stability.estimate(sim, max_steps=12)
+                assert np.array_equal(sim.store.x[: sim.store.n_owned], x)
+            sim.step(want_energy=k % 7 == 0)
+        return sim
+
+    a, b = run(()), run((0, 23, 41))
+    assert b.n_rebuilds == a.n_rebuilds > 2
+    assert np.array_equal(a.store.x[: a.store.n_owned], b.store.x[: b.store.n_owned])
+    assert np.array_equal(a.store.v, b.store.v)
