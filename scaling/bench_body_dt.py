@@ -2,6 +2,7 @@
 
 usage: mpirun -n P python scaling/bench_body_dt.py DECK [--set key=value ...]
        [--compress 1.0 0.98 0.95] [--axis x] [--reference 400] [--json FILE]
+       [--history STEPS EVERY]
 
 For the deck's body at t = 0, and for copies whose positions are scaled by
 each ``--compress`` factor along ``--axis`` about the body's centre (bonds
@@ -14,6 +15,9 @@ its wall time and that time in force evaluations (the mean of 5 calls of
 second Lanczos run of up to ``K`` products to a relative residual of 1e-6
 gives a Ritz value that is a lower bound of the true largest eigenvalue
 (Ritz values lie inside the spectrum): the estimate must not be below it.
+With ``--history STEPS EVERY`` the deck is also run for ``STEPS`` steps at its
+own ``dt`` and the body's limit estimated every ``EVERY`` steps (the limit
+as the loaded body deforms, cracks and makes contacts).
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ def main() -> None:
     ap.add_argument("--axis", default="x")
     ap.add_argument("--reference", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--history", type=int, nargs=2, default=None, metavar=("STEPS", "EVERY"))
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
     root = comm.Get_rank() == 0
@@ -101,6 +106,34 @@ def main() -> None:
             }
         if root:
             record(rec, a.json)
+    if a.history:
+        _history(d, comm, *a.history, a.json)
+
+
+def _history(d, comm, steps: int, every: int, path) -> None:
+    """Run the deck and estimate the body's limit every ``every`` steps (collective)."""
+    sim = Simulation(d, comm, log=None)
+    for k in range(steps + 1):
+        if k % every == 0:
+            est = stability.estimate(sim)
+            broken = comm.allreduce(sim.broken_local)
+            rec = {
+                "bench": "body_dt_history",
+                "step": k,
+                "time": sim.time,
+                "dt": sim.dt,
+                "dt_lattice": sim.dt_limit,
+                "dt_body": est.dt_limit,
+                "ratio": est.dt_limit / sim.dt_limit,
+                "dt_local": 2.0 / math.sqrt(est.local),
+                "products": est.products,
+                "seconds": est.seconds,
+                "broken": broken,
+            }
+            if comm.Get_rank() == 0:
+                record(rec, path)
+        if k < steps:
+            sim.step()
 
 
 if __name__ == "__main__":

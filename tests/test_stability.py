@@ -393,10 +393,12 @@ def test_leapfrog_stability_at_the_body_limit(text):
 
 
 @pytest.mark.mpi
-def test_lambda_max_bitwise_on_1_2_3_ranks():
+@pytest.mark.parametrize("kind", ["tri", "fcc"])
+def test_lambda_max_bitwise_on_1_2_3_ranks(kind):
+    """Three layers with broken bonds, contacts and a periodic axis, cut into 1, 2 and 3 slabs."""
     values = []
     for n in (1, 2, 3):
-        r = run_mpi(n, [str(SCRIPTS / "stability_ranks.py")], timeout=240)
+        r = run_mpi(n, [str(SCRIPTS / "stability_ranks.py"), kind], timeout=240)
         assert r.returncode == 0, r.stderr[-3000:]
         line = [ln for ln in r.stdout.splitlines() if ln.startswith("lam ")]
         assert len(line) == 1, r.stdout

@@ -1,4 +1,8 @@
-"""Print pmpar.stability.estimate of a multi-material body with contacts (for the rank test)."""
+"""Print pmpar.stability.estimate of a multi-material body with contacts (for the rank test).
+
+usage: stability_ranks.py {tri,fcc}: a triangular body periodic along y, or an
+FCC one periodic along z; bonds broken across x = 0.1 m, compressed along x.
+"""
 
 import sys
 from pathlib import Path
@@ -13,7 +17,11 @@ from test_stability import _deck  # noqa: E402
 from pmpar import kernels, stability  # noqa: E402
 
 comm = MPI.COMM_WORLD
-sim = make_sim(_deck("triangular", (0.3, 7 * 0.01 * 3**0.5), '["y"]'), comm=comm)
+if sys.argv[1] == "tri":
+    text = _deck("triangular", (0.3, 7 * 0.01 * 3**0.5), '["y"]')
+else:
+    text = _deck("fcc", (0.3, 0.04, 12 * 0.01 * (2.0 / 3.0) ** 0.5), '["z"]')
+sim = make_sim(text, comm=comm)
 sim.rebuild()
 st = sim.store
 n = st.n_owned
@@ -28,7 +36,7 @@ for i in range(n):
 # compress along x, jitter keyed by global id
 x = st.x[:n]
 x[:, 0] = 0.15 + 0.96 * (x[:, 0] - 0.15)
-for c in range(2):
+for c in range(x.shape[1]):
     x[:, c] += 0.02 * 0.01 * (2 * kernels.uniform(5, 99, st.gid[:n], c) - 1)
 sim._need_rebuild = True
 est = stability.estimate(sim)
