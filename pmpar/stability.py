@@ -104,6 +104,7 @@ import numpy as np
 from mpi4py import MPI
 from numba import njit
 
+from .errors import RunError
 from .kernels import (
     _G,
     _H,
@@ -362,11 +363,13 @@ def local_blocks(x, mat, n_owned, nbr, state, pair_law, laws, per, pi, pj, dista
 def max_block_eig_over_mass(D, mass, free):
     """``max_i lambda_max(D[i]) / mass[i]`` over rows with ``free[i]`` (2x2 or 3x3, closed form).
 
+    Returns the maximum and the number of rows whose value is not finite.
     The symmetric 3x3 eigenvalue by the trigonometric formula (Smith 1961),
     raised by ``1e-12`` of the block's norm for its rounding.
     """
     d = D.shape[1]
     best = 0.0
+    bad = 0
     for i in range(D.shape[0]):
         if not free[i]:
             continue
@@ -396,9 +399,11 @@ def max_block_eig_over_mass(D, mass, free):
                 rr = min(max(rr, -1.0), 1.0)
                 lam = qq + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
         lam = (lam + 1e-12 * scale) / mass[i]
-        if lam > best:
+        if not math.isfinite(lam):
+            bad += 1
+        elif lam > best:
             best = lam
-    return best
+    return best, bad
 
 
 @njit(cache=True)
@@ -645,7 +650,9 @@ class Tangent:
         if len(self.r_rows):
             np.add.at(D, self.r_rows, self.r_plus)
         mass = sim.mass_of_mat[st.mat[:n]]
-        lam = max_block_eig_over_mass(D, mass, free)
+        lam, bad = max_block_eig_over_mass(D, mass, free)
+        if sim.comm.allreduce(bad):
+            return math.nan
         return sim.comm.allreduce(lam, op=MPI.MAX)
 
 
@@ -747,6 +754,11 @@ def estimate(
     s = np.where(free, 1.0 / np.sqrt(sim.mass_of_mat[st.mat[:n]]), 0.0)[:, None]
     n_terms = comm.allreduce(n * d)
     local = op.local_bound(free)
+    if not math.isfinite(local):
+        raise RunError(
+            f"stability: the body's stiffness is not finite at step {sim.step_index} "
+            "(non-finite positions, or two bonded particles at the same place)"
+        )
 
     v = np.empty((n, d))
     for c in range(d):

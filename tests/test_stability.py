@@ -442,3 +442,12 @@ def test_estimate_leaves_the_run_unchanged():
     assert b.n_rebuilds == a.n_rebuilds > 2
     assert np.array_equal(a.store.x[: a.store.n_owned], b.store.x[: b.store.n_owned])
     assert np.array_equal(a.store.v, b.store.v)
+
+
+def test_a_body_that_blew_up_is_an_error():
+    from pmpar.errors import RunError
+
+    sim = make_sim(LINEAR)
+    sim.store.x[3, 0] = np.nan
+    with pytest.raises(RunError, match="not finite at step 0"):
+        stability.estimate(sim)
