@@ -48,8 +48,9 @@ is the one of the free particles.
 The estimate
 ------------
 :func:`estimate` runs Lanczos on ``A = M^-1/2 K M^-1/2`` restricted to the
-free rows (matrix-free: one :func:`tangent_apply` per step, a force
-evaluation's worth of work) from a counter-based random start vector (the
+free rows (matrix-free: one :meth:`Tangent.apply` per step, 0.5-1 force
+evaluation's worth of work; the per-step vector work and reductions about as
+much again) from a counter-based random start vector (the
 same on any number of ranks, :func:`pmpar.kernels.uniform`). Its largest
 Ritz value ``theta`` is never above ``lambda_max``; the returned value is
 
@@ -75,12 +76,13 @@ start vector with little weight on the top mode (a mode localised at an
 interface or a contact, above a band of others) lets ``theta`` settle near
 the next eigenvalue with a small residual for a while, and then jump when
 the top mode emerges. Measured on the small bodies of
-tests/test_stability.py over 24 start vectors each: stopping as soon as
+tests/test_stability.py, 12 start vectors each: stopping as soon as
 ``||r|| <= 0.005 theta`` gave 6 estimates of 96 below the dense
 eigenvalue (by up to 0.9 %); continuing for as many steps again after that
-(``extra = 1``, the default) gave none of 192 below, at most 0.42 % above,
-at about twice the cost. On the retrofit walls (2e4 and 7.6e4 particles) the
-default estimate is 0.12-0.22 % above the Ritz value of a 440-500 step run.
+(``extra = 1``, the default) gave none of 192 (24 start vectors each) below,
+at most 0.42 % above, at about twice the cost. On the retrofit walls (2e4
+and 7.6e4 particles, at rest and compressed by 2-10 %) the default estimate
+is 0.09-0.30 % above the Ritz value of a 460-500 step run (a lower bound).
 So the value is an upper bound *in practice*, tested, not proven; the proven
 bound is ``lambda_loc`` (9-39 % higher on those walls).
 
