@@ -148,7 +148,8 @@ side = "above"
 t_end = 1.0e-3
 dt = "auto"
 dt_safety = 0.5
-thermo_every = 100
+dt_from = "body"                 # the body's own stability limit, followed as it deforms
+thermo_every = 100               # (docs/deck.md; 3.3x the lattice bound's step with layers)
 
 [output]
 every = 200
@@ -197,15 +198,15 @@ def main() -> None:
     decks = {
         "wall3d_homogeneous.toml": deck(
             "A concrete wall strip hit by a blast on its left face (3D; paper Figs. 6-8).",
-            (), 4,
+            (), 2,
         ),
         "wall3d_retrofit.toml": deck(
             "The 3D wall strip with a three-layer retrofit, (3,5)/(5,10)/(7,14) (Figs. 6-8).",
-            ("polyurea_like", "epoxy_like", "gfrp_like"), 12,
+            ("polyurea_like", "epoxy_like", "gfrp_like"), 4,
         ),
         "wall3d_retrofit_fig9.toml": deck(
             "The 3D retrofit wall strip with the layer order of Fig. 9: (7,14)/(3,5)/(5,10).",
-            ("gfrp_like", "polyurea_like", "epoxy_like"), 12,
+            ("gfrp_like", "polyurea_like", "epoxy_like"), 4,
         ),
     }  # fmt: skip
     for name, text in decks.items():

@@ -235,6 +235,7 @@ class RunDeck:
     dt_safety: float
     thermo_every: int
     damping: float = 0.0  # mass-proportional viscous damping alpha [1/s] (0: none)
+    dt_from: str = "lattice"  # the limit dt = "auto" follows: "lattice" or "body"
 
 
 @dataclass(frozen=True)
@@ -598,7 +599,9 @@ def parse(raw: dict, source: str = "") -> Deck:
     )
 
     rt = _table(raw, "", "run", required=True)
-    _check_keys(rt, "run", {"t_end", "steps", "dt", "dt_safety", "thermo_every", "damping"})
+    _check_keys(
+        rt, "run", {"t_end", "steps", "dt", "dt_safety", "thermo_every", "damping", "dt_from"}
+    )
     t_end = _float(rt, "run", "t_end", gt=0.0)
     steps = _int(rt, "run", "steps", ge=0)
     if (t_end is None) == (steps is None):
@@ -621,7 +624,10 @@ def parse(raw: dict, source: str = "") -> Deck:
             "run.damping",
             f"must be >= 0 (the rate alpha of f = -m alpha v, 1/s), got {damping:g}",
         )
-    run = RunDeck(t_end, steps, dt, dt_safety, _int(rt, "run", "thermo_every", 100, ge=1), damping)
+    dt_from = _str(rt, "run", "dt_from", "lattice", choices=("lattice", "body"))
+    run = RunDeck(
+        t_end, steps, dt, dt_safety, _int(rt, "run", "thermo_every", 100, ge=1), damping, dt_from
+    )
 
     ot = _table(raw, "", "output")
     _check_keys(ot, "output", {"every", "fields", "checkpoint_every", "checkpoint_minutes"})

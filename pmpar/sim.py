@@ -224,7 +224,7 @@ class Simulation:
             self.dt = run.dt_safety * self.dt_limit
         else:
             self.dt = float(run.dt)
-            if self.dt > self.dt_limit and not unsafe_dt:
+            if run.dt_from == "lattice" and self.dt > self.dt_limit and not unsafe_dt:
                 raise StabilityError(
                     f"run.dt: {self.dt:.4g} s is above the stability limit "
                     f"{self.dt_limit:.4g} s of this lattice (2/omega_max); "
@@ -309,6 +309,13 @@ class Simulation:
         self.thermo_rows: list[dict] = []
         self.on_break = None  # optional callback(sim, (rows, slots)) for event logs
         self.on_thermo = None  # optional callback(row) for time series
+        #: dt = "auto" with dt_from = "body": the step follows the body's own limit
+        self.adaptive_dt = run.dt == "auto" and run.dt_from == "body"
+        #: the body's stability limit at its last estimate [s] (None: not estimated)
+        self.dt_limit_body = None
+        self._lam_ref = None  # the cheap bound at the last estimate (see _adapt_dt)
+        if run.dt_from == "body":
+            self._body_dt_at_start(unsafe_dt)
         self.startup_seconds = time.perf_counter() - t0
 
     # ------------------------------------------------------------------
@@ -620,6 +627,8 @@ class Simulation:
             self.time = self._t_base + (self.step_index - self._k_base) * self.dt
             if self._dt_next is not None:
                 self._change_dt(self._dt_next)
+            if self.adaptive_dt and self.step_index % self.DT_CHECK_EVERY == 0:
+                self._adapt_dt()
         return ke
 
     def _rebuild_check(self, m2: float) -> bool:
@@ -671,6 +680,51 @@ class Simulation:
     def _set_dt_after_this_step(self, dt: float) -> None:
         """:meth:`set_dt` from inside a step (a rebuild): it takes effect at the next step."""
         self._dt_next = float(dt)
+
+    #: steps between the checks of the body's stiffness (dt = "auto", dt_from = "body")
+    DT_CHECK_EVERY = 20
+    #: the cheap bound may move this much (relative) before dt is estimated anew
+    DT_BAND = (0.8, 1.1)
+
+    def _body_dt_at_start(self, unsafe_dt: bool) -> None:
+        """``run.dt_from = "body"``: the step from the body's limit at t = 0 (collective)."""
+        from . import stability
+
+        spec = stability.estimate(self)  # (builds partners, ghosts and contacts first)
+        self.dt_limit_body, self._lam_ref = spec.dt_limit, spec.local
+        run = self.deck.run
+        if self.adaptive_dt:
+            self._change_dt(run.dt_safety * spec.dt_limit)
+            self.dt0 = self.dt
+            self.n_dt_changes = 0
+        elif self.dt > spec.dt_limit and not unsafe_dt:
+            raise StabilityError(
+                f"run.dt: {self.dt:.4g} s is above the stability limit {spec.dt_limit:.4g} s "
+                f'of this body (2/omega_max, run.dt_from = "body"); use dt = "auto" or '
+                "pass --unsafe-dt"
+            )
+
+    def _adapt_dt(self) -> None:
+        """Follow the body's limit (between steps, every DT_CHECK_EVERY steps; collective).
+
+        The rigorous per-particle bound (:func:`pmpar.stability.local_bound`, one
+        pass) is compared with its value at the last estimate; when it has left
+        DT_BAND of it (bonds stiffened in compression, contacts formed, or
+        softened by breaking), the limit is estimated anew (Lanczos) and the step
+        becomes ``dt_safety`` of it (growing at most twofold at a time). At fixed
+        steps, not at rebuilds, so that a restart continues bitwise.
+        """
+        from . import stability
+
+        lam = stability.local_bound(self)
+        lo, hi = self.DT_BAND
+        if lo * self._lam_ref <= lam <= hi * self._lam_ref:
+            return
+        spec = stability.estimate(self)
+        self.dt_limit_body, self._lam_ref = spec.dt_limit, spec.local
+        target = self.deck.run.dt_safety * spec.dt_limit
+        if target < self.dt or target > 1.1 * self.dt:
+            self._change_dt(min(target, 2.0 * self.dt))
 
     def _change_dt(self, dt: float) -> None:
         """Make ``dt`` the step from the current ``t_k`` on (see :meth:`set_dt`).
@@ -767,11 +821,24 @@ class Simulation:
                 f"S0 = {law.S0:.4g} N/m, E (Eq. 2) = {law.E:.4g} Pa, lattice bar modulus = "
                 f"{ebar:.4g} Pa, r_t = {law.r_t / lat.r0:.6g} r0, r_c = {law.r_c / lat.r0:.4g} r0"
             )
-        self.log(
-            f"  dt = {self.dt:.4g} s ({self.dt / self.dt_limit:.3g} of the stability limit "
-            f"{self.dt_limit:.4g} s; Eq. 19 Omega*dt = {self.omega_eq19 * self.dt:.3g}), "
-            f"{self.n_steps} steps to t = {self.n_steps * self.dt:.4g} s"
-        )
+        if self.dt_limit_body is None:
+            self.log(
+                f"  dt = {self.dt:.4g} s ({self.dt / self.dt_limit:.3g} of the stability limit "
+                f"{self.dt_limit:.4g} s; Eq. 19 Omega*dt = {self.omega_eq19 * self.dt:.3g}), "
+                f"{self.n_steps} steps to t = {self.n_steps * self.dt:.4g} s"
+            )
+        else:
+            follow = (
+                f"re-estimated every {self.DT_CHECK_EVERY} steps"
+                if self.adaptive_dt
+                else "at t = 0 (a fixed run.dt)"
+            )
+            self.log(
+                f"  dt = {self.dt:.4g} s ({self.dt / self.dt_limit_body:.3g} of the body's "
+                f"stability limit {self.dt_limit_body:.4g} s, {follow}; the lattice bound is "
+                f"{self.dt_limit:.4g} s), {self.n_steps} steps to t = "
+                f"{self.time + (self.n_steps - self.step_index) * self.dt:.4g} s"
+            )
         if self.damping:
             self.log(
                 f"  damping: f = -m alpha v, alpha = {self.damping:.4g} 1/s "

@@ -18,8 +18,10 @@ import math
 import numpy as np
 import pytest
 from helpers import make_sim
-from ledger_cases import SAFETIES, run
+from ledger_cases import CASES, SAFETIES, deck_text, run
+from test_stability import LAYERS
 
+from pmpar import stability
 from pmpar.io import checkpoint
 
 PAIR = """
@@ -147,3 +149,63 @@ def test_a_restart_after_a_step_change_continues_bitwise(tmp_path):
     assert a.broken_local > 0
     assert np.array_equal(ga["x"], gb["x"]) and np.array_equal(ga["v"], gb["v"])
     assert np.array_equal(ga["state"], gb["state"]) and a.time == b.time
+
+
+# ---------------------------------------------------------------------------
+# run.dt_from = "body": the step follows the body's own limit (pmpar.stability)
+
+
+def _body(name: str) -> str:
+    """Ledger case ``name`` with ``run.dt_from = "body"``."""
+    case = dict(CASES[name])
+    case["deck"] = case["deck"].replace(
+        "thermo_every = {every}", 'thermo_every = {every}\ndt_from = "body"'
+    )
+    key = f"{name}_body"
+    CASES[key] = case
+    return key
+
+
+def test_dt_from_the_body_is_safety_times_its_limit_at_the_start():
+    """Eq. 1 layers on a linear block: the lattice bound takes the layers' stiffness at
+    0.9 r0; the body's own limit (tests/test_stability.py) is over twice as long."""
+    text = LAYERS.replace("[run]\nsteps = 1", '[run]\nt_end = 1e-4\ndt_from = "body"')
+    sim = make_sim(text)
+    ref = make_sim(LAYERS.replace("[run]\nsteps = 1", "[run]\nt_end = 1e-4"))
+    limit = stability.dt_limit_from_body(ref)
+    assert sim.dt_limit_body == limit and sim.dt == 0.5 * limit == sim.dt0
+    assert sim.dt > 2.0 * ref.dt
+    assert sim.n_steps == math.ceil(sim.deck.run.t_end / sim.dt - 1e-9)
+
+
+def test_the_step_follows_a_body_that_stiffens_and_the_ledger_closes():
+    """Lennard-Jones bodies driven into each other (bonds below 0.9 r0): the step falls
+    as they stiffen, rises as they relax, and the ledger closes to second order."""
+    name = _body("lj_compression")
+    errs = []
+    for s in (0.2, 0.1, 0.05):
+        r = run(name, s)
+        assert r["dt_changes"] >= 3, r["dt_changes"]
+        assert r["shortest"] < 0.9  # the bonds really went deep into compression
+        errs.append(float(np.max(np.abs(r["balance_rel"]))))
+    assert errs[0] < 0.01, errs
+    assert errs[0] > 8.0 * errs[2], errs
+
+
+def test_a_restart_of_a_run_whose_step_follows_the_body_continues_bitwise(tmp_path):
+    name = _body("lj_compression")
+    text = deck_text(name, 0.2).replace("t_end = 0.0006", "steps = 300")
+    a = make_sim(text)
+    while a.step_index < 150:
+        a.step()
+    ck = tmp_path / "ck.h5"
+    checkpoint.write(a, ck, {"frames": 0, "observations": 0, "broken_rows": 0})
+    while a.step_index < 300:
+        a.step()
+    b = make_sim(text)
+    checkpoint.read(b, ck)
+    while b.step_index < 300:
+        b.step()
+    assert a.n_dt_changes > 0 and (a.dt, a.time) == (b.dt, b.time)
+    ga, gb = a.gather(), b.gather()
+    assert np.array_equal(ga["x"], gb["x"]) and np.array_equal(ga["v"], gb["v"])

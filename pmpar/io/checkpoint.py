@@ -76,6 +76,8 @@ def write(sim, path: Path, resume_point: dict) -> None:
             a["dt_prev"] = sim.dt_prev
             a["dt_base"] = np.array([sim._t_base, float(sim._k_base)])
             a["time"] = sim.time
+            if sim._lam_ref is not None:  # run.dt_from = "body": where the step follows
+                a["dt_body"] = np.array([sim._lam_ref, sim.dt_limit_body])
             a["n_particles"] = np.int64(sim.n_total)
             a["dim"] = np.int32(sim.lattice.dim)
             a["ranks"] = np.int32(sim.size)
@@ -144,6 +146,8 @@ def read(sim, path: Path) -> dict:
         sim.dt, sim.dt_prev = float(a["dt"]), float(a["dt_prev"])
         sim._t_base, sim._k_base = float(a["dt_base"][0]), int(a["dt_base"][1])
         sim.time = float(a["time"])
+        if "dt_body" in a and sim._lam_ref is not None:
+            sim._lam_ref, sim.dt_limit_body = (float(v) for v in a["dt_body"])
         run = sim.deck.run
         if run.steps is None:  # the steps to t_end at the current step
             left = (run.t_end - sim._t_base) / sim.dt
