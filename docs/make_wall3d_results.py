@@ -190,13 +190,22 @@ def write_page(info, runs, res, bodies, hist) -> None:
         "they are the paper's one-bond estimates (Eqs. 2-4), not calibrated on the lattice "
         "(issue 14 is not built yet). No constant was tuned to the paper's figures.\n"
     )
-    w("| wall | particles | dt [s] | steps | wall time [s] | broken bonds at the end |")
-    w("|---|---|---|---|---|---|")
+    w(
+        'The decks take the step from the body (`run.dt_from = "body"`, docs/deck.md): '
+        "`dt_safety` = 0.5 of the body's stability limit `2 / sqrt(lambda_max)`, "
+        "`lambda_max` the largest eigenvalue of its `M^-1 K`, at t = 0 and followed as "
+        "the wall deforms; the last column is the step the lattice bound "
+        "would give (the Eq. 1 layers taken at 0.9 r0).\n"
+    )
+    w("| wall | particles | dt [s] | steps | wall time [s] | broken bonds at the end "
+      "| dt of the lattice bound [s] |")  # fmt: skip
+    w("|---|---|---|---|---|---|---|")
     for name in WALLS:
         r = res[name]
+        lat = 0.5 * float(runs[name].parameters["dt_limit"])
         w(
             f"| {LABEL[name]} | {r['n']} | {r['dt']:.3g} | {r['steps']} | "
-            f"{info[name]['wall_s']:.0f} | {int(r['broken'][-1])} |"
+            f"{info[name]['wall_s']:.0f} | {int(r['broken'][-1])} | {lat:.3g} |"
         )
     w("\n## Fig. 7: the walls at t = 0.296 ms\n")
     w(
