@@ -197,6 +197,19 @@ def _bonded(st):
 
 
 @njit(cache=True, inline="always")
+def _sep(x, i, j, c, per):
+    """Component ``c`` of ``x_i - x_j`` [m], the nearest image along a periodic axis.
+
+    ``d - L rint(d / L)`` where ``L = per[c] > 0``: exactly the negative of
+    what ``(j, i)`` gives (IEEE negation commutes with every rounding here).
+    """
+    a = x[i, c] - x[j, c]
+    if per[c] > 0.0:
+        a -= per[c] * np.rint(a / per[c])
+    return a
+
+
+@njit(cache=True, inline="always")
 def _watched(state, i, everyone, z):
     """Does row ``i``'s displacement count for the rebuild check (see :func:`leapfrog`)?"""
     if everyone:
@@ -887,9 +900,7 @@ def wrap_bond_forces(x, gid, mat, rows, nbr, state, pair_law, laws, f, want_ener
             law = pair_law[mat[i], mat[j]]
             r2 = 0.0
             for c in range(d):
-                a = x[i, c] - x[j, c]
-                if per[c] > 0.0:
-                    a -= per[c] * np.rint(a / per[c])
+                a = _sep(x, i, j, c, per)
                 dd[c] = a
                 r2 += a * a
             r = math.sqrt(r2)
@@ -1565,9 +1576,7 @@ def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f, per, per
     """
     r2 = 0.0
     for c in range(d):
-        dd = x[i, c] - x[j, c]
-        if periodic and per[c] > 0.0:
-            dd -= per[c] * np.rint(dd / per[c])
+        dd = _sep(x, i, j, c, per) if periodic else x[i, c] - x[j, c]
         r2 += dd * dd
     if r2 >= distance * distance:
         return 0.0
@@ -1577,9 +1586,8 @@ def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f, per, per
     if r > 0.0:
         c0 = k * over / r
         for c in range(d):
-            dd = x[i, c] - x[j, c]  # (again: a scratch array here would be allocated per pair)
-            if periodic and per[c] > 0.0:
-                dd -= per[c] * np.rint(dd / per[c])
+            # (again: a scratch array here would be allocated per pair)
+            dd = _sep(x, i, j, c, per) if periodic else x[i, c] - x[j, c]
             f[i, c] += c0 * dd
     return 0.5 * k * over * over
 

@@ -118,6 +118,7 @@ from .kernels import (
     WRAP,
     _force,
     _pow_neg,
+    _sep,
     uniform,
 )
 
@@ -172,9 +173,7 @@ def bond_coefficients(x, mat, n_owned, nbr, state, pair_law, laws, per, coef):
             j = nbr[i, s]
             r2 = 0.0
             for c in range(d):
-                a = x[i, c] - x[j, c]
-                if st == WRAP and per[c] > 0.0:
-                    a -= per[c] * np.rint(a / per[c])
+                a = _sep(x, i, j, c, per) if st == WRAP else x[i, c] - x[j, c]
                 r2 += a * a
             r = math.sqrt(r2)
             law = pair_law[mat[i], mat[j]]
@@ -213,9 +212,7 @@ def bond_tangent(x, n_owned, nbr, state, order, per, coef, u, out):
             j = nbr[i, s]
             nd = 0.0
             for c in range(d):
-                a = x[i, c] - x[j, c]
-                if st == WRAP and per[c] > 0.0:
-                    a -= per[c] * np.rint(a / per[c])
+                a = _sep(x, i, j, c, per) if st == WRAP else x[i, c] - x[j, c]
                 dd[c] = a
                 du[c] = u[i, c] - u[j, c]
                 nd += a * du[c]
@@ -262,9 +259,7 @@ def active_contacts(x, gid, rows, start, cand, ex_row, ex_j, distance, per):
                 p += 1
             r2 = 0.0
             for c in range(d):
-                dc = x[i, c] - x[j, c]
-                if per[c] > 0.0:
-                    dc -= per[c] * np.rint(dc / per[c])
+                dc = _sep(x, i, j, c, per)
                 r2 += dc * dc
             if r2 >= distance * distance or r2 == 0.0:
                 continue
@@ -294,9 +289,7 @@ def contact_tangent(x, mat, pi, pj, pair_law, laws, distance, factor, per, u, ou
         j = pj[e]
         r2 = 0.0
         for c in range(d):
-            a = x[i, c] - x[j, c]
-            if per[c] > 0.0:
-                a -= per[c] * np.rint(a / per[c])
+            a = _sep(x, i, j, c, per)
             dd[c] = a
             r2 += a * a
         r = math.sqrt(r2)
@@ -336,9 +329,7 @@ def local_blocks(x, mat, n_owned, nbr, state, pair_law, laws, per, pi, pj, dista
             j = nbr[i, s]
             r2 = 0.0
             for c in range(d):
-                a = x[i, c] - x[j, c]
-                if st == WRAP and per[c] > 0.0:
-                    a -= per[c] * np.rint(a / per[c])
+                a = _sep(x, i, j, c, per) if st == WRAP else x[i, c] - x[j, c]
                 dd[c] = a
                 r2 += a * a
             r = math.sqrt(r2)
@@ -351,9 +342,7 @@ def local_blocks(x, mat, n_owned, nbr, state, pair_law, laws, per, pi, pj, dista
         j = pj[e]
         r2 = 0.0
         for c in range(d):
-            a = x[i, c] - x[j, c]
-            if per[c] > 0.0:
-                a -= per[c] * np.rint(a / per[c])
+            a = _sep(x, i, j, c, per)
             dd[c] = a
             r2 += a * a
         r = math.sqrt(r2)
