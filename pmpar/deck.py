@@ -26,7 +26,7 @@ import numpy as np
 from .errors import DeckError
 from .lattice import KINDS
 
-LAWS = ("linear", "lj")
+LAWS = ("linear", "lj", "softening")
 SHAPES = ("all", "box", "circle", "sphere")
 AXES = {"x": 0, "y": 1, "z": 2}
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")
@@ -178,6 +178,7 @@ class MaterialDeck:
     H: float | None = None
     r_t: float | None = None  # units of r0
     r_c: float | None = None  # units of r0
+    r_p: float | None = None  # units of r0 (softening: the peak)
 
 
 @dataclass(frozen=True)
@@ -436,7 +437,9 @@ def _shape(t: dict, where: str, dim: int, extra: set[str]) -> Shape:
 
 
 def _material(t: dict, where: str) -> MaterialDeck:
-    _check_keys(t, where, {"name", "density", "law", "E", "S0", "p", "q", "G", "H", "r_t", "r_c"})
+    _check_keys(
+        t, where, {"name", "density", "law", "E", "S0", "p", "q", "G", "H", "r_t", "r_c", "r_p"}
+    )
     name = _str(t, where, "name", required=True)
     if not _NAME.fullmatch(name):
         raise DeckError(
@@ -452,19 +455,31 @@ def _material(t: dict, where: str) -> MaterialDeck:
     q = _float(t, where, "q", gt=0.0)
     r_t = _float(t, where, "r_t")
     r_c = _float(t, where, "r_c")
+    r_p = _float(t, where, "r_p")
+    if r_p is not None and law != "softening":
+        raise DeckError(_join(where, "r_p"), f"only for law 'softening', not {law!r}")
     if r_t is not None and not r_t > 1.0:
         raise DeckError(_join(where, "r_t"), f"must be > 1 (units of r0), got {r_t:g}")
     if r_c is not None and not 0.0 <= r_c < 1.0:
         raise DeckError(_join(where, "r_c"), f"must be in [0, 1) (units of r0), got {r_c:g}")
-    if law == "linear":
+    if law in ("linear", "softening"):
         for k in ("p", "q", "G", "H"):
             if k in t:
-                raise DeckError(_join(where, k), "not used by law 'linear' (Eq. 15)")
+                raise DeckError(_join(where, k), f"not used by law {law!r} (Eq. 15)")
         if (vals["E"] is None) == (vals["S0"] is None):
-            raise DeckError(_join(where, "E"), "law 'linear' needs exactly one of E or S0")
+            raise DeckError(_join(where, "E"), f"law {law!r} needs exactly one of E or S0")
         if r_t is None:
             raise DeckError(
-                _join(where, "r_t"), "missing key (law 'linear' needs a tension failure position)"
+                _join(where, "r_t"), f"missing key (law {law!r} needs a tension failure position)"
+            )
+        if law == "softening" and r_p is None:
+            raise DeckError(
+                _join(where, "r_p"), "missing key (law 'softening' needs its peak, 1 < r_p < r_t)"
+            )
+        if law == "softening" and not 1.0 < r_p < r_t:
+            raise DeckError(
+                _join(where, "r_p"),
+                f"must be > 1 and < r_t = {r_t:g} (units of r0), got {r_p:g}",
             )
     else:
         if p is None or q is None:
@@ -482,7 +497,9 @@ def _material(t: dict, where: str) -> MaterialDeck:
             raise DeckError(_join(where, "H" if has_gh[0] else "G"), "G and H go together")
         if has_gh[0] == (vals["E"] is not None):
             raise DeckError(_join(where, "E"), "law 'lj' needs exactly one of E, or G and H")
-    return MaterialDeck(name=name, density=density, law=law, p=p, q=q, r_t=r_t, r_c=r_c, **vals)
+    return MaterialDeck(
+        name=name, density=density, law=law, p=p, q=q, r_t=r_t, r_c=r_c, r_p=r_p, **vals
+    )
 
 
 def _periodic(lt, dim, kind, spacing, size, origin, thickness) -> tuple:

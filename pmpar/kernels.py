@@ -47,7 +47,7 @@ RUN_MAX = 256
 RUN_MIN = 8
 
 # law table columns (see pmpar.materials.base.COLUMNS)
-_KIND, _R0, _S0, _G, _H, _P, _Q, _RT, _RC, _PHI0, _EBT, _EBC = range(12)
+_KIND, _R0, _S0, _G, _H, _P, _Q, _RT, _RC, _PHI0, _EBT, _EBC, _RP = range(13)
 
 
 #: largest integer exponent of Eq. 1 computed by products (and in the vectorised runs)
@@ -87,9 +87,16 @@ def _pow_neg(r, p):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _force(law, r, laws):
-    """Bond force [N] at length ``r`` (positive = repulsive): Eq. 15 or Eq. 1."""
-    if laws[law, _KIND] == 0.0:  # Eq. 15
+    """Bond force [N] at length ``r`` (positive = repulsive): Eq. 15, Eq. 1 or softening."""
+    kind = laws[law, _KIND]
+    if kind == 0.0:  # Eq. 15
         return -laws[law, _S0] * (r - laws[law, _R0])
+    if kind == 2.0:  # Eq. 15 up to the peak at r_p, then linear softening to 0 at r_t
+        rp = laws[law, _RP]
+        if r <= rp:
+            return -laws[law, _S0] * (r - laws[law, _R0])
+        rt = laws[law, _RT]
+        return -laws[law, _S0] * (rp - laws[law, _R0]) * (rt - r) / (rt - rp)
     return -laws[law, _G] * _pow_neg(r, laws[law, _P]) + laws[law, _H] * _pow_neg(
         r, laws[law, _Q]
     )  # Eq. 1
@@ -98,9 +105,16 @@ def _force(law, r, laws):
 @njit(cache=True, error_model="numpy")
 def _phi(law, r, laws):
     """Bond potential [J] at length ``r``, zero at ``r0``."""
-    if laws[law, _KIND] == 0.0:
+    kind = laws[law, _KIND]
+    if kind == 0.0 or (kind == 2.0 and r <= laws[law, _RP]):
         dr = r - laws[law, _R0]
         return 0.5 * laws[law, _S0] * dr * dr
+    if kind == 2.0:  # the integral of the softening branch from r_p (materials.softening)
+        rp = laws[law, _RP]
+        dp = rp - laws[law, _R0]
+        s = r - rp
+        F_p = laws[law, _S0] * dp
+        return 0.5 * laws[law, _S0] * dp * dp + F_p * (s - 0.5 * s * s / (laws[law, _RT] - rp))
     G = laws[law, _G]
     H = laws[law, _H]
     p = laws[law, _P]
@@ -752,7 +766,7 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
         Bond states, updated in place (INTACT -> BROKEN_NOW).
     pair_law : (n_mat, n_mat) int32
         Law index of a bond between two materials.
-    laws : (n_laws, 12) float64
+    laws : (n_laws, len(COLUMNS)) float64
         Law table (pmpar.materials.base.COLUMNS).
     f : (n_owned, d) float64
         Forces [N], rows ``lo..hi-1`` overwritten.

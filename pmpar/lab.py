@@ -105,7 +105,7 @@ class Spec:
 
 def _material_table(m) -> dict:
     """The ``[[material]]`` table of a :class:`pmpar.deck.MaterialDeck`."""
-    keys = ("name", "density", "law", "E", "S0", "p", "q", "G", "H", "r_t", "r_c")
+    keys = ("name", "density", "law", "E", "S0", "p", "q", "G", "H", "r_t", "r_c", "r_p")
     return {k: getattr(m, k) for k in keys if getattr(m, k) is not None}
 
 
@@ -387,15 +387,20 @@ def run(spec: Spec, comm=None, log=print) -> dict:
     t_c = length / c
     alpha = math.pi * c / length
     sign = -1.0 if spec.test == "compression" else 1.0
+    # the bond strain at the peak tension (the softening law peaks at r_p, before r_t)
+    eps_peak = min(law.r_d, law.r_t) / r0 - 1.0
     if spec.test != "compression":
-        eps_ref = law.r_t / r0 - 1.0
+        eps_ref = eps_peak
+        # (past the peak a softening bond still carries force up to r_t)
+        eps_far = 1.25 * (law.r_t / r0 - 1.0)
     else:
         # (a law that never breaks in compression: as far as tension would go)
-        eps_ref = 1.0 - law.r_c / r0 if law.r_c > 0 else law.r_t / r0 - 1.0
-    eps_max = spec.strain if spec.strain is not None else 2.5 * eps_ref
-    # nominal strain rate [1/s]: the tensile failure strain in TRANSITS transit times,
+        eps_ref = 1.0 - law.r_c / r0 if law.r_c > 0 else eps_peak
+        eps_far = 0.0
+    eps_max = spec.strain if spec.strain is not None else max(2.5 * eps_ref, eps_far)
+    # nominal strain rate [1/s]: the tensile peak strain in TRANSITS transit times,
     # in compression too (the rate that makes the small-strain response quasi-static)
-    rate = spec.rate * (law.r_t / r0 - 1.0) / (TRANSITS * t_c)
+    rate = spec.rate * eps_peak / (TRANSITS * t_c)
     v_max = rate * length  # grips apart at this speed [m/s]
     t_ramp = RAMP * t_c
     t_total = eps_max / rate + 0.5 * t_ramp  # (the ramp loses half its time)

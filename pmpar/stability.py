@@ -113,6 +113,9 @@ from .kernels import (
     _KIND,
     _P,
     _Q,
+    _R0,
+    _RP,
+    _RT,
     _S0,
     INTACT,
     WRAP,
@@ -134,6 +137,11 @@ def _stiffness(law, r, laws):
     """``k_n = -dF/dr`` [N/m] at length ``r``: ``S0`` (Eq. 15) or Eq. 1's derivative."""
     if laws[law, _KIND] == 0.0:
         return laws[law, _S0]
+    if laws[law, _KIND] == 2.0:  # softening: negative slope past the peak
+        rp = laws[law, _RP]
+        if r <= rp:
+            return laws[law, _S0]
+        return -laws[law, _S0] * (rp - laws[law, _R0]) / (laws[law, _RT] - rp)
     p = laws[law, _P]
     q = laws[law, _Q]
     return -p * laws[law, _G] * _pow_neg(r, p + 1.0) + q * laws[law, _H] * _pow_neg(r, q + 1.0)

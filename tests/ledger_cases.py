@@ -86,6 +86,17 @@ CASES: dict[str, dict] = {
         free=True,
         shows=("broken",),
     ),
+    # the same bar with the softening law: bonds pass their peak and soften to zero
+    # before they break (the energy booked is the area under the curve)
+    "softening": dict(
+        deck=_HEAD.format(kind="triangular", size="[0.4, 0.1]", t_end=2e-3)
+        + _LINEAR.format(r_t=1.02, r_c=0.99).replace('law = "linear"', 'law = "softening"')
+        + "r_p = 1.005\n"
+        + "[initial]\nrandom_velocity = 1.0\n",
+        setup=_stretch(200.0),
+        free=True,
+        shows=("broken",),
+    ),
     "tension_fcc": dict(
         deck=_HEAD.format(kind="fcc", size="[0.2, 0.06, 0.06]", t_end=1e-3)
         + _LINEAR.format(r_t=1.01, r_c=0.99)

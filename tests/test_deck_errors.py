@@ -362,6 +362,30 @@ CASES = [
     ),
     # --- the LJ law (Eq. 1)
     pytest.param(
+        law('law = "softening"\nE = 3e10\nr_t = 1.001\n'),
+        [],
+        ["material[0].r_p", "missing key", "1 < r_p < r_t"],
+        id="softening-without-r_p",
+    ),
+    pytest.param(
+        law('law = "softening"\nE = 3e10\nr_t = 1.001\nr_p = 1.002\n'),
+        [],
+        ["material[0].r_p", "must be > 1 and < r_t = 1.001"],
+        id="softening-r_p-past-r_t",
+    ),
+    pytest.param(
+        law('law = "softening"\nE = 3e10\nr_t = 1.001\nr_p = 1.0005\np = 3\n'),
+        [],
+        ["material[0].p", "not used by law 'softening'"],
+        id="softening-with-p",
+    ),
+    pytest.param(
+        sub("r_c = 0.9\n", "r_c = 0.9\nr_p = 1.001\n"),
+        [],
+        ["material[0].r_p", "only for law 'softening', not 'linear'"],
+        id="r_p-with-linear",
+    ),
+    pytest.param(
         law(LJ + "q = 5\nE = 3e10\n"), [], ["material[0].p", "needs p and q"], id="lj-without-p"
     ),
     pytest.param(

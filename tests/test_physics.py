@@ -47,6 +47,7 @@ def _two_particle_force(law_table, pair, r, d=2, push=False):
         MaterialDeck("lj", 1000.0, "lj", E=2e9, p=3, q=5),
         MaterialDeck("lj1", 1000.0, "lj", E=2e9, p=1, q=2),
         MaterialDeck("lj7", 1000.0, "lj", E=2e9, p=7, q=14, r_t=1.05, r_c=0.9),
+        MaterialDeck("soft", 1000.0, "softening", E=2e9, r_t=1.01, r_c=0.95, r_p=1.002),
     ],
     ids=lambda m: m.name,
 )
@@ -87,7 +88,7 @@ def test_kernel_force_law_matches_equation(m, push):
         assert state[0, 0] == state[1, 3] == kernels.BROKEN_NOW and nb == 1
         # contact off: the bond's whole energy at r_c leaves (Eq. 15: S0 (r0 - r_c)^2 / 2)
         phi_c = float(law.phi(law.r_c))
-        if m.law == "linear":
+        if m.law in ("linear", "softening"):
             assert phi_c == pytest.approx(0.5 * law.S0 * ((1 - m.r_c) * r0) ** 2, rel=1e-12)
         assert eb == pytest.approx(phi_c, rel=1e-9) and eb > 0
         # default contact: it holds S0 (r0 - r_c)^2 / 2 there, so a crushed linear bond
@@ -96,10 +97,36 @@ def test_kernel_force_law_matches_equation(m, push):
         assert state[0, 0] == state[1, 3] == kernels.BROKEN_NOW and nb == 1
         held = 0.5 * law.S0 * (r0 - law.r_c) ** 2
         assert eb_c == pytest.approx(phi_c - held, rel=1e-9, abs=1e-12 * phi_c)
-        if m.law == "linear":
+        if m.law in ("linear", "softening"):  # (Eq. 15 in compression, both)
             assert abs(eb_c) < 1e-12 * phi_c
         else:
             assert eb_c > 0.01 * phi_c  # Eq. 1 is stiffer in compression than the contact
+
+
+def test_softening_law_is_the_bilinear_cohesive_curve():
+    """Eq. 15 up to the peak at r_p, linear to zero force at r_t, then broken; the energy
+    to break a bond is the area under the curve, written out here."""
+    r0, E, rp, rt = 0.01, 3e10, 1.0001, 1.0011
+    m = MaterialDeck("c", 2400.0, "softening", E=E, r_t=rt, r_p=rp)
+    law = materials.build([m], r0)[0][0]
+    S0, F_p = E * r0, E * r0 * (rp - 1.0) * r0
+    assert law.force(rp * r0) == pytest.approx(-F_p, rel=1e-12)
+    assert law.force(0.5 * (rp + rt) * r0) == pytest.approx(-0.5 * F_p, rel=1e-9)
+    assert abs(law.force(rt * r0)) < 1e-9 * F_p
+    assert law.tensile_strength == pytest.approx(F_p / r0**2, rel=1e-12)  # Eqs. 3-4
+    area = 0.5 * S0 * ((rp - 1.0) * r0) ** 2 + 0.5 * F_p * (rt - rp) * r0
+    assert float(law.phi(rt * r0)) == pytest.approx(area, rel=1e-12)
+    r = np.linspace(r0, rt * r0, 4001)  # and the area by quadrature of -F
+    assert np.trapezoid(-law.force(r), r) == pytest.approx(area, rel=1e-5)
+    assert law.failure_force == pytest.approx(F_p)  # the peak ranks interface strength
+    # the kernels: a pair at the peak and half-way down, broken past r_t
+    table, pair = materials.build([m], r0)[1:]
+    for x in (rp, 0.5 * (rp + rt)):
+        f, pe, *_ = _two_particle_force(table, pair, x * r0)
+        assert f[1, 0] == pytest.approx(float(law.force(x * r0)), rel=1e-12)
+        assert pe == pytest.approx(float(law.phi(x * r0)), rel=1e-9)
+    f, pe, state, nb, eb = _two_particle_force(table, pair, rt * r0 * 1.00001)
+    assert nb == 1 and eb == pytest.approx(area, rel=1e-9)
 
 
 def test_lj_breaks_at_point_of_maximum_attraction_by_default():

@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .base import COLUMNS, LAW_LINEAR, LAW_LJ, BondLaw
+from .base import COLUMNS, LAW_LINEAR, LAW_LJ, LAW_SOFTENING, BondLaw
 
 _REGISTRY: dict[str, Callable] = {}
 
@@ -78,5 +78,9 @@ def build(materials, r0: float, contact=None) -> tuple[list[BondLaw], np.ndarray
 # register the built-in laws
 from . import linear as _linear  # noqa: E402,F401
 from . import lj as _lj  # noqa: E402,F401
+from . import softening as _softening  # noqa: E402,F401
 
-__all__ = ["BondLaw", "COLUMNS", "LAW_LINEAR", "LAW_LJ", "build", "register", "law_from_deck"]
+__all__ = [
+    "BondLaw", "COLUMNS", "LAW_LINEAR", "LAW_LJ", "LAW_SOFTENING", "build", "register",
+    "law_from_deck",
+]  # fmt: skip

@@ -10,9 +10,13 @@ from ..calibrate import lj_force, lj_potential, lj_stiffness
 
 LAW_LINEAR = 0
 LAW_LJ = 1
+LAW_SOFTENING = 2
 
 #: Columns of the kernel law table, in order.
-COLUMNS = ("kind", "r0", "S0", "G", "H", "p", "q", "r_t", "r_c", "phi_r0", "e_break_t", "e_break_c")
+COLUMNS = (
+    "kind", "r0", "S0", "G", "H", "p", "q", "r_t", "r_c", "phi_r0", "e_break_t", "e_break_c",
+    "r_p",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -40,7 +44,9 @@ class BondLaw:
         Point of maximum attraction (Eq. 4) [m]; ``r_t`` for the linear law.
     tensile_strength : float
         ``N |F(r_d)|`` with ``N = 1/r0^2`` (Eqs. 3-4) [Pa]; for the linear law
-        ``N |F(r_t)|``.
+        ``N |F(r_t)|``; for the softening law ``N |F(r_p)|``.
+    r_p : float
+        Softening law: the length of the peak tension [m] (0 for the others).
     """
 
     name: str
@@ -57,6 +63,7 @@ class BondLaw:
     r_c: float
     r_d: float
     tensile_strength: float
+    r_p: float = 0.0
 
     # numpy versions of the kernel formulas ---------------------------------
     def force(self, r):
@@ -64,6 +71,10 @@ class BondLaw:
         r = np.asarray(r, dtype=np.float64)
         if self.kind == LAW_LINEAR:
             return -self.S0 * (r - self.r0)
+        if self.kind == LAW_SOFTENING:
+            F_p = self.S0 * (self.r_p - self.r0)
+            soft = -F_p * (self.r_t - r) / (self.r_t - self.r_p)
+            return np.where(r <= self.r_p, -self.S0 * (r - self.r0), soft)
         return lj_force(r, self.p, self.q, self.G, self.H)
 
     def phi(self, r):
@@ -71,6 +82,13 @@ class BondLaw:
         r = np.asarray(r, dtype=np.float64)
         if self.kind == LAW_LINEAR:
             return 0.5 * self.S0 * (r - self.r0) ** 2
+        if self.kind == LAW_SOFTENING:
+            F_p = self.S0 * (self.r_p - self.r0)
+            s = r - self.r_p
+            soft = 0.5 * self.S0 * (self.r_p - self.r0) ** 2 + F_p * (
+                s - 0.5 * s * s / (self.r_t - self.r_p)
+            )
+            return np.where(r <= self.r_p, 0.5 * self.S0 * (r - self.r0) ** 2, soft)
         return lj_potential(r, self.p, self.q, self.G, self.H) - lj_potential(
             self.r0, self.p, self.q, self.G, self.H
         )
@@ -80,11 +98,17 @@ class BondLaw:
         r = np.asarray(r, dtype=np.float64)
         if self.kind == LAW_LINEAR:
             return np.full_like(r, self.S0)
+        if self.kind == LAW_SOFTENING:
+            k_soft = -self.S0 * (self.r_p - self.r0) / (self.r_t - self.r_p)
+            return np.where(r <= self.r_p, self.S0, k_soft)
         return lj_stiffness(r, self.p, self.q, self.G, self.H)
 
     @property
     def failure_force(self) -> float:
-        """``|F(r_t)|`` [N]: the tension a bond carries when it breaks."""
+        """``|F(r_t)|`` [N]: the tension a bond carries when it breaks (softening law:
+        its peak, ``|F(r_p)|``; it carries none when it breaks)."""
+        if self.kind == LAW_SOFTENING:
+            return float(abs(self.force(self.r_p)))
         return float(abs(self.force(self.r_t)))
 
     def max_stiffness(self) -> float:
@@ -95,6 +119,8 @@ class BondLaw:
         """
         if self.kind == LAW_LINEAR:
             return self.S0
+        if self.kind == LAW_SOFTENING:  # (the softening branch's slope is negative)
+            return max(self.S0, self.S0 * (self.r_p - self.r0) / (self.r_t - self.r_p))
         lo = self.r_c if self.r_c > 0 else 0.9 * self.r0
         r = np.linspace(lo, self.r_t, 2001)
         return float(np.abs(self.stiffness(r)).max())
@@ -111,10 +137,11 @@ class BondLaw:
             self.r_t,
             self.r_c,
             0.0
-            if self.kind == LAW_LINEAR
+            if self.kind != LAW_LJ
             else float(lj_potential(self.r0, self.p, self.q, self.G, self.H)),
             self.break_energy(self.r_t),
             self.break_energy(self.r_c) if self.r_c > 0 else 0.0,
+            self.r_p,
         ]
 
     def break_energy(self, r: float, contact_distance: float = 0.0, contact_factor: float = 0.0):
