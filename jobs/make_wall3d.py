@@ -66,7 +66,7 @@ HEAD = """\
 #   and strengths differ from them.
 {layer_sources}#
 # Default size: r0 = 1 cm, {n_est} particles, about {minutes} min on 2 cores
-# of the development machine to t_end = 1 ms.
+# of the development machine to t_end = 2 ms.
 # Full size for a cluster (the same strip, 8x finer, ~{n_full:.2g} particles):
 #   --set lattice.spacing=1.25e-3
 # (the width stays a whole number of ABC stacks: 120 layers), and to the end of
@@ -145,7 +145,7 @@ axis = "x"
 side = "above"
 
 [run]
-t_end = 1.0e-3
+t_end = 2.0e-3
 dt = "auto"
 dt_safety = 0.5
 dt_from = "body"                 # the body's own stability limit, followed as it deforms
@@ -202,11 +202,11 @@ def main() -> None:
         ),
         "wall3d_retrofit.toml": deck(
             "The 3D wall strip with a three-layer retrofit, (3,5)/(5,10)/(7,14) (Figs. 6-8).",
-            ("polyurea_like", "epoxy_like", "gfrp_like"), 4,
+            ("polyurea_like", "epoxy_like", "gfrp_like"), 2,
         ),
         "wall3d_retrofit_fig9.toml": deck(
             "The 3D retrofit wall strip with the layer order of Fig. 9: (7,14)/(3,5)/(5,10).",
-            ("gfrp_like", "polyurea_like", "epoxy_like"), 4,
+            ("gfrp_like", "polyurea_like", "epoxy_like"), 2,
         ),
     }  # fmt: skip
     for name, text in decks.items():
