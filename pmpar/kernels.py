@@ -224,6 +224,17 @@ def _sep(x, i, j, c, per):
 
 
 @njit(cache=True, inline="always")
+def _sep_into(x, i, j, per, dd):
+    """``dd = x_i - x_j`` (nearest image along periodic axes, :func:`_sep`); returns ``|dd|^2``."""
+    r2 = 0.0
+    for c in range(x.shape[1]):
+        a = _sep(x, i, j, c, per)
+        dd[c] = a
+        r2 += a * a
+    return r2
+
+
+@njit(cache=True, inline="always")
 def _watched(state, i, everyone, z):
     """Does row ``i``'s displacement count for the rebuild check (see :func:`leapfrog`)?"""
     if everyone:
@@ -912,12 +923,7 @@ def wrap_bond_forces(x, gid, mat, rows, nbr, state, pair_law, laws, f, want_ener
                 continue
             j = nbr[i, s]
             law = pair_law[mat[i], mat[j]]
-            r2 = 0.0
-            for c in range(d):
-                a = _sep(x, i, j, c, per)
-                dd[c] = a
-                r2 += a * a
-            r = math.sqrt(r2)
+            r = math.sqrt(_sep_into(x, i, j, per, dd))
             mine = gid[i] < gid[j]
             if r > laws[law, _RT] or r < laws[law, _RC]:
                 state[i, s] = BROKEN_NOW

@@ -238,7 +238,6 @@ class Simulation:
                 raise StabilityError(
                     f"run.t_end: {run.t_end:g} s at dt = {self.dt:.3g} s is {n:.3g} steps"
                 )
-            self.n_steps = int(math.ceil(n - 1e-9))
         #: the run's first time step [s] (a restart must start from the same)
         self.dt0 = self.dt
         #: the step before t_k [s] (``dt`` is the step after it; they differ only in the
@@ -246,7 +245,8 @@ class Simulation:
         self.dt_prev = self.dt
         # t_k = t_base + (k - k_base) dt: exactly k dt while dt has never changed
         self._t_base, self._k_base = 0.0, 0
-        self._dt_next = None  # a new step asked for by set_dt, taken at the next step
+        if run.steps is None:
+            self.n_steps = self.steps_to_end()
 
         _, self.bc_vel = body.boundary_index(deck, np.zeros((0, lat.dim)))
         from . import loads
@@ -625,8 +625,6 @@ class Simulation:
             self.step_index += 1
             self.dt_prev = self.dt
             self.time = self._t_base + (self.step_index - self._k_base) * self.dt
-            if self._dt_next is not None:
-                self._change_dt(self._dt_next)
             if self.adaptive_dt and self.step_index % self.DT_CHECK_EVERY == 0:
                 self._adapt_dt()
         return ke
@@ -676,10 +674,6 @@ class Simulation:
         if not dt > 0.0 or not math.isfinite(dt):
             raise ValueError(f"set_dt: a time step must be positive, got {dt!r}")
         self._change_dt(float(dt))
-
-    def _set_dt_after_this_step(self, dt: float) -> None:
-        """:meth:`set_dt` from inside a step (a rebuild): it takes effect at the next step."""
-        self._dt_next = float(dt)
 
     #: steps between the checks of the body's stiffness (dt = "auto", dt_from = "body")
     DT_CHECK_EVERY = 20
@@ -731,18 +725,21 @@ class Simulation:
 
         Called at the end of a step (``t_k`` the new current time) or before the first.
         """
-        self._dt_next = None
         if dt == self.dt:
             return
         self._t_base, self._k_base = self.time, self.step_index
         if self.step_index == 0:
             self.dt_prev = dt  # the starter (Eq. 16) has no step before t_0
         self.dt = dt
-        run = self.deck.run
-        if run.steps is None:  # t_end: the steps left at the new dt
-            left = (run.t_end - self.time) / dt
-            self.n_steps = self.step_index + max(0, int(math.ceil(left - 1e-9)))
+        if self.deck.run.steps is None:  # t_end: the steps left at the new dt
+            self.n_steps = self.steps_to_end()
         self.n_dt_changes += 1
+
+    def steps_to_end(self) -> int:
+        """The last step of a ``run.t_end`` run at the current step: the first ``k`` with
+        ``t_k >= t_end`` (``t_k = t_base + (k - k_base) dt``)."""
+        left = (self.deck.run.t_end - self._t_base) / self.dt
+        return self._k_base + max(0, int(math.ceil(left - 1e-9)))
 
     def _kick_for_step_change(self) -> None:
         """At a step change, ``v += (dt_prev - dt)/2 a_k`` (free rows) before leapfrog.

@@ -122,6 +122,7 @@ from .kernels import (
     _force,
     _pow_neg,
     _sep,
+    _sep_into,
     uniform,
 )
 
@@ -284,6 +285,13 @@ def active_contacts(x, gid, rows, start, cand, ex_row, ex_j, distance, per):
     return pi[:m].copy(), pj[:m].copy()
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _contact_kn_g(mat, i, j, pair_law, laws, distance, factor, r):
+    """A contact spring's ``k_n = k = factor * S0`` and ``g = -k (d_c - r) / r`` [N/m]."""
+    k = factor * laws[pair_law[mat[i], mat[j]], _S0]
+    return k, -k * (distance - r) / r
+
+
 @njit(cache=True, error_model="numpy")
 def contact_tangent(x, mat, pi, pj, pair_law, laws, distance, factor, per, u, out):
     """Add ``K_c (u_i - u_j)`` of the active contact pairs ``(pi, pj)`` to ``out[pi]``.
@@ -295,14 +303,8 @@ def contact_tangent(x, mat, pi, pj, pair_law, laws, distance, factor, per, u, ou
     for e in range(pi.shape[0]):
         i = pi[e]
         j = pj[e]
-        r2 = 0.0
-        for c in range(d):
-            a = _sep(x, i, j, c, per)
-            dd[c] = a
-            r2 += a * a
-        r = math.sqrt(r2)
-        k = factor * laws[pair_law[mat[i], mat[j]], _S0]
-        g = -k * (distance - r) / r
+        r2 = _sep_into(x, i, j, per, dd)
+        k, g = _contact_kn_g(mat, i, j, pair_law, laws, distance, factor, math.sqrt(r2))
         kg = (k - g) / r2
         nd = 0.0
         for c in range(d):
@@ -348,14 +350,9 @@ def local_blocks(x, mat, n_owned, nbr, state, pair_law, laws, per, pi, pj, dista
     for e in range(pi.shape[0]):
         i = pi[e]
         j = pj[e]
-        r2 = 0.0
-        for c in range(d):
-            a = _sep(x, i, j, c, per)
-            dd[c] = a
-            r2 += a * a
-        r = math.sqrt(r2)
-        k = factor * laws[pair_law[mat[i], mat[j]], _S0]
-        _add_positive_block(D, i, dd, r2, k, -k * (distance - r) / r, 2.0)
+        r2 = _sep_into(x, i, j, per, dd)
+        k, g = _contact_kn_g(mat, i, j, pair_law, laws, distance, factor, math.sqrt(r2))
+        _add_positive_block(D, i, dd, r2, k, g, 2.0)
 
 
 @njit(cache=True, error_model="numpy")

@@ -20,7 +20,6 @@ holds it now; the first step then rebuilds ghosts as usual.
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 
@@ -148,10 +147,8 @@ def read(sim, path: Path) -> dict:
         sim.time = float(a["time"])
         if "dt_body" in a and sim._lam_ref is not None:
             sim._lam_ref, sim.dt_limit_body = (float(v) for v in a["dt_body"])
-        run = sim.deck.run
-        if run.steps is None:  # the steps to t_end at the current step
-            left = (run.t_end - sim._t_base) / sim.dt
-            sim.n_steps = sim._k_base + max(0, int(math.ceil(left - 1e-9)))
+        if sim.deck.run.steps is None:  # the steps to t_end at the current step
+            sim.n_steps = sim.steps_to_end()
     else:
         sim.time = sim.step_index * sim.dt
     root = r == 0

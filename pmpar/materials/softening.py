@@ -24,29 +24,18 @@ break, like Eq. 1 beyond ``r_d``). Only a break takes energy out.
 
 from __future__ import annotations
 
-from . import register
+import dataclasses
+
+from . import linear, register
 from .base import LAW_SOFTENING, BondLaw
 
 
 @register("softening")
 def from_deck(m, index: int, r0: float) -> BondLaw:
-    """``S0`` given, or from ``E`` by Eq. 2; ``r_p < r_t`` in units of ``r0``."""
-    S0 = m.S0 if m.S0 is not None else m.E * r0
-    r_p, r_t = m.r_p * r0, m.r_t * r0
-    return BondLaw(
-        name=m.name,
-        index=index,
-        kind=LAW_SOFTENING,
-        r0=r0,
-        S0=S0,
-        E=S0 / r0,
-        G=0.0,
-        H=0.0,
-        p=0.0,
-        q=0.0,
-        r_t=r_t,
-        r_c=(m.r_c or 0.0) * r0,
-        r_d=r_p,
-        tensile_strength=S0 * (r_p - r0) / r0**2,
-        r_p=r_p,
+    """The linear law's constants (``S0`` or ``E``, ``r_t``, ``r_c``), with the peak at
+    ``r_p`` (units of ``r0``, ``1 < r_p < r_t``)."""
+    law = linear.from_deck(m, index, r0)
+    r_p = m.r_p * r0
+    return dataclasses.replace(
+        law, kind=LAW_SOFTENING, r_d=r_p, r_p=r_p, tensile_strength=law.S0 * (r_p - r0) / r0**2
     )
