@@ -65,6 +65,7 @@ import numpy as np
 from mpi4py import MPI
 
 from .errors import OutputError, PmparError
+from .materials.base import LAW_SOFTENING
 
 #: thickness of each grip along the axis [r0]
 GRIP = 2.0
@@ -83,6 +84,8 @@ TESTS = ("tension", "compression", "notched")
 NOTCH = 1.0 / 3.0
 #: samples in a row below 2 % of the peak stress that end a notched test (separated)
 QUIET = 20
+#: softening law: the largest grip opening, in softening ranges (r_t - r_p) of one bond
+SOFT_OPENINGS = 4.0
 
 
 class LabError(PmparError):
@@ -107,6 +110,11 @@ def _material_table(m) -> dict:
     """The ``[[material]]`` table of a :class:`pmpar.deck.MaterialDeck`."""
     keys = ("name", "density", "law", "E", "S0", "p", "q", "G", "H", "r_t", "r_c", "r_p")
     return {k: getattr(m, k) for k in keys if getattr(m, k) is not None}
+
+
+def _law_name(spec: Spec, mat) -> str:
+    """The law under test: the ``table``'s (a fit's trial constants) or the deck's."""
+    return (spec.table or {}).get("law", mat.law)
 
 
 def _check(spec: Spec):
@@ -391,8 +399,12 @@ def run(spec: Spec, comm=None, log=print) -> dict:
     eps_peak = min(law.r_d, law.r_t) / r0 - 1.0
     if spec.test != "compression":
         eps_ref = eps_peak
-        # (past the peak a softening bond still carries force up to r_t)
-        eps_far = 1.25 * (law.r_t / r0 - 1.0)
+        if law.kind == LAW_SOFTENING:
+            # past the peak the crack localises: the grips open by about the softening
+            # range of the bonds across it, a few of them in a rough crack
+            eps_far = 2.5 * eps_peak + SOFT_OPENINGS * (law.r_t - law.r_p) / box[ax]
+        else:
+            eps_far = 1.25 * (law.r_t / r0 - 1.0)
     else:
         # (a law that never breaks in compression: as far as tension would go)
         eps_ref = 1.0 - law.r_c / r0 if law.r_c > 0 else eps_peak
@@ -418,7 +430,7 @@ def run(spec: Spec, comm=None, log=print) -> dict:
     theory = lattice_theory(lat, law.S0, ax)
     if log and comm.Get_rank() == 0:
         log(
-            f"pmpar lab: {spec.test} along {spec.axis} of {mat.name!r} ({mat.law}, "
+            f"pmpar lab: {spec.test} along {spec.axis} of {mat.name!r} ({_law_name(spec, mat)}, "
             f"{lat.kind}, r0 = {r0:g} m), {sim.n_total} particles, specimen "
             f"{' x '.join(f'{s:g}' for s in size)} r0, {steps} steps of {dt:.3g} s, strain "
             f"rate {rate:.3g} 1/s, damping {alpha:.3g} 1/s, on {comm.Get_size()} rank(s)"
@@ -461,6 +473,7 @@ def run(spec: Spec, comm=None, log=print) -> dict:
     res = _results(spec, mat, sim, gauge, curve, theory, t_ramp, setup={
         "steps_run": k, "steps": steps, "dt": dt, "damping": alpha, "strain_rate": rate,
         "grip_speed": v_max, "ramp_time": t_ramp, "wave_speed": c, "eps_ref": eps_ref,
+        "eps_max": eps_max,
         "balance_rel": float(last["balance_rel"]), "damping_work": float(last["damping_work"]),
         "boundary_work": float(last["boundary_work"]), "size_r0": list(size), "box": box,
         "area": gauge.area, "gauge_marks": gauge.marks, "particles": sim.n_total,
@@ -543,7 +556,7 @@ def _results(spec, mat, sim, gauge, curve, theory, t_ramp, setup) -> dict:
     ax = "xyz"[gauge.ax]
     return {
         "material": mat.name,
-        "law": mat.law,
+        "law": _law_name(spec, mat),
         "lattice": sim.lattice.kind,
         "r0": sim.lattice.r0,
         "thickness": sim.lattice.thickness if sim.lattice.dim == 2 else None,

@@ -20,11 +20,24 @@ Targets (``--fit KEY=VALUE``, SI units):
     reaches with that ``r_t``, and a target above it is refused with that
     value and the ratio ``f_c / f_t`` it means.
 
-The fit order is E, then f_t, then f_c (each leaves the earlier ones as they
-are: the stiffness scale does not change the failure strains, and ``r_c``
-does not act in tension). ``G_f`` (fracture energy) is refused: no law built
-has a constant for it (the brittle laws' fracture energy follows from
-``S0`` and ``r_t``; docs/lab.md).
+``G_f``
+    Fracture energy [J/m^2], only for ``law = "softening"``: the energy the
+    broken bonds of a notched test took out per unit of ligament area
+    (``bond_energy`` of :func:`pmpar.lab.run`), found by the secant method
+    on the softening range ``r_t - r_p``. The notched test runs along
+    :data:`CRACK_AXIS` of the lattice, where the crack plane is a lattice
+    plane and the crack runs straight across the ligament (2D: normal to
+    y, along the rows; across the rows a crack follows a row at 60 degrees
+    and the clamped grips keep it from opening). For the softening law
+    ``f_t`` is the peak of the tension test found on ``r_p - 1``; the peak
+    also grows with the softening range (the load spreads while the first
+    bonds soften), so ``f_t`` and ``G_f`` are fitted in turn until both hold.
+
+The fit order is E, then f_t (and G_f), then f_c (each leaves the earlier
+ones as they are: the stiffness scale does not change the failure strains,
+and ``r_c`` does not act in tension). The brittle linear and LJ laws have no
+free constant for ``G_f``: it follows from ``S0`` and ``r_t`` (measure it with
+``--test notched``), and asking for it is refused.
 """
 
 from __future__ import annotations
@@ -39,7 +52,13 @@ TARGETS = {
     "E": "Young's modulus of the tension test [Pa]",
     "f_t": "peak stress of the tension test [Pa]",
     "f_c": "peak stress of the compression test [Pa]",
+    "G_f": "fracture energy of the notched test (softening law) [J/m^2]",
 }
+#: the lab axis of the notched test of a G_f fit, per lattice: the crack plane is a
+#: lattice plane (2D: the rows; FCC: measured straight along x, docs/lab.md)
+CRACK_AXIS = {"triangular": "y", "fcc": "x"}
+#: rounds of f_t then G_f for the softening law
+MAX_ROUNDS = 4
 #: relative tolerance of the root finding, and the most lab runs per target
 TOL = 0.005
 MAX_RUNS = 8
@@ -51,12 +70,6 @@ def parse_targets(items: list[str]) -> dict:
     for it in items:
         key, _, val = it.partition("=")
         key = key.strip()
-        if key == "G_f":
-            raise LabError(
-                "--fit G_f: no law built has a free constant for the fracture energy (the "
-                "linear and LJ laws are brittle: it follows from S0 and r_t; a softening law "
-                "is not built yet); measure it with --test notched"
-            )
         if key not in TARGETS:
             raise LabError(f"--fit: unknown target {key!r}; known: {', '.join(TARGETS)}")
         try:
@@ -73,32 +86,32 @@ def parse_targets(items: list[str]) -> dict:
     return out
 
 
-def _secant(f, x1: float, target: float, key: str, what: str, log):
+def _secant(f, x1: float, target: float, key: str, what: str, log, unit="Pa", x0=None, y0=None):
     """Solve ``f(x) = target`` for ``0 < x <= 0.5`` from the guess ``x1``.
 
     The second point is the proportional step ``x1 target / f(x1)`` (stresses
-    grow about in proportion to failure strains), then secant steps.
+    grow about in proportion to failure strains), then secant steps; a known
+    earlier point ``(x0, y0)`` (a previous round) starts the secant at once.
     Returns ``(x, f(x), lab runs)``.
     """
-    x0 = y0 = None
     y1 = f(x1)
     runs = 1
     while True:
         if log:
-            log(f"  fit {key}: {what} = {x1:.6g} -> {y1:.5g} Pa (target {target:.5g} Pa)")
+            log(f"  fit {key}: {what} = {x1:.6g} -> {y1:.5g} {unit} (target {target:.5g} {unit})")
         if abs(y1 / target - 1.0) <= TOL:
             return x1, y1, runs
         if runs >= MAX_RUNS:
             raise LabError(
                 f"--fit {key}: no {100 * TOL:g} % match after {runs} lab runs (last {what} = "
-                f"{x1:.6g} gave {y1:.4g} Pa for {target:.4g} Pa)"
+                f"{x1:.6g} gave {y1:.4g} {unit} for {target:.4g} {unit})"
             )
-        if x0 is None:
+        if x0 is None or x0 == x1:
             x2 = x1 * target / y1
         elif y1 == y0:
             raise LabError(
-                f"--fit {key}: {y1:.4g} Pa whatever the {what} ({x0:.4g}, {x1:.4g}): the law "
-                f"cannot reach {target:.4g} Pa this way"
+                f"--fit {key}: {y1:.4g} {unit} whatever the {what} ({x0:.4g}, {x1:.4g}): the "
+                f"law cannot reach {target:.4g} {unit} this way"
             )
         else:
             x2 = x1 + (target - y1) * (x1 - x0) / (y1 - y0)
@@ -106,8 +119,8 @@ def _secant(f, x1: float, target: float, key: str, what: str, log):
             x2 = 0.5 * x1
         if x2 > 0.5:
             raise LabError(
-                f"--fit {key}: {target:.4g} Pa needs a {what} beyond 0.5 (the search asks for "
-                f"{x2:.3g}; {what} = {x1:.4g} gave {y1:.4g} Pa): out of this law's reach"
+                f"--fit {key}: {target:.4g} {unit} needs a {what} beyond 0.5 (the search asks "
+                f"for {x2:.3g}; {what} = {x1:.4g} gave {y1:.4g} {unit}): out of this law's reach"
             )
         x0, y0, x1 = x1, y1, x2
         y1 = f(x1)
@@ -119,6 +132,14 @@ def fit(spec: Spec, targets: dict, comm, log=None) -> dict:
     mat = next(m for m in spec.deck.materials if m.name == spec.material)
     table = _material_table(mat)
     stiff = [k for k in ("E", "S0", "G", "H") if k in table]
+    softening = table["law"] == "softening"
+    if "G_f" in targets and not softening:
+        raise LabError(
+            f"--fit G_f: the {table['law']} law of {mat.name!r} is brittle, its fracture energy "
+            "follows from S0 and r_t (measure it with --test notched); use law = "
+            '"softening", whose r_t sets it'
+        )
+    crack_axis = CRACK_AXIS[spec.deck.lattice.kind]
 
     def lab(test, **kw):
         sp = dataclasses.replace(spec, test=test, table=dict(table), **kw)
@@ -139,7 +160,10 @@ def fit(spec: Spec, targets: dict, comm, log=None) -> dict:
         for k in stiff:
             table[k] *= scale
         say(f"  fit E: stiffness x {scale:.6g} ({', '.join(stiff)})")
-    if "f_t" in targets:
+    notched = None
+    if softening and ("f_t" in targets or "G_f" in targets):
+        runs += _fit_softening(table, targets, first, scale, lab, spec, crack_axis, say)
+    elif "f_t" in targets:
 
         def peak_t(x):
             table["r_t"] = 1.0 + x
@@ -153,17 +177,18 @@ def fit(spec: Spec, targets: dict, comm, log=None) -> dict:
     if "f_c" in targets:
         # the strongest the law gets in compression: bonds that never crush
         r_c0 = table.pop("r_c", None)
-        span = min(0.45, 40.0 * (table["r_t"] - 1.0))
+        span = min(0.45, 40.0 * (table.get("r_p", table["r_t"]) - 1.0))
         top = lab("compression", strain=span)
         runs += 1
         ceiling = top["peak_stress"]
         if top["fractured"] and targets["f_c"] > ceiling * (1 + TOL):
+            rt = "r_p" if softening else "r_t"
             raise LabError(
                 f"--fit f_c: this law reaches at most {ceiling:.4g} Pa in compression with its "
-                f"r_t = {table['r_t']:.8g} (bonds that never crush; it fails by bonds across "
-                f"the load reaching r_t), f_c/f_t = {ceiling / _ft(targets, first, scale):.3g}; "
-                f"the target {targets['f_c']:.4g} Pa is "
-                f"{100 * (targets['f_c'] / ceiling - 1):.0f} % above it"
+                f"{rt} = {table[rt]:.8g} (bonds that never crush; it fails by bonds across "
+                f"the load reaching {rt}), f_c/f_t = "
+                f"{ceiling / _ft(targets, first, scale):.3g}; the target "
+                f"{targets['f_c']:.4g} Pa is {100 * (targets['f_c'] / ceiling - 1):.0f} % above it"
             )
 
         def peak_c(x):
@@ -185,6 +210,10 @@ def fit(spec: Spec, targets: dict, comm, log=None) -> dict:
         comp = lab("compression", strain=min(0.45, 2.5 * (1.0 - table["r_c"])))
         measured["f_c"] = comp["peak_stress"]
         runs += 1
+    if softening:
+        notched = lab("notched", strain=None, axis=crack_axis)
+        measured["G_f"] = notched["fracture"]["bond_energy"]
+        runs += 1
     return {
         "material": mat.name,
         "table": table,
@@ -195,8 +224,75 @@ def fit(spec: Spec, targets: dict, comm, log=None) -> dict:
         "lab_runs": runs,
         "nu": final["nu"],
         "axis": final["axis"],
+        "crack_axis": crack_axis if softening else None,
+        "fracture": notched["fracture"] if notched else None,
         "lattice": final["lattice"],
     }
+
+
+def _fit_softening(table, targets, first, scale, lab, spec, crack_axis, say) -> int:
+    """``f_t`` on ``r_p - 1`` and ``G_f`` on ``r_t - r_p``, in turn (module doc); lab runs.
+
+    Each round runs both secant searches from the constants as they stand; a
+    round whose two first runs both meet their targets ends the fit. The
+    first guess of the softening range is the straight crack's: ``n phi(r_t) =
+    G_f``, ``n`` the bonds crossing the ligament plane per unit area and
+    ``phi(r_t) = r0^2 S0 (e_p^2 + e_p s) / 2`` (pmpar/materials/softening.py).
+    """
+    from .lab import crack_bonds_per_area
+    from .lattice import Lattice
+
+    lat = spec.deck.lattice
+    r0 = lat.spacing
+    dim = spec.deck.dim
+    runs = 0
+    soft = table["r_t"] - table["r_p"]
+    for rnd in range(MAX_ROUNDS):
+        k = m = 1
+        if "f_t" in targets:
+
+            def peak_t(x, soft=soft):
+                table["r_p"] = 1.0 + x
+                table["r_t"] = table["r_p"] + soft
+                return lab("tension", strain=None)["peak_stress"]
+
+            x1 = table["r_p"] - 1.0
+            if rnd == 0:
+                x1 *= targets["f_t"] / (first["peak_stress"] * scale)  # proportional
+            x, _, k = _secant(peak_t, x1, targets["f_t"], "f_t", "r_p - 1", say)
+            runs += k
+            table["r_p"] = 1.0 + x
+            table["r_t"] = table["r_p"] + soft
+        if "G_f" in targets:
+            if rnd == 0:
+                unit = Lattice(lat.kind, r0, (1.0,) * dim, (0.0,) * dim,
+                               lat.thickness if dim == 2 else 0.0)  # fmt: skip
+                n = crack_bonds_per_area(unit, "xyz".index(crack_axis))
+                S0 = table["S0"] if "S0" in table else table["E"] * r0
+                e_p = table["r_p"] - 1.0
+                soft = 2.0 * (targets["G_f"] / (n * r0 * r0 * S0) - 0.5 * e_p * e_p) / e_p
+                soft = max(soft, e_p)
+
+            def energy(x):
+                table["r_t"] = table["r_p"] + x
+                res = lab("notched", strain=None, axis=crack_axis)
+                if not res["fracture"]["separated"]:
+                    raise LabError(
+                        f"--fit G_f: the notched specimen along {crack_axis} did not come apart "
+                        f"by the largest grip strain {res['specimen']['eps_max']:.3g} (r_t - r_p "
+                        f"= {x:.4g}); its bond energy would miss part of the crack"
+                    )
+                return res["fracture"]["bond_energy"]
+
+            soft, _, m = _secant(energy, soft, targets["G_f"], "G_f", "r_t - r_p", say, "J/m^2")
+            runs += m
+            table["r_t"] = table["r_p"] + soft
+        if k == 1 and m == 1 and (rnd > 0 or len({"f_t", "G_f"} & set(targets)) == 1):
+            return runs
+    raise LabError(
+        f"--fit f_t, G_f: no {100 * TOL:g} % match of both after {MAX_ROUNDS} rounds (r_p = "
+        f"{table['r_p']:.8g}, r_t = {table['r_t']:.8g})"
+    )
 
 
 def _ft(targets: dict, first: dict, scale: float) -> float:
@@ -211,16 +307,20 @@ def block(res: dict) -> str:
     for k, v in t.items():
         if isinstance(v, str):
             lines.append(f'{k} = "{v}"')
-        elif k in ("r_t", "r_c"):
+        elif k in ("r_t", "r_c", "r_p"):
             lines.append(f"{k} = {v:.10g}")
         else:
             lines.append(f"{k} = {v:.8g}")
-    lines.append(f"# pmpar lab --fit on the {res['lattice']} lattice along {res['axis']}, "
+    where = f"along {res['axis']}"
+    if res.get("crack_axis"):
+        where += f" (notched along {res['crack_axis']})"
+    lines.append(f"# pmpar lab --fit on the {res['lattice']} lattice {where}, "
                  f"{res['lab_runs']} lab runs:")  # fmt: skip
     for k, v in res["targets"].items():
         m = res["measured"][k]
+        unit = "J/m^2" if k == "G_f" else "Pa"
         lines.append(
-            f"#   {k:<4} target {v:.5g} Pa, measured {m:.5g} Pa, residual "
+            f"#   {k:<4} target {v:.5g} {unit}, measured {m:.5g} {unit}, residual "
             f"{100 * res['residual'][k]:+.2f} %"
         )
     return "\n".join(lines)

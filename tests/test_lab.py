@@ -197,6 +197,86 @@ def test_notched_breaks_the_ligament_and_books_its_bonds():
     assert abs(r["specimen"]["balance_rel"]) < 0.01
 
 
+SOFT_DECK = DECK.replace('law = "linear"', 'law = "softening"\nr_p = 1.001').replace(
+    "r_t = 1.01", "r_t = 1.02"
+)
+
+
+def _soft(test, axis, rate=1.0):
+    d = deckmod.loads(SOFT_DECK.format(kind="triangular", z="", thick=f"thickness = {T}"))
+    return lab.run(lab.Spec(d, "glass", test, axis, (36, 12), rate, None), MPI.COMM_SELF, None)
+
+
+def _phi_soft(r_p: float, r_t: float) -> float:
+    """Energy to break one softening bond [J]: the area under its force curve (the
+    triangle up to the peak ``S0 (r_p - 1) r0`` and the softening triangle to r_t)."""
+    f_p = K * (r_p - 1.0) * R0
+    return 0.5 * f_p * (r_p - 1.0) * R0 + 0.5 * f_p * (r_t - r_p) * R0
+
+
+def test_softening_tension_is_quasi_static_and_measures_its_post_peak():
+    """The softening law's curve past the peak is sampled (not a brittle snap), and at
+    half the rate the modulus, the peak and the strain at the peak change by < 2 %."""
+    a, b = _soft("tension", "x"), _soft("tension", "x", rate=0.5)
+    for r in (a, b):
+        s = np.array(r["curve"]["stress"])
+        i = int(np.argmax(s))
+        post = s[i:]
+        assert r["fractured"]
+        assert np.count_nonzero((post < 0.9 * s[i]) & (post > 0.2 * s[i])) >= 15
+        assert abs(r["specimen"]["balance_rel"]) < 0.01
+    # the linear branch is the plane-stress lattice's
+    assert a["E"] == pytest.approx(TRI_E, rel=0.02)
+    for key in ("E", "peak_stress", "strain_at_peak"):
+        assert b[key] == pytest.approx(a[key], rel=0.02), key
+    # the peak lies between the first bond at r_p (stress concentrated at the grips) and
+    # the uniform lattice at r_p: sigma = E_lattice (r_p - 1)
+    assert 0.5 * TRI_E * 1e-3 < a["peak_stress"] < TRI_E * 1e-3
+
+
+def test_softening_notched_across_the_rows_cracks_straight_and_books_phi_rt():
+    """Notched along y the crack runs along a row and breaks each bond crossing the
+    ligament once: the bond energy per ligament area is the straight crack's n phi(r_t)
+    (n = 2 bonds per row length r0 and thickness t), within the discreteness of the
+    ligament (16 of its 16.7 bonds); the grips' work of fracture adds what the
+    damping took in the last, dynamic, part of the separation."""
+    r = _soft("notched", "y")
+    fr = r["fracture"]
+    assert fr["separated"]
+    straight = 2 * _phi_soft(1.001, 1.02) / (R0 * T)
+    assert fr["straight_crack"] == pytest.approx(straight)
+    assert fr["broken_bonds"] >= fr["crack_bonds"] - 1
+    assert fr["bond_energy"] == pytest.approx(straight, rel=0.05)
+    assert fr["bond_energy"] <= fr["work_of_fracture"] < 1.5 * fr["bond_energy"]
+    assert abs(r["specimen"]["balance_rel"]) < 0.01
+
+
+def test_fit_softening_to_modulus_strength_and_fracture_energy(tmp_path, capsys):
+    """--fit E, f_t and G_f of the softening law: each within the fit's 0.5 %, and the
+    printed block reproduces them in fresh lab runs."""
+    deck = tmp_path / "soft.toml"
+    deck.write_text(SOFT_DECK.format(kind="triangular", z="", thick=f"thickness = {T}"))
+    targets = {"E": 12e9, "f_t": 12e6, "G_f": 300.0}
+    args = ["lab", str(deck), "--material", "glass", "--size", "36", "12", "-o", str(tmp_path)]
+    args += [a for k, v in targets.items() for a in ("--fit", f"{k}={v}")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    block = out[out.index("[[material]]") : out.index("results:")]
+    assert "(notched along y)" in block and 'law = "softening"' in block
+    fit = json.loads((tmp_path / "fit.json").read_text())
+    for k, v in targets.items():
+        assert fit["measured"][k] == pytest.approx(v, rel=0.006), k
+    text = SOFT_DECK[: SOFT_DECK.index("[[material]]")].format(
+        kind="triangular", z="", thick=f"thickness = {T}"
+    )
+    d = deckmod.loads(text + block + "\n[run]\nsteps = 1\n")
+    t = lab.run(lab.Spec(d, "glass", "tension", "x", (36, 12)), MPI.COMM_SELF, None)
+    n = lab.run(lab.Spec(d, "glass", "notched", "y", (36, 12)), MPI.COMM_SELF, None)
+    assert t["E"] == pytest.approx(targets["E"], rel=0.006)
+    assert t["peak_stress"] == pytest.approx(targets["f_t"], rel=0.006)
+    assert n["fracture"]["bond_energy"] == pytest.approx(targets["G_f"], rel=0.006)
+
+
 # --- command line: files, ranks, bad input ------------------------------------------
 @pytest.mark.mpi
 def test_cli_writes_its_files_and_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
@@ -301,7 +381,7 @@ def test_fit_reaches_its_targets_and_its_block_reproduces_them(tmp_path, capsys)
     "fit, needles",
     [
         (["f_c=3e9"], ["--fit f_c", "reaches at most", "f_c/f_t", "% above"]),
-        (["G_f=100"], ["--fit G_f", "softening law is not built"]),
+        (["G_f=100"], ["--fit G_f", "linear law", "is brittle", 'law = "softening"']),
         (["K=1e9"], ["--fit", "unknown target 'K'"]),
         (["E=-1"], ["--fit E", "> 0"]),
         (["E"], ["--fit E", "number"]),
