@@ -43,8 +43,10 @@ HEAD = """# An elastic-brittle epoxy plate, 8.25 cm x 33.02 cm, with {n} circula
 #
 # Material: epoxy, density 1200 kg/m^3, E = 3.0 GPa, tensile strength 70 MPa
 #   (Callister & Rethwisch, Appendix B: epoxy 1.11-1.40 g/cm^3, E = 2.41 GPa,
-#   TS = 27.6-90.0 MPa); linear brittle law (Eq. 15) with
-#   r_t = r0 (1 + 70e6 / 3.0e9).
+#   TS = 27.6-90.0 MPa); linear brittle law (Eq. 15) with the constants
+#   `pmpar lab --fit E=3e9 --fit f_t=70e6` finds on this lattice (docs/lab.md,
+#   docs/materials.md), not the one-bond r_t = 1 + 70e6 / 3.0e9. At another
+#   spacing, refit (pmpar lab DECK --material epoxy --set lattice.spacing=...).
 # Loading: both ends move apart at 2 m/s each (prescribed velocity), a
 #   dynamic tension test; the plate breaks within ~1.5 ms.
 #
@@ -60,8 +62,11 @@ size = [0.0825, 0.3302]
 name = "epoxy"
 density = 1200.0
 law = "linear"
-E = 3.0e9
-r_t = 1.023333
+E = 2.5997863e+09
+r_t = 1.032723863
+# pmpar lab --fit on the triangular lattice along x, 3 lab runs:
+#   E    target 3e+09 Pa, measured 3e+09 Pa, residual +0.00 %
+#   f_t  target 7e+07 Pa, measured 7.0018e+07 Pa, residual +0.03 %
 r_c = 0.90
 
 [[region]]

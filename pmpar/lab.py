@@ -715,7 +715,8 @@ def main(argv=None) -> int:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="fit the law to targets E, f_t, f_c [Pa] by lab runs (repeatable; pmpar.labfit)",
+        help="fit the law to targets E, f_t, f_c [Pa], G_f [J/m^2] by lab runs (repeatable; "
+        "pmpar.labfit)",
     )
     ap.add_argument("--quiet", action="store_true", help="only the results table")  # fmt: skip
     a = ap.parse_args(argv)

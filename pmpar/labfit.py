@@ -27,8 +27,9 @@ Targets (``--fit KEY=VALUE``, SI units):
     on the softening range ``r_t - r_p``. The notched test runs along
     :data:`CRACK_AXIS` of the lattice, where the crack plane is a lattice
     plane and the crack runs straight across the ligament (2D: normal to
-    y, along the rows; across the rows a crack follows a row at 60 degrees
-    and the clamped grips keep it from opening). For the softening law
+    y, along the rows; FCC: normal to z, along a close-packed layer;
+    elsewhere a crack follows a close-packed plane at an angle and the
+    clamped grips keep it from opening). For the softening law
     ``f_t`` is the peak of the tension test found on ``r_p - 1``; the peak
     also grows with the softening range (the load spreads while the first
     bonds soften), so ``f_t`` and ``G_f`` are fitted in turn until both hold.
@@ -55,8 +56,10 @@ TARGETS = {
     "G_f": "fracture energy of the notched test (softening law) [J/m^2]",
 }
 #: the lab axis of the notched test of a G_f fit, per lattice: the crack plane is a
-#: lattice plane (2D: the rows; FCC: measured straight along x, docs/lab.md)
-CRACK_AXIS = {"triangular": "y", "fcc": "x"}
+#: close-packed plane (2D: a row; FCC: a layer, normal to z = [111]), where a softening
+#: crack runs straight; across other planes it follows close-packed ones at an angle,
+#: which the clamped grips do not let open (docs/lab.md)
+CRACK_AXIS = {"triangular": "y", "fcc": "z"}
 #: rounds of f_t then G_f for the softening law
 MAX_ROUNDS = 4
 #: relative tolerance of the root finding, and the most lab runs per target
