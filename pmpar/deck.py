@@ -27,7 +27,7 @@ from .errors import DeckError
 from .lattice import KINDS
 
 LAWS = ("linear", "lj", "softening")
-SHAPES = ("all", "box", "circle", "sphere")
+SHAPES = ("all", "box", "circle", "sphere", "cylinder")
 AXES = {"x": 0, "y": 1, "z": 2}
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_\-]*")
 #: largest body pmpar agrees to build (a guard against unit typos in lattice.spacing)
@@ -183,22 +183,30 @@ class MaterialDeck:
 
 @dataclass(frozen=True)
 class Shape:
-    """A region of space: ``all``, axis-aligned ``box``, ``circle`` (2D), ``sphere`` (3D)."""
+    """A region of space: ``all``, axis-aligned ``box``, ``circle`` (2D), ``sphere`` or
+    ``cylinder`` (3D: infinite along ``axis``), or the outside of one (``outside``)."""
 
     kind: str
     min: tuple | None = None
     max: tuple | None = None
     center: tuple | None = None
     radius: float | None = None
+    axis: int | None = None  # cylinder: 0, 1 or 2
+    outside: bool = False  # the complement (the boundary stays inside the shape)
 
     def contains(self, x: np.ndarray) -> np.ndarray:
-        """Boolean mask of the points ``x`` (n, dim) inside the shape (boundary included)."""
+        """Boolean mask of the points ``x`` (n, dim) inside the shape (boundary included;
+        with ``outside``, strictly outside it)."""
         if self.kind == "all":
             return np.ones(len(x), dtype=bool)
         if self.kind == "box":
-            return np.all((x >= np.asarray(self.min)) & (x <= np.asarray(self.max)), axis=1)
-        d = x - np.asarray(self.center)
-        return np.einsum("ij,ij->i", d, d) <= self.radius**2
+            inside = np.all((x >= np.asarray(self.min)) & (x <= np.asarray(self.max)), axis=1)
+        else:
+            d = x - np.asarray(self.center)
+            if self.kind == "cylinder":
+                d = np.delete(d, self.axis, axis=1)
+            inside = np.einsum("ij,ij->i", d, d) <= self.radius**2
+        return ~inside if self.outside else inside
 
 
 @dataclass(frozen=True)
@@ -403,7 +411,7 @@ def _load(t: dict, where: str, dim: int, i: int):
     )  # fmt: skip
 
 
-_SHAPE_KEYS = {"shape", "min", "max", "center", "radius"}
+_SHAPE_KEYS = {"shape", "min", "max", "center", "radius", "axis", "outside"}
 _EXCLUSIVE = {"steps": "t_end", "t_end": "steps"}
 
 
@@ -412,27 +420,34 @@ def _shape(t: dict, where: str, dim: int, extra: set[str]) -> Shape:
     kind = _str(t, where, "shape", "all", choices=SHAPES)
     if kind == "circle" and dim != 2:
         raise DeckError(_join(where, "shape"), "'circle' is for 2D lattices; use 'sphere' in 3D")
-    if kind == "sphere" and dim != 3:
-        raise DeckError(_join(where, "shape"), "'sphere' is for 3D lattices; use 'circle' in 2D")
+    if kind in ("sphere", "cylinder") and dim != 3:
+        raise DeckError(_join(where, "shape"), f"{kind!r} is for 3D lattices; use 'circle' in 2D")
     used = {
         "all": set(),
-        "box": {"min", "max"},
-        "circle": {"center", "radius"},
-        "sphere": {"center", "radius"},
+        "box": {"min", "max", "outside"},
+        "circle": {"center", "radius", "outside"},
+        "sphere": {"center", "radius", "outside"},
+        "cylinder": {"center", "radius", "axis", "outside"},
     }[kind]
-    for k in ("min", "max", "center", "radius"):
+    for k in ("min", "max", "center", "radius", "axis", "outside"):
         if k in t and k not in used:
             raise DeckError(_join(where, k), f"not used by shape {kind!r}")
+    outside = t.get("outside", False)
+    if not isinstance(outside, bool):
+        raise DeckError(_join(where, "outside"), f"must be true or false, got {outside!r}")
     if kind == "box":
         lo = _vec(t, where, "min", dim, required=True)
         hi = _vec(t, where, "max", dim, required=True)
         if not all(a <= b for a, b in zip(lo, hi, strict=True)):
             raise DeckError(_join(where, "max"), f"must be >= min in every component, got {hi}")
-        return Shape("box", min=lo, max=hi)
-    if kind in ("circle", "sphere"):
+        return Shape("box", min=lo, max=hi, outside=outside)
+    if kind in ("circle", "sphere", "cylinder"):
         c = _vec(t, where, "center", dim, required=True)
         r = _float(t, where, "radius", required=True, gt=0.0)
-        return Shape(kind, center=c, radius=r)
+        axis = None
+        if kind == "cylinder":
+            axis = "xyz".index(_str(t, where, "axis", "z", choices=("x", "y", "z")))
+        return Shape(kind, center=c, radius=r, axis=axis, outside=outside)
     return Shape("all")
 
 

@@ -93,6 +93,53 @@ def test_boundaries_hold_their_velocity():
     np.testing.assert_array_equal(st.v[top], np.broadcast_to([0.0, 2.0], st.v[top].shape))
 
 
+DISC = """
+[lattice]
+kind = "fcc"
+spacing = 0.01
+size = [0.2, 0.2, 0.04]
+[[material]]
+name = "a"
+density = 1000.0
+law = "linear"
+E = 1e9
+r_t = 1.01
+[[region]]
+material = "void"
+[[region]]
+material = "a"
+shape = "cylinder"
+center = [0.1, 0.1, 0.0]
+radius = 0.08
+axis = "z"
+[[boundary]]
+kind = "fixed"
+shape = "cylinder"
+center = [0.1, 0.1, 0.0]
+radius = 0.06
+outside = true
+[run]
+steps = 1
+"""
+
+
+def test_cylinder_region_and_a_clamp_outside_a_cylinder():
+    """A disc plate (cylinder along z) held outside a smaller radius (a clamp ring): the
+    particles and the held ones are the lattice sites at those distances from the axis."""
+    sim = make_sim(DISC)
+    st = sim.store
+    lat = sim.lattice
+    allx = lat.positions(lat.sites(0, 0, 10**9))
+    r2 = np.sum((allx[:, :2] - [0.1, 0.1]) ** 2, axis=1)
+    assert sim.n_total == np.count_nonzero(r2 <= 0.08**2)
+    r2_body = np.sum((st.x0[:, :2] - [0.1, 0.1]) ** 2, axis=1)
+    held = st.bc >= 0
+    np.testing.assert_array_equal(held, r2_body > 0.06**2)
+    assert 0 < np.count_nonzero(held) < sim.n_total
+    # every z layer of the plate is in it: the cylinder is infinite along its axis
+    assert len(np.unique(np.round(st.x0[:, 2], 9))) == len(np.unique(np.round(allx[:, 2], 9)))
+
+
 def test_initial_velocity_field_is_keyed_by_global_id():
     sim = make_sim(DECK)
     st = sim.store

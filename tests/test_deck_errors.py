@@ -520,6 +520,44 @@ CASES = [
         ["region[0].center", "2 components"],
         id="circle-center-3-components",
     ),
+    pytest.param(
+        sub('shape = "all"', 'shape = "cylinder"\ncenter = [0.01, 0.01]\nradius = 0.01'),
+        [],
+        ["region[0].shape", "'cylinder' is for 3D"],
+        id="cylinder-in-2d",
+    ),
+    pytest.param(
+        FCC
+        + deck(
+            lattice=None,
+            boundary=None,
+            region=REGION.replace(
+                'shape = "all"',
+                'shape = "cylinder"\ncenter = [0.01, 0.01, 0.01]\nradius = 0.005\naxis = "w"',
+            ),
+        ),
+        [],
+        ["region[0].axis", "'w'"],
+        id="cylinder-axis-unknown",
+    ),
+    pytest.param(
+        sub('shape = "all"', 'shape = "circle"\ncenter = [0.01, 0.01]\nradius = 0.01\naxis = "z"'),
+        [],
+        ["region[0].axis", "not used by shape 'circle'"],
+        id="axis-with-circle",
+    ),
+    pytest.param(
+        sub('shape = "all"', 'shape = "circle"\ncenter = [0.01, 0.01]\nradius = 0.01\noutside = 1'),
+        [],
+        ["region[0].outside", "true or false"],
+        id="outside-not-bool",
+    ),
+    pytest.param(
+        sub('shape = "all"', 'shape = "all"\noutside = true'),
+        [],
+        ["region[0].outside", "not used by shape 'all'"],
+        id="outside-with-all",
+    ),
     # --- boundaries
     pytest.param(
         sub('kind = "fixed"', 'kind = "fxed"'),
