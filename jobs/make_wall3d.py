@@ -23,21 +23,45 @@ CONCRETE = 0.30
 LAYER = 0.02
 HEIGHT = 1.20
 
-#: (name, (p, q), density, E, source); the law's G and H follow from E at r0 (Eqs. 2, 12)
+#: (name, (p, q), density, target E, fitted E, source); the fitted E is what `pmpar lab
+#: --fit E=<target>` finds on this FCC lattice at r0 = 1 cm (Eq. 2's S0 / r0 that
+#: makes the lattice's modulus the target); G and H follow from it (Eqs. 2, 12)
 LAYERS = {
     "polyurea_like": (
-        (3, 5), 1100.0, 3e8,
+        (3, 5), 1100.0, 3e8, 2.2173757e8,
         "polyurea coatings: E ~ 0.1-0.4 GPa, density ~1.1 g/cm^3 (e.g. Roland et al., "
         "Polymer 2007)",
     ),
     "epoxy_like": (
-        (5, 10), 1200.0, 3e9, "epoxy: E ~ 2.4-3.5 GPa, 1.1-1.4 g/cm^3 (Callister, App. B)",
+        (5, 10), 1200.0, 3e9, 2.1884849e9,
+        "epoxy: E ~ 2.4-3.5 GPa, 1.1-1.4 g/cm^3 (Callister, App. B)",
     ),
     "gfrp_like": (
-        (7, 14), 1900.0, 2e10,
+        (7, 14), 1900.0, 2e10, 1.448967e10,
         "glass-fibre reinforced polymer: E ~ 17-25 GPa, ~1.9 g/cm^3 (Callister, App. B)",
     ),
 }  # fmt: skip
+
+#: the concrete: `pmpar lab --fit E=30e9 --fit f_t=3e6 --fit G_f=143 --fit f_c=30e6` on
+#: this FCC lattice at r0 = 1 cm (the block and the fit's residuals, as it prints them)
+CONCRETE_FIT = """
+E = 2.1252377e+10
+r_p = 1.00010055
+r_t = 1.00417992
+r_c = 0.9996479222
+# pmpar lab --fit on the fcc lattice along x (notched along z), 12 lab runs:
+#   E    target 3e+10 Pa, measured 3.0001e+10 Pa, residual +0.00 %
+#   f_t  target 3e+06 Pa, measured 2.9906e+06 Pa, residual -0.31 %
+#   G_f  target 143 J/m^2, measured 142.71 J/m^2, residual -0.20 %
+#   f_c  target 3e+07 Pa, measured 3.0087e+07 Pa, residual +0.29 %
+"""
+CONCRETE_BLOCK = """\
+[[material]]
+name = "concrete"
+density = 2400.0
+law = "softening"
+@CONCRETE@
+"""
 
 HEAD = """\
 # {title}
@@ -51,24 +75,26 @@ HEAD = """\
 # is infinitely wide: no free edges along z. The blast of Eq. 21 with the
 # paper's P0 = 4 kpsi and td = 25 ms acts on the left face as it erodes
 # (every lattice line normal to the face pushes its front, bonded or loose:
-# docs/deck.md, kind = "blast"). Concrete follows the linear brittle law
-# (Eq. 15).
+# docs/deck.md, kind = "blast"). Concrete follows a softening law calibrated
+# in the lab (docs/lab.md).
 #
-# Material constants (concrete, normal strength):
-#   density 2400 kg/m^3, E = 30 GPa: typical values, e.g. Callister & Rethwisch,
-#   "Materials Science and Engineering", Appendix B (concrete: 2.4 g/cm^3,
-#   E = 25.4-36.6 GPa); tensile strength 3 MPa and compressive strength 40 MPa:
-#   ACI 318 (f'c = 40 MPa; splitting tensile ~ 0.56 sqrt(f'c) = 3.5 MPa).
-#   With S0 = E r0 (Eq. 2) and sigma = N F (Eqs. 3-4) a bond breaks at
-#   r_t = r0 (1 + 3e6/30e9) and r_c = r0 (1 - 40e6/30e9). These are the
-#   paper's one-bond estimates, not calibrated on the lattice (the materials
-#   laboratory, issue 14, is not built yet): the FCC lattice's real modulus
-#   and strengths differ from them.
+# Material constants (concrete C30/37, normal strength), targets and sources:
+#   density 2400 kg/m^3; E = 30 GPa, f_t = 3 MPa, f_c = 30 MPa, G_F = 143 N/m
+#   from fib Model Code 2010 for C30/37 (E_ci = 21.5 GPa (f_cm/10)^(1/3) = 33.6
+#   GPa, f_ctm = 0.3 f_ck^(2/3) = 2.9 MPa, f_cm = 38 MPa, G_F = 73 f_cm^0.18 =
+#   143 N/m), rounded. law = "softening" (Eq. 15 to the peak at r_p, then linear
+#   softening to zero at r_t, docs/deck.md) with the constants `pmpar lab --fit`
+#   finds for these targets on this lattice (docs/lab.md, docs/materials.md):
+#   E below is Eq. 2's S0 / r0, which the FCC lattice makes sqrt2 times
+#   stiffer along x. They belong to r0 = 1 cm: at another spacing refit,
+#     pmpar lab DECK --material concrete --set lattice.spacing=1.25e-3 \\
+#       --fit E=30e9 --fit f_t=3e6 --fit G_f=143 --fit f_c=30e6
+#   (the energy per bond grows as r0^3, the bonds per crack area as 1/r0^2).
 {layer_sources}#
 # Default size: r0 = 1 cm, {n_est} particles, about {minutes} min on 2 cores
 # of the development machine to t_end = 2 ms.
 # Full size for a cluster (the same strip, 8x finer, ~{n_full:.2g} particles):
-#   --set lattice.spacing=1.25e-3
+#   --set lattice.spacing=1.25e-3, with the materials refitted at that spacing
 # (the width stays a whole number of ABC stacks: 120 layers), and to the end of
 # the positive phase: --set run.t_end=0.025. See jobs/slurm.sh, jobs/pbs.sh.
 
@@ -78,13 +104,6 @@ spacing = {r0}
 size = [{thick}, {height}, {width!r}]
 periodic = ["z"]                 # the strip's width
 
-[[material]]
-name = "concrete"
-density = 2400.0
-law = "linear"
-E = 30.0e9
-r_t = 1.0001
-r_c = 0.99867
 """
 
 LAYER_MATERIAL = """
@@ -94,7 +113,8 @@ density = {density}
 law = "lj"                       # Eq. 1; breaks past r_d (Eq. 4)
 p = {p}
 q = {q}
-E = {E:g}
+E = {E_fit:.8g}
+# pmpar lab --fit on the fcc lattice along x: E target {E:g} Pa, measured {E:.4g} Pa
 """
 
 REGION = """
@@ -163,8 +183,12 @@ def deck(title: str, order: tuple[str, ...], minutes: int) -> str:
         srcs = "#\n# Retrofit layers, from the concrete outwards (2 cm each), with E and density\n"
         srcs += "# from the literature; the paper's rule (i): larger (p, q), larger E:\n"
         for name in order:
-            (p, q), rho, E, src = LAYERS[name]
+            (p, q), rho, E, _, src = LAYERS[name]
             srcs += f"#   (p, q) = ({p}, {q}): {name}, density {rho:g}, E = {E:g} Pa; {src}\n"
+        srcs += (
+            "# The E of each layer's block is what `pmpar lab --fit E=...` finds for that\n"
+            "# target on this lattice (Eq. 2's S0 / r0; the lattice is stiffer).\n"
+        )
         srcs += (
             "# A bond between two materials takes the law of the weaker one in tension\n"
             "# (docs/deck.md), so the concrete-layer interface fails like concrete.\n"
@@ -184,9 +208,10 @@ def deck(title: str, order: tuple[str, ...], minutes: int) -> str:
         height=HEIGHT,
         width=WIDTH,
     )
+    text += CONCRETE_BLOCK.replace("@CONCRETE@", CONCRETE_FIT.strip())
     for name in order:
-        (p, q), rho, E, _ = LAYERS[name]
-        text += LAYER_MATERIAL.format(name=name, density=rho, p=p, q=q, E=E)
+        (p, q), rho, E, E_fit, _ = LAYERS[name]
+        text += LAYER_MATERIAL.format(name=name, density=rho, p=p, q=q, E=E, E_fit=E_fit)
     text += REGION.format(name="concrete", x0=0.0, x1=CONCRETE, height=HEIGHT)
     for k, name in enumerate(order):
         x0 = round(CONCRETE + LAYER * k, 6)
