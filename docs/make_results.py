@@ -1155,7 +1155,7 @@ def write_page(args, info, res, figs) -> None:
         + (
             ": the back is hit hardest, where the compressive pulse reflects from the free "
             "back face as tension (spall). The 4 kpsi (27.6 MPa) pulse is ~9 times the 3 MPa "
-            "tensile strength of the deck (bond strain 1e-4)."
+            "tensile strength of the lab-calibrated concrete (docs/materials.md)."
             if back_first
             else ", the loaded side most."
         )
@@ -1592,8 +1592,10 @@ def write_page(args, info, res, figs) -> None:
         "none of that was tuned."
     )
     w(
-        "* **Concrete law.** The linear brittle law breaks a bond at 1e-4 strain in tension "
-        "(3 MPa) and the broken pieces have no friction or cohesion"
+        "* **Concrete law.** The concrete is the softening law calibrated in the virtual lab "
+        "to E 30 GPa, f_t 3 MPa, G_F 143 N/m and f_c 30 MPa (fib MC2010 C30/37; "
+        "docs/materials.md); its softening branch is elastic (no damage variable), and the "
+        "broken pieces have no friction or cohesion"
         + (", only contact repulsion" if contact_on else "")
         + ", so under a pressure ~9 times the tensile strength the lattice shatters completely."
     )
@@ -1677,10 +1679,10 @@ def write_page(args, info, res, figs) -> None:
     probs.append(
         f"**The concrete is pulverised**: {h['concrete_broken_share'] * 100:.0f} % of the "
         "concrete bonds are broken at the end (homogeneous), 95 % of them by "
-        f"{h['t_broken_95'] * 1e3:.2f} ms. With the brittle law at 1e-4 strain and no "
-        "post-failure friction this is what the model does, but it is not what a concrete "
-        "wall does; a softening law or a tensile strength at the lattice scale would matter "
-        "more than any other parameter here."
+        f"{h['t_broken_95'] * 1e3:.2f} ms. This is what the lab-calibrated concrete (3 MPa, "
+        "143 N/m) does under a pressure ~9 times its tensile strength held for 25 ms, with "
+        "no friction between the broken pieces; it is not validated against a wall test "
+        "(the paper gives pictures, not measurements)."
     )
     if torn:
         probs.append(

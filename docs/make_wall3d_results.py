@@ -186,9 +186,11 @@ def write_page(info, runs, res, bodies, hist) -> None:
         "a strip of the wall, 0.30 m of concrete (plus three 2 cm retrofit layers), "
         "1.20 m high, fixed at the top and bottom, periodic along its width (15 close-packed "
         "layers, 12.2 r0 at r0 = 1 cm), the blast of Eq. 21 (P0 = 4 kpsi, td = 25 ms) on the "
-        "left face as it erodes. Material constants and their sources are in each deck; "
-        "they are the paper's one-bond estimates (Eqs. 2-4), not calibrated on the lattice "
-        "(issue 14 is not built yet). No constant was tuned to the paper's figures.\n"
+        "left face as it erodes. Material constants and their sources are in each deck: "
+        "the concrete is the softening law and the layers the Eq. 1 laws with the "
+        "constants `pmpar lab --fit` finds on this FCC lattice for handbook targets "
+        "(concrete: E 30 GPa, f_t 3 MPa, G_F 143 N/m, f_c 30 MPa, fib MC2010 C30/37; "
+        "docs/materials.md). No constant was tuned to the paper's figures.\n"
     )
     w(
         'The decks take the step from the body (`run.dt_from = "body"`, docs/deck.md): '
