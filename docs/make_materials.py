@@ -150,7 +150,7 @@ def page(rows: list[dict], ranks: int, wall: float) -> str:
         "Every number below is a `pmpar lab` run (docs/lab.md) with the constants of the "
         "decks in `jobs/`: tension along x of the default specimen (72 × 24 `r0` in 2D, "
         "36 × 10 × 10 in 3D) on the deck's own lattice; the concrete also in compression "
-        "and, notched along the lattice's crack axis (2D: y, FCC: x; docs/lab.md), to "
+        "and, notched along the lattice's crack axis (2D: y, FCC: z; docs/lab.md), to "
         "full separation. **The decks carry the constants `pmpar lab --fit` found for the "
         "targets below** (each `[[material]]` block says so in its comments); the table "
         "is the check that they meet them.",
@@ -192,14 +192,25 @@ def page(rows: list[dict], ranks: int, wall: float) -> str:
             continue
         m, cl = r["measured"], r["ceiling"]
         where = f"{r['material']} of {', '.join(r['decks'])} ({r['lattice']}, r0 = {r['r0']:g} m)"
+        if cl["fractured"]:
+            ceiling = (
+                f"the law fails in compression at {cl['peak_stress']:.3g} Pa, f_c/f_t = "
+                f"{cl['peak_stress'] / m['f_t']:.1f}, by the bonds across the load reaching "
+                "their end where the clamped grips hold the specimen's lateral expansion"
+            )
+        else:
+            ceiling = (
+                f"the specimen has not failed at the largest strain tried, "
+                f"{cl['curve']['grip_strain'][-1]:.3g}, where it carries "
+                f"{cl['peak_stress']:.3g} Pa (f_c/f_t = {cl['peak_stress'] / m['f_t']:.0f} "
+                "and rising): the bonds across the load soften over the law's long softening "
+                "range instead of breaking"
+            )
         L += [
             f"## Compression and fracture: {where}",
             "",
             f"* **f_c/f_t = {m['f_c'] / m['f_t']:.1f}** (real concrete: about 10), reached "
-            f"by crushing at `r_c`. Without crushing (`r_c` removed) the law fails in "
-            f"compression at {cl['peak_stress']:.3g} Pa, f_c/f_t = "
-            f"{cl['peak_stress'] / m['f_t']:.1f}, by the bonds across the load reaching "
-            "their peak where the clamped grips hold the specimen's lateral expansion.",
+            f"by crushing at `r_c`. Without crushing (`r_c` removed) {ceiling}.",
         ]
         if "notched" in r:
             fr = r["notched"]["fracture"]
@@ -221,7 +232,8 @@ def page(rows: list[dict], ranks: int, wall: float) -> str:
         "uniformly compressed specimen with free (frictionless) ends expands freely and its "
         "bonds across the load are not stretched at all (at `nu = 1/3` they are exactly "
         "unstrained, docs/lab.md), so it could only crush; with clamped grips the bonds "
-        "across the load reach their peak at the ceiling above. Lateral splitting, which "
+        "across the load are stretched where the grips hold the specimen, which fails it "
+        "far above 10 f_t or not at all (above). Lateral splitting, which "
         "sets real concrete's ratio, needs the heterogeneity and friction a uniform "
         "nearest-neighbour lattice does not have.",
         "",
@@ -284,15 +296,26 @@ def figure(rows: list[dict], path: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fit", action="store_true", help="run the fits again and list them")
+    ap.add_argument("--save", default="/tmp/pmpar-materials-rows.json",
+                    help="write the lab results here (default %(default)s)")
+    ap.add_argument("--reuse", metavar="FILE",
+                    help="write the page from a --save file instead of running the lab")
     a = ap.parse_args()
     comm = MPI.COMM_WORLD
     t0 = time.perf_counter()
-    rows = measure(comm, a.fit)
-    wall = time.perf_counter() - t0
+    if a.reuse:
+        saved = json.loads(Path(a.reuse).read_text())
+        rows, wall, ranks = saved["rows"], saved["wall"], saved["ranks"]
+    else:
+        rows = measure(comm, a.fit)
+        wall, ranks = time.perf_counter() - t0, comm.Get_size()
+        if comm.Get_rank() == 0:
+            Path(a.save).write_text(json.dumps({"rows": rows, "wall": wall, "ranks": ranks},
+                                               default=float))  # fmt: skip
     if comm.Get_rank() == 0:
         (ROOT / "docs" / "materials").mkdir(exist_ok=True)
         figure(rows, ROOT / "docs" / "materials" / "curves.png")
-        (ROOT / "docs" / "materials.md").write_text(page(rows, comm.Get_size(), wall) + "\n")
+        (ROOT / "docs" / "materials.md").write_text(page(rows, ranks, wall) + "\n")
         slim = [{k: v for k, v in r.items() if k in ("decks", "material", "residual")}
                 for r in rows]  # fmt: skip
         print(json.dumps(slim, indent=1, default=str))
