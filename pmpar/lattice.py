@@ -370,6 +370,19 @@ class Lattice:
         ``omega_max^2 = factor * k / m``. Free surfaces and voids only remove
         springs, so by Cauchy interlacing no finite body exceeds the bulk value.
         """
+        return self._bulk_factor(n_q, tangential=False)
+
+    def max_tangential_factor(self, n_q: int = 48) -> float:
+        """Largest eigenvalue of ``sum_bonds w (I - n n^T)`` over the bulk lattice, w = 1.
+
+        The tangential counterpart of :meth:`max_omega2_factor`: the top of the
+        spectrum of a dashpot across every nearest-neighbour pair that acts
+        normal to the pair only (6 for the triangular lattice, 12 for FCC);
+        :func:`pmpar.friction.dt_limit` bounds the friction's viscous branch with it.
+        """
+        return self._bulk_factor(n_q, tangential=True)
+
+    def _bulk_factor(self, n_q: int, tangential: bool) -> float:
         n = self.offsets * self.unit
         rvec = n
         n = n / np.linalg.norm(n, axis=1)[:, None]
@@ -380,5 +393,7 @@ class Lattice:
         q = np.stack([g.ravel() for g in grids], axis=1)
         phase = 1.0 - np.cos(q @ rvec.T)  # (nq, z)
         nn = np.einsum("sa,sb->sab", n, n)
+        if tangential:
+            nn = np.eye(d)[None] - nn
         D = np.einsum("qs,sab->qab", phase, nn)
         return float(np.linalg.eigvalsh(D).max())
