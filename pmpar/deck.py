@@ -260,6 +260,9 @@ class ContactDeck:
     enabled: bool  # repulsion between unbonded particles
     distance: float  # contact distance, units of r0
     stiffness: float  # factor on the pair law's S0
+    friction: float = 0.0  # Coulomb friction coefficient mu (0: none; pmpar.friction)
+    #: viscous regularisation rate gamma_t in units of the contact's sqrt(k / m_eff)
+    friction_rate: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -363,7 +366,7 @@ _NAMED = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 _RESERVED = {
     "kinetic", "potential", "contact", "contact_energy", "total", "broken", "broken_energy",
     "external", "external_work", "boundary", "boundary_work", "balance", "broken_bonds",
-    "damping", "damping_work",
+    "damping", "damping_work", "friction", "friction_work",
     "fragments", "largest_fragment_mass", "fragment_masses",
 }  # fmt: skip
 
@@ -741,14 +744,28 @@ def parse(raw: dict, source: str = "") -> Deck:
                 f"{mo.axis!r} is periodic (lattice.periodic): there is no 'beyond' along it",
             )
     ct = _table(raw, "", "contact")
-    _check_keys(ct, "contact", {"enabled", "distance", "stiffness"})
+    _check_keys(ct, "contact", {"enabled", "distance", "stiffness", "friction", "friction_rate"})
     enabled = ct.get("enabled", True)
     if not isinstance(enabled, bool):
         raise DeckError("contact.enabled", f"must be true or false, got {enabled!r}")
+    friction = _float(ct, "contact", "friction", 0.0)
+    if friction < 0.0:
+        raise DeckError(
+            "contact.friction",
+            f"must be >= 0 (the Coulomb coefficient mu of |F_t| <= mu |F_n|), got {friction:g}",
+        )
+    rate = _float(ct, "contact", "friction_rate", 0.25)
+    if not rate > 0.0:
+        raise DeckError(
+            "contact.friction_rate",
+            f"must be > 0 (gamma_t in units of the contact's sqrt(k / m_eff)), got {rate:g}",
+        )
     contact = ContactDeck(
         enabled,
         _float(ct, "contact", "distance", 1.0, gt=0.0),
         _float(ct, "contact", "stiffness", 1.0, gt=0.0),
+        friction,
+        rate,
     )
     if contact.distance > 1.0 + 1e-12:
         raise DeckError(

@@ -644,6 +644,55 @@ CASES = [
     pytest.param(
         run_key('damping = "lots"'), [], ["run.damping", "must be a number"], id="damping-string"
     ),
+    # --- [contact]
+    pytest.param(
+        BASE + "\n[contact]\nfriction = -0.1\n",
+        [],
+        ["contact.friction", "must be >= 0"],
+        id="friction-negative",
+    ),
+    pytest.param(
+        BASE + '\n[contact]\nfriction = "high"\n',
+        [],
+        ["contact.friction", "must be a number"],
+        id="friction-string",
+    ),
+    pytest.param(
+        BASE + "\n[contact]\nfriction = true\n",
+        [],
+        ["contact.friction", "must be a number"],
+        id="friction-bool",
+    ),
+    pytest.param(
+        BASE + "\n[contact]\nfriction = nan\n",
+        [],
+        ["contact.friction", "must be finite"],
+        id="friction-nan",
+    ),
+    pytest.param(
+        BASE + "\n[contact]\nfriction = 0.5\nfriction_rate = 0.0\n",
+        [],
+        ["contact.friction_rate", "must be > 0"],
+        id="friction_rate-zero",
+    ),
+    pytest.param(
+        BASE + '\n[contact]\nfriction_rate = "fast"\n',
+        [],
+        ["contact.friction_rate", "must be a number"],
+        id="friction_rate-string",
+    ),
+    pytest.param(
+        BASE + "\n[contact]\nfrictoin = 0.5\n",
+        [],
+        ["contact.frictoin", "unknown key", "did you mean 'friction'"],
+        id="friction-misspelt",
+    ),
+    pytest.param(
+        BASE + "\n[contact]\nfriction = -1\n",
+        ["--set", "contact.friction=0.5", "--set", "contact.friction_rate=-2"],
+        ["contact.friction_rate", "must be > 0"],
+        id="friction_rate-negative-by-set",
+    ),
     pytest.param(
         run_key("thermo_every = 0"),
         [],
