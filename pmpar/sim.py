@@ -8,10 +8,13 @@ One step ``k`` (time ``t_k``; ``t_k = k dt`` while the step does not change):
 2. bond forces at ``x_k`` with breaking: the rows that need no ghost while
    the ghost positions travel (``pmpar.kernels.bond_forces_push``), then the
    rows next to the slab faces (``bond_forces_pull``);
-3. with ``run.damping``, the centred damping force ``-m alpha v_k``
+3. contact between unbonded particles (:func:`pmpar.kernels.contact_forces`)
+   and, with ``contact.friction``, its Coulomb friction (:mod:`pmpar.friction`:
+   the predictors ``v*_k`` of the contact rows travel to the ghosts first);
+4. with ``run.damping``, the centred damping force ``-m alpha v_k``
    (:mod:`pmpar.damping`); leapfrog (Eqs. 16-18) to ``v_{k+1/2}``,
    ``x_{k+1}``; boundary velocities held;
-4. thermo (``Allreduce`` of energies and broken bonds) every ``thermo_every``.
+5. thermo (``Allreduce`` of energies and broken bonds) every ``thermo_every``.
 
 A run on one rank is the one-slab case of the same code.
 """
@@ -25,7 +28,7 @@ import time
 import numpy as np
 from mpi4py import MPI
 
-from . import body, kernels, materials
+from . import body, friction, kernels, materials
 from .comm.halo import Halo, map_partners
 from .comm.migrate import migrate
 from .damping import add_damping
@@ -69,9 +72,10 @@ class Ledger:
     contact potential), takes it out (``broken_energy``: the jump of the pair
     potential when a bond breaks, see :meth:`pmpar.materials.BondLaw.break_energy`)
     or brings it in (``external_work``: supports, blast, rigid bodies), or
-    dissipates it (``damping_work``: what ``run.damping`` took out). So
+    dissipates it (``damping_work``: what ``run.damping`` took out;
+    ``friction_work``: what ``contact.friction`` took out). So
 
-        balance = total + broken_energy + damping_work - external_work - E0
+        balance = total + broken_energy + damping_work + friction_work - external_work - E0
 
     stays zero up to the leapfrog error, on any number of ranks (tested for
     every mechanism in tests/test_ledger.py). It is reported relative to the
@@ -100,7 +104,10 @@ class Ledger:
         e0 = self.sim.e0
         w = row["external_work"]
         self.peak_work = max(self.peak_work, abs(w))
-        bal = row["total"] + row["broken_energy"] + row["damping_work"] - w - e0
+        bal = (
+            row["total"] + row["broken_energy"] + row["damping_work"] + row["friction_work"]
+            - w - e0
+        )  # fmt: skip
         scale = max(abs(e0), self.peak_work, self.FLOOR * self.sim.e_bonds)
         row["balance"] = bal
         row["balance_rel"] = bal / scale if scale > 0 else 0.0
@@ -138,6 +145,7 @@ def _ledger_terms(row: dict, works) -> dict:
         "contact energy": row["contact_energy"],
         "broken_energy": row["broken_energy"],
         "damping_work": row["damping_work"],
+        "friction_work": row["friction_work"],
     }
     for k in works:
         terms[k.replace("_", " ")] = row[k]
@@ -219,15 +227,27 @@ class Simulation:
         self.dt_limit, self.omega_eq19, self.omega_factor = stability(
             lat, [self.laws[i] for i in used], self.mass_of_mat[used]
         )
+        #: the step the friction's viscous branch allows [s] (inf: no friction;
+        #: pmpar.friction.dt_limit); the stability limit is the smaller of the two
+        self.dt_limit_friction = friction.dt_limit(
+            lat, self.laws, self.pair_law, self.mass_of_mat, used, deck.contact
+        )
+        self.dt_limit_lattice = self.dt_limit
+        self.dt_limit = min(self.dt_limit, self.dt_limit_friction)
         run = deck.run
         if run.dt == "auto":
             self.dt = run.dt_safety * self.dt_limit
         else:
             self.dt = float(run.dt)
             if run.dt_from == "lattice" and self.dt > self.dt_limit and not unsafe_dt:
+                what = (
+                    "of this lattice (2/omega_max)"
+                    if self.dt_limit == self.dt_limit_lattice
+                    else "of the friction's viscous branch (contact.friction_rate)"
+                )
                 raise StabilityError(
                     f"run.dt: {self.dt:.4g} s is above the stability limit "
-                    f"{self.dt_limit:.4g} s of this lattice (2/omega_max); "
+                    f"{self.dt_limit:.4g} s {what}; "
                     f'use dt = "auto" or pass --unsafe-dt'
                 )
         if run.steps is not None:
@@ -274,6 +294,15 @@ class Simulation:
         self.w_damp_local = 0.0  # energy damping took out over the steps done [J]
         self._d_power = 0.0  # damping power at the current whole step [W]
         self._d_before = 0.0  # energy damping took out up to the whole step k [J]
+        #: Coulomb friction coefficient between unbonded particles (pmpar.friction; 0: none)
+        self.friction = float(deck.contact.friction) if deck.contact.enabled else 0.0
+        self.w_fric_local = 0.0  # energy friction took out over the steps done [J]
+        self._fr_power = 0.0  # friction power at the current whole step [W]
+        self._fr_before = 0.0  # energy friction took out up to the whole step k [J]
+        self._fr = None  # (rows, forces) of this step's friction (friction_forces)
+        #: predictors v*_k of the contact rows, ghosts included (pmpar.friction.predict)
+        self._vs = np.zeros((0, lat.dim))
+        self._w = np.zeros(0)  # 1/m per row, 0 where held, ghosts included (rebuild)
         #: the loads that do work on the body (blast, rigid bodies; not probes)
         self.forcing = [ld for ld in self.loads if hasattr(ld, "work_local")]
         #: work done on the body up to the whole step k, per mechanism: supports,
@@ -366,6 +395,14 @@ class Simulation:
             # pairs whose bond breaks before the next build join the contact lists
             self.c_ex_row = np.zeros(0, dtype=np.int64)
             self.c_ex_j = np.zeros(0, dtype=np.int64)
+            if self.friction:
+                if self._vs.shape[0] != rows:
+                    self._vs = self._w = None  # free the old ones first
+                    self._vs = np.zeros((rows, self.lattice.dim))
+                    self._w = np.zeros(rows)
+                # who is held, for the implicit pair term (ghosts: from their owners)
+                friction.mobility(st.mat, self.mass_of_mat, st.bc, n, self._w)
+                self.halo.exchange(self._w)
         self._set_reference(st.x[:n])
         self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
         self.runs = None  # free the old runs first
@@ -534,6 +571,8 @@ class Simulation:
                 self.contact.stiffness, self.f, want_energy, self.period,
             )  # fmt: skip
             pe += self.pe_contact_local
+        if self.friction:
+            t2 += self._add_friction()  # (its halo exchange is timed as "halo")
         if self.damping:
             first = self.step_index == 0
             self._d_power = add_damping(
@@ -544,8 +583,50 @@ class Simulation:
             # as the supports' work; step 0's starter acts over [t_0, t_1/2] only)
             half = 0.0 if first else 0.5 * self.dt_prev
             self._d_before = self.w_damp_local + half * self._d_power
+        if self.friction:
+            # over the true centred v_k, once every force of the rows is summed
+            first = self.step_index == 0
+            h = 0.0 if first else 0.5 * self.dt_prev
+            self._fr_power = 0.0
+            if self._fr is not None:
+                self._fr_power = friction.friction_power(
+                    st.v, self.f, st.mat, self.mass_of_mat, st.bc, self.bc_vel, *self._fr, h,
+                    first,
+                )  # fmt: skip
+                self._fr = None
+            self._fr_before = self.w_fric_local + h * self._fr_power  # (trapezoid, as damping)
         tm["force"] += time.perf_counter() - t2
         return pe
+
+    def _add_friction(self) -> float:
+        """Coulomb friction of the contact pairs at ``x_k``, added to ``f`` (pmpar.friction).
+
+        Called once loads, bonds and contact are summed (collective: the halo
+        exchange of the predictors ``v*_k`` runs on every rank, contacts or not).
+        Returns the seconds spent in that exchange.
+        """
+        st = self.store
+        first = self.step_index == 0
+        h = 0.0 if first else 0.5 * self.dt_prev
+        ex = self.c_ex_row
+        friction.predict(
+            st.v, self.f, st.mat, self.mass_of_mat, st.bc, self.bc_vel, self.c_rows, ex, h,
+            first, self._vs,
+        )  # fmt: skip
+        t = time.perf_counter()
+        self.halo.update(self._vs)
+        t_halo = time.perf_counter() - t
+        self.timers["halo"] += t_halo
+        self._fr = None
+        if len(self.c_cand) or len(ex):
+            ct = self.contact
+            self._fr = friction.friction_forces(
+                st.x, self._vs, self._w, st.gid, st.mat, self.c_rows, self.c_start, self.c_cand, ex,
+                self.c_ex_j, self.pair_law, self.law_table, self.mass_of_mat,
+                self.contact_distance, ct.stiffness, ct.friction, ct.friction_rate, h, self.f,
+                self.period,
+            )  # fmt: skip
+        return t_halo
 
     def _add_contact_pairs(self, rows: np.ndarray, partners: np.ndarray) -> None:
         """Add pairs (owned row, partner row) whose bond just broke to the contact lists.
@@ -598,6 +679,9 @@ class Simulation:
                 # over the kick: dt/2 at the starter, (dt_prev + dt)/2 after (set_dt)
                 kick = 0.5 * self.dt if self.step_index == 0 else 0.5 * (self.dt_prev + self.dt)
                 self.w_damp_local += kick * self._d_power
+            if self.friction:
+                kick = 0.5 * self.dt if self.step_index == 0 else 0.5 * (self.dt_prev + self.dt)
+                self.w_fric_local += kick * self._fr_power
             for ld in self.loads:
                 ld.after_integrate(self)
         else:
@@ -685,16 +769,23 @@ class Simulation:
         from . import stability
 
         spec = stability.estimate(self)  # (builds partners, ghosts and contacts first)
-        self.dt_limit_body, self._lam_ref = spec.dt_limit, spec.local
+        # (the friction's viscous branch may allow less: pmpar.friction.dt_limit)
+        self.dt_limit_body = min(spec.dt_limit, self.dt_limit_friction)
+        self._lam_ref = spec.local
         run = self.deck.run
         if self.adaptive_dt:
-            self._change_dt(run.dt_safety * spec.dt_limit)
+            self._change_dt(run.dt_safety * self.dt_limit_body)
             self.dt0 = self.dt
             self.n_dt_changes = 0
-        elif self.dt > spec.dt_limit and not unsafe_dt:
+        elif self.dt > self.dt_limit_body and not unsafe_dt:
+            what = (
+                '(2/omega_max, run.dt_from = "body")'
+                if self.dt_limit_body == spec.dt_limit
+                else "(the friction's viscous branch, contact.friction_rate)"
+            )
             raise StabilityError(
-                f"run.dt: {self.dt:.4g} s is above the stability limit {spec.dt_limit:.4g} s "
-                f'of this body (2/omega_max, run.dt_from = "body"); use dt = "auto" or '
+                f"run.dt: {self.dt:.4g} s is above the stability limit "
+                f'{self.dt_limit_body:.4g} s of this body {what}; use dt = "auto" or '
                 "pass --unsafe-dt"
             )
 
@@ -715,8 +806,9 @@ class Simulation:
         if lo * self._lam_ref <= lam <= hi * self._lam_ref:
             return
         spec = stability.estimate(self)
-        self.dt_limit_body, self._lam_ref = spec.dt_limit, spec.local
-        target = self.deck.run.dt_safety * spec.dt_limit
+        self.dt_limit_body = min(spec.dt_limit, self.dt_limit_friction)
+        self._lam_ref = spec.local
+        target = self.deck.run.dt_safety * self.dt_limit_body
         if target < self.dt or target > 1.1 * self.dt:
             self._change_dt(min(target, 2.0 * self.dt))
 
@@ -773,15 +865,15 @@ class Simulation:
         """Global energies, work and broken bonds at step k (one ``Allreduce``).
 
         The row holds the energy ledger (see :class:`Ledger`): ``balance`` =
-        ``total + broken_energy + damping_work - external_work - E0`` [J] and
+        ``total + broken_energy + damping_work + friction_work - external_work - E0`` [J] and
         ``balance_rel``, that over the larger of ``|E0|`` and the largest
         ``|external_work|`` so far.
         """
         head = [ke, pe, self.pe_contact_local, self.e_broken_local, float(self.broken_local)]
-        loc = np.concatenate([head, [self._d_before], self._w_before])
+        loc = np.concatenate([head, [self._d_before, self._fr_before], self._w_before])
         glob = np.empty_like(loc)
         self.comm.Allreduce(loc, glob, op=MPI.SUM)
-        work = glob[6:]
+        work = glob[7:]
         row = {
             "step": self.step_index,
             "time": self.time,
@@ -794,6 +886,7 @@ class Simulation:
             "external_work": float(np.sum(work)),
             "boundary_work": work[0],
             "damping_work": glob[5],
+            "friction_work": glob[6],
         }
         for i, ld in enumerate(self.forcing):
             row[f"{ld.name}_work"] = work[1 + i]
@@ -840,6 +933,13 @@ class Simulation:
             self.log(
                 f"  damping: f = -m alpha v, alpha = {self.damping:.4g} 1/s "
                 f"(alpha dt = {self.damping * self.dt:.3g}; its work is in the balance)"
+            )
+        if self.friction:
+            ct = self.contact
+            self.log(
+                f"  friction: mu = {ct.friction:.4g}, gamma_t = {ct.friction_rate:.4g} "
+                f"sqrt(k/m_eff); its viscous branch allows dt <= {self.dt_limit_friction:.4g} s "
+                "(pmpar.friction); its work is in the balance"
             )
         self.log(
             f"{'step':>9} {'time[s]':>11} {'kinetic[J]':>12} {'potential[J]':>12} "

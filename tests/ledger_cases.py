@@ -216,6 +216,24 @@ td = 5.0e-4
         free=False,
         shows=("broken", "boundary_work", "damping_work"),
     ),
+    # two blocks that were never bonded hit each other obliquely (30 m/s across, 20 m/s
+    # closing, each) with Coulomb friction (contact.friction): they crush along the
+    # interface and slide on it, and friction takes out about a third of the energy
+    "friction_oblique": dict(
+        deck=_HEAD.format(kind="triangular", size="[0.2, 0.14]", t_end=1e-3)
+        + _LINEAR.format(r_t=1.003, r_c=0.995)
+        + '[[region]]\nmaterial = "m"\n'
+        + _box((0.0, 0.0), (0.2, 0.06))
+        + '[[region]]\nmaterial = "m"\n'
+        + _box((0.0, 0.075), (0.2, 0.14))
+        + "[[initial.region]]\nvelocity = [30.0, 20.0]\n"
+        + _box((0.0, 0.0), (0.2, 0.06))
+        + "[[initial.region]]\nvelocity = [-30.0, -20.0]\n"
+        + _box((0.0, 0.075), (0.2, 0.14))
+        + "[contact]\nfriction = 0.5\n",
+        free=True,
+        shows=("broken", "crushed", "contact", "friction_work"),
+    ),
     # Eq. 1 (p, q) = (6, 12) bodies driven into each other far into the
     # repulsive branch (bonds shorter than 0.95 r0), no breaking in compression
     "lj_compression": dict(

@@ -694,6 +694,13 @@ CASES = [
         id="friction_rate-negative-by-set",
     ),
     pytest.param(
+        # the lattice allows 1.07e-6 s, a dashpot at 40 times the default rate 9.3e-8 s
+        run_key("dt = 2e-7") + "\n[contact]\nfriction = 0.5\nfriction_rate = 10.0\n",
+        [],
+        ["run.dt", "above the stability limit", "friction_rate", "--unsafe-dt"],
+        id="dt-above-the-friction-limit",
+    ),
+    pytest.param(
         run_key("thermo_every = 0"),
         [],
         ["run.thermo_every", "must be >= 1"],

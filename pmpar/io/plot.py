@@ -60,6 +60,7 @@ _ENERGIES = (
     ("broken_energy", "broken bonds", "C3", "-"),
     ("external_work", "external work", "C2", "-"),
     ("damping_work", "damping (dissipated)", "C4", "-"),
+    ("friction_work", "friction (dissipated)", "C5", "-"),
 )
 
 
@@ -671,6 +672,8 @@ def plot_energy(run: Run, path: Path, dpi: int = 150) -> Path:
         if name in run.series_names:
             t, v = run.series(name)
             have[name] = (t, v)
+            if name == "friction_work" and not np.any(v):
+                continue  # no friction: in the balance, not another flat line
             # total under the others (it is kinetic + potential, often on top of kinetic)
             wide = dict(lw=3.5, alpha=0.35, zorder=1) if name == "total" else dict(zorder=2)
             ax.plot(_ms(t), v, ls, color=color, label=label, **wide, **_style(len(t)))
@@ -682,6 +685,9 @@ def plot_energy(run: Run, path: Path, dpi: int = 150) -> Path:
         if "damping_work" in have:  # runs before the damping key have no such series
             bal = bal + have["damping_work"][1][:n]
             label = "balance: total + broken + damping - external"
+        if "friction_work" in have:  # (nor those before contact.friction)
+            bal = bal + have["friction_work"][1][:n]
+            label = label.replace(" - external", " + friction - external")
         ax.plot(_ms(t[:n]), bal, "--", color="0.5", label=label)
     ax.set_xlabel("time [ms]")
     ax.set_ylabel("energy [J]")
