@@ -19,21 +19,25 @@ Against theory (numbers written out here, not taken from the code):
   automatic step follows it; the default rate leaves the lattice's limit.
 
 Against other runs: ``friction = 0`` is the frictionless run bitwise; the same
-bits on 1, 2 and 3 ranks (also across a periodic boundary).
+bits on 1, 2 and 3 ranks (also across a periodic boundary); a restart on
+another rank count continues bitwise; a checkpoint of format 4 (before
+friction) is still read.
 """
 
 from __future__ import annotations
 
 import math
 
+import h5py
 import numpy as np
 import pytest
-from conftest import SCRIPTS, run_mpi
+from conftest import SCRIPTS, run_mpi, run_pmpar
 from helpers import make_sim
 from ledger_cases import deck_text
 
 from pmpar import kernels
 from pmpar.errors import StabilityError
+from pmpar.io import open_run
 
 MU = 0.5
 BETA = 0.25  # the default contact.friction_rate
@@ -356,3 +360,55 @@ def test_friction_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
         v, x0 = out[1]["v"], out[1]["x0"]
         low = x0[:, 1] < 0.07
         assert v[low, 0].mean() < 25.0 and v[~low, 0].mean() > -25.0, name
+
+
+@pytest.mark.mpi
+def test_restart_with_friction_is_bitwise_and_keeps_its_work(tmp_path):
+    deck = tmp_path / "oblique.toml"
+    deck.write_text(deck_text("friction_oblique", 0.4))
+    sets = ("output.every=60", "run.thermo_every=20")
+    run_pmpar(2, deck, tmp_path / "straight", *sets)
+    run_pmpar(2, deck, tmp_path / "cut", *sets, "output.checkpoint_every=120", "run.steps=120")
+    args = ["-m", "pmpar", "run", str(deck), "--restart", str(tmp_path / "cut" / "checkpoint.h5"),
+            "--quiet"] + [a for s in sets for a in ("--set", s)]  # fmt: skip
+    r = run_mpi(3, args)
+    assert r.returncode == 0, r.stderr[-3000:]
+    with open_run(tmp_path / "straight") as a, open_run(tmp_path / "cut") as b:
+        ta, wa = a.series("friction_work")
+        tb, wb = b.series("friction_work")
+        assert np.array_equal(ta, tb)
+        assert wa[len(wa) // 2] > 0.0 and wa[-1] > 0.2 * a.series("total")[1][0]
+        np.testing.assert_allclose(wb, wa, rtol=1e-9)
+        _, bal = b.series("balance")
+        assert np.max(np.abs(bal)) < 0.01 * a.series("total")[1][0]
+    with h5py.File(tmp_path / "straight" / "particles.h5") as fa:
+        with h5py.File(tmp_path / "cut" / "particles.h5") as fb:
+            for k in ("position", "velocity"):
+                va = fa[f"particles/all/{k}/value"][()]
+                assert np.array_equal(va, fb[f"particles/all/{k}/value"][()]), k
+
+
+def test_a_checkpoint_of_format_4_is_still_read(tmp_path, capsys, monkeypatch):
+    """Written before friction existed (no friction_work): continued as if it had 0."""
+    import sys
+
+    from pmpar.cli import main
+
+    monkeypatch.setattr(sys, "excepthook", sys.excepthook)  # (pmpar run installs its own)
+    deck = tmp_path / "oblique.toml"
+    text = deck_text("friction_oblique", 0.4).replace("friction = 0.5\n", "")
+    deck.write_text(text)
+    out = tmp_path / "run"
+    sets = ["--set", "run.steps=60", "--set", "output.checkpoint_every=30", "--quiet"]
+    assert main(["run", str(deck), "-o", str(out), *sets]) == 0
+    with h5py.File(out / "checkpoint.h5", "r+") as f:
+        assert f.attrs["format_version"] == 5 and f.attrs["friction_work"] == 0.0
+        f.attrs["format_version"] = 4
+        del f.attrs["friction_work"]
+    more = ["--set", "run.steps=90", "--set", "output.checkpoint_every=30", "--quiet"]
+    assert main(["run", str(deck), "--restart", str(out / "checkpoint.h5"), *more]) == 0
+    with h5py.File(out / "checkpoint.h5", "r+") as f:
+        assert f.attrs["format_version"] == 5 and int(f.attrs["step"]) == 90
+        f.attrs["format_version"] = 3
+    assert main(["run", str(deck), "--restart", str(out / "checkpoint.h5"), *more]) == 2
+    assert "checkpoint format 3" in capsys.readouterr().err

@@ -35,8 +35,12 @@ from .parallel import write_rows
 FORMAT = "pmpar-checkpoint"
 #: 2: lattice keys instead of partner ids and reference positions; 3: the energy
 #: ledger (E0, the largest work so far, the work of every mechanism); 4: the energy
-#: run.damping has taken out (``damping_work``)
-FORMAT_VERSION = 4
+#: run.damping has taken out (``damping_work``); 5: the energy contact.friction has
+#: taken out (``friction_work``)
+FORMAT_VERSION = 5
+#: formats read besides FORMAT_VERSION: 4 lacks only ``friction_work``, which a run
+#: written by a pmpar without friction has not got (0)
+READS = (4, 5)
 #: deck sections that must be the same to continue a run (run and output may change)
 PHYSICS = (
     "lattice", "material", "region", "boundary", "initial", "decomposition", "load", "contact",
@@ -56,8 +60,9 @@ def write(sim, path: Path, resume_point: dict) -> None:
     n = st.n_owned
     works = [ld.work_local for ld in sim.forcing]
     tot = np.array(
-        [float(sim.broken_local), sim.e_broken_local, sim.w_bc_local, sim.w_damp_local] + works
-    )
+        [float(sim.broken_local), sim.e_broken_local, sim.w_bc_local, sim.w_damp_local,
+         sim.w_fric_local] + works
+    )  # fmt: skip
     glob = np.empty_like(tot)
     comm.Allreduce(tot, glob, op=MPI.SUM)
     err = None
@@ -84,7 +89,8 @@ def write(sim, path: Path, resume_point: dict) -> None:
             a["broken_energy"] = glob[1]
             a["boundary_work"] = glob[2]
             a["damping_work"] = glob[3]  # over the steps done (pmpar.damping)
-            a["load_work"] = glob[4:]  # per [[load]] that does work, in deck order
+            a["friction_work"] = glob[4]  # over the steps done (pmpar.friction)
+            a["load_work"] = glob[5:]  # per [[load]] that does work, in deck order
             a["initial_energy"] = sim.e0 if sim.e0 is not None else np.nan
             a["peak_work"] = sim._ledger.peak_work
             for k, v in resume_point.items():
@@ -156,6 +162,7 @@ def read(sim, path: Path) -> dict:
     sim.e_broken_local = float(a["broken_energy"]) if root else 0.0
     sim.w_bc_local = float(a["boundary_work"]) if root else 0.0
     sim.w_damp_local = float(a["damping_work"]) if root else 0.0
+    sim.w_fric_local = float(a.get("friction_work", 0.0)) if root else 0.0  # (format 4: none)
     for ld, w in zip(sim.forcing, np.atleast_1d(a["load_work"]), strict=True):
         ld.work_local = float(w) if root else 0.0
     e0 = float(a["initial_energy"])
@@ -181,11 +188,11 @@ def _check(sim, path: Path) -> str | None:
         a = f.attrs
         if a.get("format") != FORMAT:
             return f"restart: {path} is not a pmpar checkpoint"
-        if int(a.get("format_version", -1)) != FORMAT_VERSION:
+        if int(a.get("format_version", -1)) not in READS:
             return (
                 f"restart: {path} has checkpoint format {a.get('format_version')}; "
-                f"pmpar {__version__} reads format {FORMAT_VERSION} only (rerun the case, "
-                "or continue it with the pmpar that wrote it)"
+                f"pmpar {__version__} reads formats {', '.join(map(str, READS))} only (rerun "
+                "the case, or continue it with the pmpar that wrote it)"
             )
         mine = _sections(sim.deck)
         for k in PHYSICS:
