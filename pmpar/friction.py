@@ -19,12 +19,14 @@ tangential part ``v_t = v_ij - (v_ij . n) n``, the force on ``i`` is
 and ``-F_t`` on ``j``: regularised Coulomb friction without tangential
 history, as LAMMPS ``pair_style gran/hooke`` (``F_t = -min(mu F_n, gamma_t
 m_eff |v_t|)``, Silbert et al., *Phys. Rev. E* 64, 051302 (2001), with the
-shear-history spring left out). ``mu`` is ``contact.friction``, ``beta``
-``contact.friction_rate`` (default 0.25). Above the regularisation speed
-``v_reg = mu F_n / (gamma_t m_eff)`` the pair slides with ``|F_t| = mu
-F_n``; below it the force is a dashpot ``-gamma_t m_eff v_t`` that stops the
-relative sliding on the time scale ``1/gamma_t``. ``F_t . v_t <= 0``: it
-only ever takes energy out.
+shear-history spring left out; PM particles are point masses that do not
+rotate, so ``v_t`` is the centres' relative velocity, where LAMMPS adds the
+spins at the contact point, and ``F_n`` has no normal damping). ``mu`` is
+``contact.friction``, ``beta`` ``contact.friction_rate`` (default 0.25).
+Above the regularisation speed ``v_reg = mu F_n / (gamma_t m_eff)`` the pair
+slides with ``|F_t| = mu F_n``; below it the force is a dashpot ``-gamma_t
+m_eff v_t`` that stops the relative sliding on the time scale
+``1/gamma_t``. ``F_t . v_t <= 0``: it only ever takes energy out.
 
 Its limitation: there is no static friction. A pair under a steady tangential
 load ``F_T < mu F_n`` does not stick; it creeps at ``v_t = F_T / (gamma_t
@@ -35,14 +37,13 @@ particles and survives rebuilds, which this module does not keep.
 The default rate ``beta = 0.25``: a dashpot ``gamma_t m_eff`` is
 ``beta / 2`` of the critical damping ``2 sqrt(k m_eff)`` of the contact
 spring, so sliding stops within about ``4 / omega_c`` (``omega_c =
-sqrt(k / m_eff)``, the contact's own frequency, a few time steps). It is the
-largest round value whose viscous branch cannot lower the stable time step of
-a lattice packing of one material in full contact, at any ``run.dt_safety``,
-in 2D and 3D (:func:`dt_limit`: the limit it sets is 3.5 (triangular) and
-1.6 (FCC) times the lattice's own at ``contact.stiffness = 1``), while
-keeping ``v_reg = (mu / beta) (d_c - r) omega_c`` small: for concrete
-(``omega_c r0`` about 5 km/s) pressed to 0.1 % of ``r0``, about 10 m/s at
-``mu = 0.5``.
+sqrt(k / m_eff)``, the contact's own frequency, a few time steps), and keeps
+``v_reg = (mu / beta) (d_c - r) omega_c`` small: for concrete (``omega_c r0``
+about 5 km/s) pressed to 0.1 % of ``r0``, about 10 m/s at ``mu = 0.5``. The
+step limit of its viscous branch (:func:`dt_limit`) is then 3.5 (triangular)
+and 1.6 (FCC) times the lattice's own at ``contact.stiffness = 1``: it cannot
+lower the time step at any ``run.dt_safety``, with room to spare for packings
+less regular than the lattice (in FCC the two limits meet at ``beta = 0.4``).
 
 In time
 -------
@@ -69,12 +70,13 @@ of the same mass, 0 between two held ones, where the law is then exact).
 So an isolated pair, free or against a held particle, is second order in
 ``dt`` (tested) and unconditionally dissipative; the friction of a row's
 other contacts enters its own ``v*`` only through the next step (first
-order in the viscous branch). The mobilities ``w`` of the ghosts are sent
+order in the viscous branch; the Coulomb branch does not depend on the
+speed). The mobilities ``w`` of the ghosts are sent
 at each rebuild (a particle is held or not for the whole run). Both ends
 compute the pair from the same positions, predictors and mobilities with
 exactly negated separations and velocity differences, so the two forces
-are exactly opposite, and each row sums its
-pairs in partner global-id order: bitwise the same on any number of ranks.
+are exactly opposite, and each row sums its pairs in partner global-id
+order: bitwise the same on any number of ranks.
 
 The energy ledger
 -----------------
@@ -100,11 +102,18 @@ at rest), its update is stable while
 
 ``lambda_t`` the largest eigenvalue of the lattice's tangential stiffness for
 unit springs (:meth:`pmpar.lattice.Lattice.max_tangential_factor`: 6
-triangular, 12.25 FCC); the ``- min gamma_t`` is the credit of the pair's own
-implicit term. For one material this is ``gamma_t dt (lambda_t / 2 - 1) < 2``
-(sharp: checked on a confined rubble in tests/test_friction.py).
-:func:`dt_limit` returns it; the automatic time step takes the smaller of it
-and the lattice's (or the body's) limit.
+triangular, 12.25 FCC): the dashpot matrix ``M^-1 C`` is at most
+``lambda_t max(gamma_t m_eff) / m_min``, and the pair's own implicit term
+divides each pair's force by at least ``1 + min(gamma_t) dt / 2``, so the
+velocity update ``1 - dt M^-1 C'`` stays above -1. For one material this is
+``gamma_t dt (lambda_t / 2 - 1) < 2``, found sharp by eigenvalues of the
+linearised step with the contact springs included, and by a confined rubble
+in full contact (tests/test_friction.py; measured: a triangular one bounded
+at 1.00 of the limit and growing at 1.03, an FCC one bounded at 1.03 and
+growing at 1.1; its held frame, whose pairs get only half the implicit
+credit, does not move it). A packing less regular than the lattice may have
+a larger ``lambda_t``. :func:`dt_limit` returns the limit; the automatic time
+step takes the smaller of it and the lattice's (or the body's) limit.
 """
 
 from __future__ import annotations
