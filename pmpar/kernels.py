@@ -260,12 +260,15 @@ def _make_run_kernels(D):
     ZH = Z // 2
 
     @njit(cache=True, error_model="numpy", inline="always")
-    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, lj, G, H, ip, iq, T):
+    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, lj, G, H, ip, iq, soft, rp,
+                  T):  # fmt: skip
         """Terms of the forward bonds of rows ``a..a+m-1`` (one run, one law), into ``T``.
 
-        The law is Eq. 15 (``S0``, ``r0``) or, with ``lj``, Eq. 1 with integer
-        exponents ``ip, iq <= IPOW_MAX`` (``G``, ``H``), as the scalar rows
-        compute them (:func:`_force`, :func:`_ipow`): bitwise the same terms.
+        The law is Eq. 15 (``S0``, ``r0``), with ``lj`` Eq. 1 with integer
+        exponents ``ip, iq <= IPOW_MAX`` (``G``, ``H``), or with ``soft`` the
+        softening law (Eq. 15 to the peak at ``rp``, then linear to zero at
+        ``rt``), as the scalar rows compute them (:func:`_force`, :func:`_ipow`):
+        bitwise the same terms.
 
         Rows of run ``b`` find the partner in slot ``fwd[t]`` at the row
         ``offs[b, t]`` further on (:func:`bond_runs`), so every slot is a loop over
@@ -307,6 +310,8 @@ def _make_run_kernels(D):
                     if lj:  # Eq. 1, Eq. 5 (lj is the same for the whole loop: hoisted)
                         ir = 1.0 / r
                         c = (-G * _ipow(ir, ip) + H * _ipow(ir, iq)) / r
+                    elif soft and r > rp:  # the softening branch, as _force writes it
+                        c = -S0 * (rp - r0) * (rt - r) / (rt - rp) / r
                     else:
                         c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
                     n_break += (r > rt) | (r < rc)
@@ -337,6 +342,8 @@ def _make_run_kernels(D):
                 if lj:
                     ir = 1.0 / r
                     c = (-G * _ipow(ir, ip) + H * _ipow(ir, iq)) / r
+                elif soft and r > rp:
+                    c = -S0 * (rp - r0) * (rt - r) / (rt - rp) / r
                 else:
                     c = -S0 * (r - r0) / r
                 intact = sf[np.uint64(Z) * i + s] == INTACT
@@ -551,15 +558,16 @@ def _make_bond_kernels(D):
                 m = e - a
                 lw = run_law[b]  # its constants, as _force and the scalar rows read them
                 S0b, r0b, rtb, rcb = laws[lw, _S0], laws[lw, _R0], laws[lw, _RT], laws[lw, _RC]
-                ljb = laws[lw, _KIND] != 0.0
+                ljb = laws[lw, _KIND] == 1.0
+                softb, rpb = laws[lw, _KIND] == 2.0, laws[lw, _RP]
                 Gb, Hb = laws[lw, _G], laws[lw, _H]
                 ipb, iqb = int(laws[lw, _P]), int(laws[lw, _Q])
                 if D == 3:  # a constant: numba prunes the other branch
                     whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
-                                        ljb, Gb, Hb, ipb, iqb, T)  # fmt: skip
+                                        ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
                 else:
                     whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
-                                        ljb, Gb, Hb, ipb, iqb, T)  # fmt: skip
+                                        ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
                 if whole:
                     if D == 3:
                         _run_sum3(ff, a, m, offs, order, b, T)
@@ -1055,7 +1063,8 @@ def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
 def _run_laws(starts, vec, mat, pair_law, laws):
     """Per vectorised run: the law of its bonds if the vectorised loops take it, else -1.
 
-    They take Eq. 15 and Eq. 1 with integer exponents up to ``IPOW_MAX``.
+    They take Eq. 15, the softening law and Eq. 1 with integer exponents up to
+    ``IPOW_MAX``.
 
     A vectorised run is of one material and none of its intact forward bonds
     leaves that material (:func:`_scan_runs` ends runs there), so the law is
@@ -1068,7 +1077,8 @@ def _run_laws(starts, vec, mat, pair_law, laws):
         law = pair_law[m0, m0]
         p, q = laws[law, _P], laws[law, _Q]
         lj_ok = p == int(p) and q == int(q) and 0 < p <= IPOW_MAX and 0 < q <= IPOW_MAX
-        if vec[b] and (laws[law, _KIND] == 0.0 or lj_ok):
+        kind = laws[law, _KIND]
+        if vec[b] and (kind == 0.0 or kind == 2.0 or (kind == 1.0 and lj_ok)):
             out[b] = law
     return out
 

@@ -49,7 +49,8 @@ def block_size(kind: str, n: float, r0: float = 0.001) -> list[float]:
 
 
 #: the block's bond law: Eq. 15, or Eq. 1 with the paper's integer exponents
-LAWS = {"linear": 'law = "linear"', "lj": 'law = "lj"\np = 6\nq = 12'}
+LAWS = {"linear": 'law = "linear"', "lj": 'law = "lj"\np = 6\nq = 12',
+        "softening": 'law = "softening"\nr_p = 1.05'}  # fmt: skip
 
 
 def block_deck(kind: str, n: float, steps: int, law: str = "linear") -> str:

@@ -26,7 +26,7 @@ from pmpar.sim import PHASES, Simulation
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--kind", default="fcc", choices=("fcc", "triangular"))
-    ap.add_argument("--law", default="linear", choices=("linear", "lj"))
+    ap.add_argument("--law", default="linear", choices=("linear", "lj", "softening"))
     ap.add_argument("--n", type=float, default=1e5, help="target particle count")
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--repeat", type=int, default=3, help="loops of --steps; the best is kept")

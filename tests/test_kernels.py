@@ -54,10 +54,12 @@ def _sim(kind, law, extra=""):
     two linear materials in a body three times as large (``law="two"``). ``extra``:
     deck text added to the one-material deck (boundaries)."""
     c = CASES[kind]
-    if law in ("one", "one_lj"):  # the vectorised push: one law, Eq. 15 or Eq. 1 (6, 12)
+    if law in ("one", "one_lj", "one_soft"):  # the vectorised push: one law, Eq. 15,
+        # Eq. 1 (6, 12) or the softening law (peak at 1.004 r0, zero at 1.02 r0)
         one = DECK.split('[[material]]\nname = "b"')[0] + extra + "[run]\nsteps = 10\n"
         size = [3 * v for v in c["size"]]  # lines long enough for runs
-        text = 'law = "linear"' if law == "one" else 'law = "lj"\np = 6\nq = 12'
+        text = {"one": 'law = "linear"', "one_lj": 'law = "lj"\np = 6\nq = 12',
+                "one_soft": 'law = "softening"\nr_p = 1.004'}[law]  # fmt: skip
         return make_sim(one.format(kind=kind, law=text, size=size))
     if law == "two":  # two layers: vectorised runs of either material's law
         size = [3 * v for v in c["size"]]
@@ -95,11 +97,11 @@ def _forces(sim, x, split, f_ext=None, want_energy=True):
     return f, state, tuple(tot)
 
 
-@pytest.mark.parametrize("law", ["one", "one_lj"])
+@pytest.mark.parametrize("law", ["one", "one_lj", "one_soft"])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
 def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
-    """One law (Eq. 15, or Eq. 1 with p, q = 6, 12), no energies: regular runs of rows
-    go through the vectorised loops.
+    """One law (Eq. 15, Eq. 1 with p, q = 6, 12, or the softening law with bonds on both
+    branches), no energies: regular runs of rows go through the vectorised loops.
 
     Same forces, states and counts as pulling every bond row by row, for any
     split of the rows, with bonds breaking in some runs (those fall back to
@@ -114,6 +116,11 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
     f_ext = rng.normal(size=(n, x.shape[1]))
     ref = _forces(sim, x, None, f_ext, want_energy=False)
     breaks = np.any(ref[1][:, sim.forward_slots] == kernels.BROKEN_NOW, axis=1)
+    if law == "one_soft":  # bonds on the softening branch, intact ones among them
+        j = st.nbr[:, sim.forward_slots]
+        ok = (j >= 0) & (ref[1][:, sim.forward_slots] == kernels.INTACT)
+        r = np.linalg.norm(x[:n, None, :] - x[np.where(ok, j, 0)], axis=2)[ok]
+        assert np.count_nonzero(r > 1.004 * sim.lattice.r0) > 20
     for split in [(0, n), (n // 3, 2 * n // 3), (5, n - 7)]:
         starts, offs, order, vec, span, run_law = kernels.bond_runs(
             st.nbr, st.state, sim.forward_slots, *split, st.mat, sim.pair_law, sim.law_table
@@ -353,7 +360,7 @@ def test_vectorised_fused_update_is_bitwise_the_plain_step(kind):
     assert w0 != 0.0 and np.float64(w0).view(np.int64) == np.float64(w1).view(np.int64)
 
 
-@pytest.mark.parametrize("law", ["one", "one_lj", "two"])
+@pytest.mark.parametrize("law", ["one", "one_lj", "one_soft", "two"])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
 def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, law, monkeypatch):
     """Many steps between rebuilds while bonds break inside vectorised runs.
