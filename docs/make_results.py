@@ -1168,8 +1168,11 @@ def write_page(args, info, res, figs) -> None:
         f"/ {r9['concrete_broken_share'] * 100:.0f} % of all concrete-concrete bonds are "
         "broken: the concrete is ground down to single particles (fracture density 1 "
         "nearly everywhere in the end picture), far finer than the fragments of the paper's "
-        "Fig. 7. The brittle linear law (no softening, no friction, no cohesion after "
-        "failure) and the 5 mm resolution make the lattice shatter completely."
+        "Fig. 7. The lab-calibrated concrete crushes at f_c = 30 MPa, which the 27.6 MPa "
+        "pulse nearly reaches (with the decks' earlier one-bond constants the lattice's f_c "
+        "was 65 MPa and it cracked first at the back), softens in tension only after "
+        "3 MPa and has no friction or cohesion once broken; with that and the 5 mm "
+        "resolution the lattice shatters completely."
     )
     pushed = all(res[nm]["attached_end"] > 0.99 for nm in WALLS)
     if pushed:
@@ -1575,12 +1578,14 @@ def write_page(args, info, res, figs) -> None:
     )
     w(
         "* **Lattice modulus.** A 2D triangular lattice with bond stiffness S0 = E r0 at "
-        "thickness r0 has Young's modulus (2/sqrt 3) E = 1.155 E, so every pmpar body is 15 % "
-        "stiffer than the handbook E in its deck (the beam estimate above uses this)."
+        "thickness r0 has Young's modulus (2/sqrt 3) E = 1.155 E; the decks' E is the lab fit "
+        "that makes that the handbook modulus (docs/materials.md; the beam estimate above "
+        "uses (2/sqrt 3) E)."
     )
     w(
-        "* **Material constants are handbook values** (Callister, ACI 318, a Derakane data "
-        "sheet, polyurea/epoxy/GFRP literature), not the paper's unpublished (p, q), G, H; the "
+        "* **Material constants come from handbook values** (fib Model Code 2010 for the "
+        "concrete, Callister, a Derakane data sheet, polyurea/epoxy/GFRP literature) through "
+        "the lab's fits (docs/materials.md), not from the paper's unpublished (p, q), G, H; the "
         "retrofit materials are only stand-ins that obey the paper's rule 'larger (p, q), "
         "larger E'. The indenter plates' geometry (span 76 mm, 6 mm thick, 100 mm wide, tup "
         "mass) is also assumed; the paper gives only the drop speeds and energies. The measured "
