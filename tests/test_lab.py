@@ -421,3 +421,21 @@ def test_bad_lab_input_under_mpirun_is_one_line_exit_2_no_hang(tmp_path, args, n
     ours = [ln for ln in r.stderr.splitlines() if ln.startswith("pmpar: error:")]
     assert len(ours) == 1 and ours[0].startswith(needle), r.stderr[-2000:]
     assert "Traceback" not in r.stderr
+
+
+# --- the decks of jobs/ carry calibrated constants -------------------------------------
+def test_the_wall_decks_concrete_meets_the_targets_its_block_states():
+    """jobs/wall_homogeneous.toml's concrete, in a fresh lab tension test, gives the E and
+    f_t its [[material]] block's fit comments state as targets (within 1 %; the full check
+    of every material is docs/make_materials.py, docs/materials.md)."""
+    import re
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "jobs" / "wall_homogeneous.toml"
+    text = path.read_text()
+    block = text[text.index('name = "concrete"') :].split("[[", 1)[0]
+    targets = {k: float(v) for k, v in re.findall(r"#\s+(E|f_t)\s+target (\S+) Pa", block)}
+    assert set(targets) == {"E", "f_t"}
+    r = lab.run(lab.Spec(deckmod.load(path), "concrete"), MPI.COMM_SELF, log=None)
+    assert r["E"] == pytest.approx(targets["E"], rel=0.01)
+    assert r["peak_stress"] == pytest.approx(targets["f_t"], rel=0.01)
