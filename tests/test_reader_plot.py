@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, mpi_env
 
+from pmpar import deck as deckmod
 from pmpar.errors import RunError
 from pmpar.io import plot
 from pmpar.io.reader import STANDARD_SERIES, midpoints, open_run
@@ -102,7 +103,8 @@ def test_shapes_match_the_deck(run):
     assert run.spacing == SPACING
     assert run.parameters["ranks"] == 1 and run.parameters["n_particles"] == n
     assert set(run.materials) == {"concrete"}
-    assert run.materials["concrete"]["E"] == 30.0e9
+    deck_e = deckmod.load(ROOT / "jobs" / "punch.toml").materials[0].E
+    assert run.materials["concrete"]["E"] == deck_e  # the deck's (lab-fitted) E
     np.testing.assert_allclose(run.mass, run.materials["concrete"]["mass"])
 
 

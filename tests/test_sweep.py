@@ -12,7 +12,7 @@ from pmpar import sweep
 
 
 def _sweep(tmp_path, steps=20):
-    """The retrofit-order sweep at r0 = 2 cm; at 200 steps (0.13 ms) the pulse has
+    """The retrofit-order sweep at r0 = 2 cm; at 300 steps (0.2 ms) the pulse has
     crossed the wall and the six orders differ at its back face."""
     p = tmp_path / "sw.toml"
     text = (ROOT / "jobs" / "sweep_retrofit_order.toml").read_text()
@@ -45,7 +45,7 @@ def test_sweep_runs_ranks_by_the_metric_and_resumes(tmp_path, capsys):
     from pmpar.cli import main
     from pmpar.io import open_run
 
-    path = _sweep(tmp_path, steps=200)
+    path = _sweep(tmp_path, steps=300)
     # the base deck has t_end; the sweep sets steps: drop t_end via a local copy
     base = tmp_path / "wall_retrofit.toml"
     base.write_text(
