@@ -123,7 +123,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .kernels import _S0, _sep
+from .kernels import _S0, _sep, merged_contact_lists
 
 
 def dt_limit(lattice, laws, pair_law, mass_of_mat, used, contact) -> float:
@@ -315,37 +315,14 @@ def friction_forces(
     periodic = False
     for c in range(d):
         periodic |= per[c] > 0.0
-    big = np.iinfo(np.int64).max
-    n_rows = rows.shape[0]
-    n_ex = ex_row.shape[0]
-    fr_rows = np.empty(n_rows + n_ex, dtype=np.int64)
-    acc = np.zeros((n_rows + n_ex, d))
-    t = -1
-    a = 0  # next entry of rows
-    q = 0  # next entry of ex_row
-    while a < n_rows or q < n_ex:
-        ra = rows[a] if a < n_rows else big
-        rq = ex_row[q] if q < n_ex else big
-        i = min(ra, rq)
-        t += 1
-        fr_rows[t] = i
-        p, p_end = 0, 0
-        if ra == i:
-            p, p_end = start[a], start[a + 1]
-            a += 1
-        while p < p_end or (q < n_ex and ex_row[q] == i):
-            take_ex = q < n_ex and ex_row[q] == i
-            if take_ex and p < p_end:
-                take_ex = gid[ex_j[q]] < gid[cand[p]]
-            if take_ex:
-                j = ex_j[q]
-                q += 1
-            else:
-                j = cand[p]
-                p += 1
-            _friction_pair(x, vs, w, i, j, d, mat, pair_law, laws, mass_of_mat, distance, factor,
-                           mu, beta, h, f, acc, t, per, periodic)  # fmt: skip
-    return fr_rows[: t + 1].copy(), acc[: t + 1].copy()
+    visit, vstart, partner = merged_contact_lists(gid, rows, start, cand, ex_row, ex_j)
+    acc = np.zeros((visit.shape[0], d))
+    for t in range(visit.shape[0]):
+        i = visit[t]
+        for p in range(vstart[t], vstart[t + 1]):
+            _friction_pair(x, vs, w, i, partner[p], d, mat, pair_law, laws, mass_of_mat,
+                           distance, factor, mu, beta, h, f, acc, t, per, periodic)  # fmt: skip
+    return visit, acc
 
 
 @njit(cache=True, error_model="numpy")

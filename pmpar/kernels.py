@@ -1623,6 +1623,54 @@ def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f, per, per
 
 
 @njit(cache=True)
+def merged_contact_lists(gid, rows, start, cand, ex_row, ex_j):
+    """The contact lists merged with the pairs broken since they were built, as CSR.
+
+    The same walk as :func:`contact_forces` (which keeps it inline: a per-step
+    allocation of every pair would cost more than its pair loop): the rows of
+    ``rows`` and ``ex_row`` in increasing order, each row's partners from
+    ``cand`` and ``ex_j`` in increasing global id. Returns ``(visit, vstart,
+    partner)``: row ``visit[t]`` has partners ``partner[vstart[t]:vstart[t+1]]``
+    (a row of ``rows`` with an empty list is visited too). Used where the pairs
+    are walked once more after the forces (friction, the stability estimate).
+    """
+    big = np.iinfo(np.int64).max
+    n_rows = rows.shape[0]
+    n_ex = ex_row.shape[0]
+    visit = np.empty(n_rows + n_ex, dtype=np.int64)
+    vstart = np.empty(n_rows + n_ex + 1, dtype=np.int64)
+    partner = np.empty(cand.shape[0] + n_ex, dtype=np.int64)
+    t = 0
+    m = 0
+    a = 0  # next entry of rows
+    q = 0  # next entry of ex_row
+    vstart[0] = 0
+    while a < n_rows or q < n_ex:
+        ra = rows[a] if a < n_rows else big
+        rq = ex_row[q] if q < n_ex else big
+        i = min(ra, rq)
+        p, p_end = 0, 0
+        if ra == i:
+            p, p_end = start[a], start[a + 1]
+            a += 1
+        while p < p_end or (q < n_ex and ex_row[q] == i):
+            take_ex = q < n_ex and ex_row[q] == i
+            if take_ex and p < p_end:
+                take_ex = gid[ex_j[q]] < gid[cand[p]]
+            if take_ex:
+                partner[m] = ex_j[q]
+                q += 1
+            else:
+                partner[m] = cand[p]
+                p += 1
+            m += 1
+        visit[t] = i
+        t += 1
+        vstart[t] = m
+    return visit[:t], vstart[: t + 1], partner[:m]
+
+
+@njit(cache=True)
 def contact_forces(
     x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
     want_energy, per,

@@ -123,6 +123,7 @@ from .kernels import (
     _pow_neg,
     _sep,
     _sep_into,
+    merged_contact_lists,
     uniform,
 )
 
@@ -239,46 +240,20 @@ def active_contacts(x, gid, rows, start, cand, ex_row, ex_j, distance, per):
     increasing, partners in global-id order within a row).
     """
     d = x.shape[1]
-    big = np.iinfo(np.int64).max
-    n_rows = rows.shape[0]
-    n_ex = ex_row.shape[0]
-    cap = 16 + (cand.shape[0] + n_ex) // 8
-    pi = np.empty(cap, dtype=np.int64)
-    pj = np.empty(cap, dtype=np.int64)
+    visit, vstart, partner = merged_contact_lists(gid, rows, start, cand, ex_row, ex_j)
+    pi = np.empty(partner.shape[0], dtype=np.int64)
+    pj = np.empty(partner.shape[0], dtype=np.int64)
     m = 0
-    a = 0
-    q = 0
-    while a < n_rows or q < n_ex:
-        ra = rows[a] if a < n_rows else big
-        rq = ex_row[q] if q < n_ex else big
-        i = min(ra, rq)
-        p, p_end = 0, 0
-        if ra == i:
-            p, p_end = start[a], start[a + 1]
-            a += 1
-        while p < p_end or (q < n_ex and ex_row[q] == i):
-            take_ex = q < n_ex and ex_row[q] == i
-            if take_ex and p < p_end:
-                take_ex = gid[ex_j[q]] < gid[cand[p]]
-            if take_ex:
-                j = ex_j[q]
-                q += 1
-            else:
-                j = cand[p]
-                p += 1
+    for t in range(visit.shape[0]):
+        i = visit[t]
+        for p in range(vstart[t], vstart[t + 1]):
+            j = partner[p]
             r2 = 0.0
             for c in range(d):
                 dc = _sep(x, i, j, c, per)
                 r2 += dc * dc
             if r2 >= distance * distance or r2 == 0.0:
                 continue
-            if m == cap:
-                cap *= 2
-                gi = np.empty(cap, dtype=np.int64)
-                gj = np.empty(cap, dtype=np.int64)
-                gi[:m] = pi[:m]
-                gj[:m] = pj[:m]
-                pi, pj = gi, gj
             pi[m] = i
             pj[m] = j
             m += 1
