@@ -35,7 +35,13 @@ from .damping import add_damping
 from .errors import DeckError, RunError, StabilityError
 from .io.series import OBSERVABLES
 
-PHASES = ("force", "integrate", "halo", "rebuild", "output")
+#: sections of the step loop's time (Simulation.timers, the run's timing table):
+#: "force" the bond kernels, "contact" contact, friction and damping, "integrate"
+#: leapfrog, "loads" loads, probes and monitors (apply, measure, after_integrate),
+#: "halo" the ghost exchange's waits, "rebuild" the neighbour/ghost rebuilds, "dt"
+#: the body's stability checks, "output" frames, thermo sums and checkpoints;
+#: "other" (the table's last line) is the loop's time outside all of them
+PHASES = ("force", "contact", "integrate", "loads", "halo", "rebuild", "dt", "output")
 
 
 def stability(lat, laws, mass_of_mat) -> tuple[float, float, float]:
@@ -508,8 +514,12 @@ class Simulation:
         if not self._f_zero:  # integrate() leaves it zero: no pass over the array
             self.f.fill(0.0)
         self._f_zero = False
+        t_ld = time.perf_counter()
         for ld in self.loads:  # loads act on owned rows at x_k: no ghost needed
             ld.apply(self)
+        t_ld = time.perf_counter() - t_ld
+        tm["loads"] += t_ld
+        t2 += t_ld
         # work done up to this whole step (a load's includes its half-step at x_k;
         # the supports' half-step is added by integrate(), which knows their impulse)
         self._w_before[0] = self.w_bc_local
@@ -563,6 +573,7 @@ class Simulation:
                 self.on_break(self, (rows, slots))
             if self.contact.enabled:  # in this very step: the bond hands over to contact
                 self._add_contact_pairs(rows, st.nbr[rows, slots])
+        t_ct = time.perf_counter()
         self.pe_contact_local = 0.0
         if self.contact.enabled and (len(self.c_cand) or len(self.c_ex_row)):
             self.pe_contact_local = kernels.contact_forces(
@@ -572,7 +583,7 @@ class Simulation:
             )  # fmt: skip
             pe += self.pe_contact_local
         if self.friction:
-            t2 += self._add_friction()  # (its halo exchange is timed as "halo")
+            t_ct += self._add_friction()  # (its halo exchange is timed as "halo")
         if self.damping:
             first = self.step_index == 0
             self._d_power = add_damping(
@@ -595,7 +606,9 @@ class Simulation:
                 )  # fmt: skip
                 self._fr = None
             self._fr_before = self.w_fric_local + h * self._fr_power  # (trapezoid, as damping)
-        tm["force"] += time.perf_counter() - t2
+        t_end = time.perf_counter()
+        tm["contact"] += t_end - t_ct
+        tm["force"] += t_ct - t2
         return pe
 
     def _add_friction(self) -> float:
@@ -682,8 +695,12 @@ class Simulation:
             if self.friction:
                 kick = 0.5 * self.dt if self.step_index == 0 else 0.5 * (self.dt_prev + self.dt)
                 self.w_fric_local += kick * self._fr_power
+            t_ld = time.perf_counter()
             for ld in self.loads:
                 ld.after_integrate(self)
+            t_ld = time.perf_counter() - t_ld
+            self.timers["loads"] += t_ld
+            t3 += t_ld
         else:
             if self._fused is not None:
                 raise RuntimeError("a fused compute_forces must be followed by integrate(True)")
@@ -710,7 +727,9 @@ class Simulation:
             self.dt_prev = self.dt
             self.time = self._t_base + (self.step_index - self._k_base) * self.dt
             if self.adaptive_dt and self.step_index % self.DT_CHECK_EVERY == 0:
+                t = time.perf_counter()
                 self._adapt_dt()
+                self.timers["dt"] += time.perf_counter() - t
         return ke
 
     def _rebuild_check(self, m2: float) -> bool:
@@ -1016,8 +1035,10 @@ class Simulation:
             t_k = self.time
             measured = {}
             if want:
+                t = time.perf_counter()
                 for ld in self.loads:
                     measured.update(ld.measure(self))
+                self.timers["loads"] += time.perf_counter() - t
             if frame:
                 # x_k, v_k and the bonds broken by x_k
                 t = time.perf_counter()
@@ -1029,11 +1050,13 @@ class Simulation:
                 el = time.perf_counter() - t_start
                 rate = self.n_total * done / el if el > 0 else 0.0
                 eta = (self.n_steps - k) * el / done
+                t = time.perf_counter()
                 row = self.totals(ke, pe)
                 row["step"] = k
                 row["time"] = t_k
                 row.update(measured)
                 self.thermo(row, rate, eta)
+                self.timers["output"] += time.perf_counter() - t
         self.wall_seconds = time.perf_counter() - t_start
         self.timing_table()
         return row
@@ -1060,6 +1083,12 @@ class Simulation:
                 f"{p:<10} {mn[i]:>9.3f} {sm[i] / self.size:>9.3f} {mx[i]:>9.3f} "
                 f"{100 * sm[i] / self.size / wall:>6.1f}"
             )
+        rest = wall - sm.sum() / self.size  # the loop's time outside every section
+        kern = sum(sm[PHASES.index(p)] for p in ("force", "contact", "integrate")) / self.size
+        self.log(
+            f"{'other':<10} {'':>9} {rest:>9.3f} {'':>9} {100 * rest / wall:>6.1f}"
+            f"   (outside force, contact, integrate: {100 * (1 - kern / wall):.1f} %)"
+        )
 
     # ------------------------------------------------------------------
     def gather(self) -> dict:

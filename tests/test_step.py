@@ -183,3 +183,33 @@ def test_drift_bound_sees_one_fast_particle_inside_a_vectorised_run():
         assert fast > 200 and 0 < len(moving)
     assert len(at[False]) > 3
     assert at[True] == at[False]
+
+
+BLASTED = FAST.replace("r_t = 1.05", "r_t = 1.002").replace("thermo_every = 1000", "thermo_every = 10") + """
+[[load]]
+kind = "blast"
+name = "blast"
+face = "xmin"
+P0 = 5.0e7
+td = 1.0
+"""
+
+
+def test_timing_table_accounts_for_the_loop():
+    # every section of the loop is timed apart, and the table's "other" line is
+    # the loop's time outside all of them
+    lines = []
+    sim = Simulation(deckmod.loads(BLASTED.format(v=0.0)), MPI.COMM_SELF, log=lines.append)
+    sim.run()
+    assert sim.thermo_rows[-1]["broken_bonds"] > 0  # the blast breaks bonds: contact acts
+    tm = sim.timers
+    assert all(tm[p] >= 0.0 for p in tm)
+    for p in ("force", "contact", "integrate", "loads", "output"):
+        assert tm[p] > 0.0, p
+    assert sum(tm.values()) <= sim.wall_seconds
+    table = "\n".join(lines).split("section")[1].splitlines()
+    names = [ln.split()[0] for ln in table[1:]]
+    assert names == [*tm, "other"], names
+    other = float(table[-1].split()[1])
+    assert abs(other - (sim.wall_seconds - sum(tm.values()))) < 2e-3
+    assert "outside force, contact, integrate" in table[-1]

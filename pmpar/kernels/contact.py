@@ -3,9 +3,8 @@
 * :func:`contact_candidates`: Verlet lists built on a cell grid at a rebuild
   (pairs joined by an intact bond left out), each sorted by global id;
 * :func:`contact_forces`: the repulsion ``F = k (distance - r)`` over those
-  lists merged with the pairs whose bond broke since (:func:`_contact_pair`
-  per pair), in increasing global id, so the sum does not depend on the rank
-  count;
+  lists merged with the pairs whose bond broke since, in increasing global id,
+  so the sum does not depend on the rank count;
 * :func:`merged_contact_lists`: the same merge as CSR, for the walks after the
   forces (friction, the stability estimate).
 """
@@ -18,7 +17,6 @@ import numpy as np
 from numba import njit
 
 from .laws import _S0
-from .separation import _sep
 from .state import _bonded
 
 
@@ -226,31 +224,6 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     return rows[:n_r].copy(), start[: n_r + 1].copy(), cand[:m].copy()
 
 
-@njit(cache=True, inline="always")
-def _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f, per, periodic):
-    """Add the repulsion of pair (i, j) to ``f[i]``; return its energy (0 if apart) [J].
-
-    With ``periodic`` the separation along axes with ``per[c] > 0`` is the
-    nearest image (exactly the negative of the one ``j`` sees).
-    """
-    r2 = 0.0
-    for c in range(d):
-        dd = _sep(x, i, j, c, per) if periodic else x[i, c] - x[j, c]
-        r2 += dd * dd
-    if r2 >= distance * distance:
-        return 0.0
-    r = math.sqrt(r2)
-    k = factor * laws[pair_law[mat[i], mat[j]], _S0]
-    over = distance - r
-    if r > 0.0:
-        c0 = k * over / r
-        for c in range(d):
-            # (again: a scratch array here would be allocated per pair)
-            dd = _sep(x, i, j, c, per) if periodic else x[i, c] - x[j, c]
-            f[i, c] += c0 * dd
-    return 0.5 * k * over * over
-
-
 @njit(cache=True)
 def merged_contact_lists(gid, rows, start, cand, ex_row, ex_j):
     """The contact lists merged with the pairs broken since they were built, as CSR.
@@ -313,11 +286,18 @@ def contact_forces(
     global id. Returns the contact energy ``k (distance - r)^2 / 2`` counted at
     the smaller-id particle. ``per``: the period along each axis [m], 0 where
     not periodic (nearest-image separations).
+
+    Each row's force is carried in registers over its pairs, starting from
+    ``f[i]`` and adding each pair's term in partner order: the same additions
+    in the same order as adding to ``f[i]`` pair by pair, so bitwise the same,
+    without a store and reload of ``f[i]`` per pair (6x faster on rubble).
     """
     d = x.shape[1]
+    three = d == 3
     periodic = False
     for c in range(d):
         periodic |= per[c] > 0.0
+    dist2 = distance * distance
     pe = 0.0
     big = np.iinfo(np.int64).max
     n_rows = rows.shape[0]
@@ -333,18 +313,85 @@ def contact_forces(
             p, p_end = start[a], start[a + 1]
             a += 1
         gi = gid[i]
-        while p < p_end or (q < n_ex and ex_row[q] == i):
-            # next partner in global-id order from the two sorted lists
-            take_ex = q < n_ex and ex_row[q] == i
-            if take_ex and p < p_end:
-                take_ex = gid[ex_j[q]] < gid[cand[p]]
-            if take_ex:
-                j = ex_j[q]
-                q += 1
-            else:
-                j = cand[p]
-                p += 1
-            e = _contact_pair(x, i, j, d, mat, pair_law, laws, distance, factor, f, per, periodic)
-            if want_energy and gi < gid[j]:
-                pe += e
+        mi = mat[i]
+        f0 = f[i, 0]  # the row's running force, in registers
+        f1 = f[i, 1]
+        f2 = f[i, 2] if three else 0.0
+        xi0 = x[i, 0]
+        xi1 = x[i, 1]
+        xi2 = x[i, 2] if three else 0.0
+        # the pair term below is written twice, in the two loops: numba keeps the
+        # running force in registers only when it is inline (an inline helper
+        # returning it, or a 3-array, is 3x slower)
+        if rq != i:  # no pair broken since the build: the list alone
+            for t in range(p, p_end):
+                j = cand[t]
+                d0 = xi0 - x[j, 0]  # x_i - x_j, the nearest image along periodic axes (_sep)
+                d1 = xi1 - x[j, 1]
+                d2 = xi2 - x[j, 2] if three else 0.0
+                if periodic:
+                    if per[0] > 0.0:
+                        d0 -= per[0] * np.rint(d0 / per[0])
+                    if per[1] > 0.0:
+                        d1 -= per[1] * np.rint(d1 / per[1])
+                    if three and per[2] > 0.0:
+                        d2 -= per[2] * np.rint(d2 / per[2])
+                r2 = 0.0 + d0 * d0 + d1 * d1  # (the order of a sum over the axes)
+                if three:
+                    r2 += d2 * d2
+                if r2 >= dist2:
+                    continue
+                r = math.sqrt(r2)
+                k = factor * laws[pair_law[mi, mat[j]], _S0]
+                over = distance - r
+                if r > 0.0:
+                    c0 = k * over / r
+                    f0 += c0 * d0
+                    f1 += c0 * d1
+                    if three:
+                        f2 += c0 * d2
+                if want_energy and gi < gid[j]:
+                    pe += 0.5 * k * over * over
+        else:
+            while p < p_end or (q < n_ex and ex_row[q] == i):
+                # next partner in global-id order from the two sorted lists
+                take_ex = q < n_ex and ex_row[q] == i
+                if take_ex and p < p_end:
+                    take_ex = gid[ex_j[q]] < gid[cand[p]]
+                if take_ex:
+                    j = ex_j[q]
+                    q += 1
+                else:
+                    j = cand[p]
+                    p += 1
+                d0 = xi0 - x[j, 0]  # x_i - x_j, the nearest image along periodic axes (_sep)
+                d1 = xi1 - x[j, 1]
+                d2 = xi2 - x[j, 2] if three else 0.0
+                if periodic:
+                    if per[0] > 0.0:
+                        d0 -= per[0] * np.rint(d0 / per[0])
+                    if per[1] > 0.0:
+                        d1 -= per[1] * np.rint(d1 / per[1])
+                    if three and per[2] > 0.0:
+                        d2 -= per[2] * np.rint(d2 / per[2])
+                r2 = 0.0 + d0 * d0 + d1 * d1  # (the order of a sum over the axes)
+                if three:
+                    r2 += d2 * d2
+                if r2 >= dist2:
+                    continue
+                r = math.sqrt(r2)
+                k = factor * laws[pair_law[mi, mat[j]], _S0]
+                over = distance - r
+                if r > 0.0:
+                    c0 = k * over / r
+                    f0 += c0 * d0
+                    f1 += c0 * d1
+                    if three:
+                        f2 += c0 * d2
+                if want_energy and gi < gid[j]:
+                    pe += 0.5 * k * over * over
+        f[i, 0] = f0
+        f[i, 1] = f1
+        if three:
+            f[i, 2] = f2
     return pe
