@@ -307,3 +307,30 @@ def test_indenter_breaking_a_free_plate_conserves_momentum_and_energy():
     drift = np.abs(np.array(closure) - closure[0])
     assert drift.max() < 0.01 * e_ind0, drift.max() / e_ind0
     assert max(abs(r["balance"]) for r in ledger) < 0.01 * e_ind0
+
+
+def test_near_rows_keeps_every_row_inside_the_rigid_body():
+    # the filter before the exact distances: every row within R (masked axes left
+    # out, the nearest image along periodic ones) is kept, and only rows near R
+    from pmpar.loads.rigid import near_rows
+
+    rng = np.random.default_rng(3)
+    for d, mask, per in (
+        (2, [True, True], [0.0, 0.0]),
+        (3, [True, True, True], [0.0, 0.0, 0.0]),
+        (3, [True, False, True], [0.0, 0.0, 0.0]),  # a cylinder along y
+        (3, [True, True, True], [0.0, 0.0, 1.0]),  # periodic along z
+    ):
+        x = rng.uniform(-1.0, 1.0, size=(4000, d))
+        X = rng.uniform(-0.3, 0.3, size=d)
+        R = 0.4
+        a = x - X
+        for c in range(d):
+            if per[c] > 0:
+                a[:, c] -= per[c] * np.rint(a[:, c] / per[c])
+        r2 = np.sum(a[:, np.array(mask)] ** 2, axis=1)
+        got = near_rows(x, 3500, X, R * R, np.array(mask), np.array(per))
+        want = np.nonzero(r2[:3500] < R * R)[0]
+        assert len(want) > 50
+        assert np.all(np.isin(want, got)), (d, mask, per)
+        assert np.all(r2[got] < R * R * (1 + 1e-8)) and np.all(got < 3500)

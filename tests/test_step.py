@@ -185,7 +185,8 @@ def test_drift_bound_sees_one_fast_particle_inside_a_vectorised_run():
     assert at[True] == at[False]
 
 
-BLASTED = FAST.replace("r_t = 1.05", "r_t = 1.002").replace("thermo_every = 1000", "thermo_every = 10") + """
+BLASTED = FAST.replace("r_t = 1.05", "r_t = 1.002").replace("every = 1000", "every = 10")
+BLASTED += """
 [[load]]
 kind = "blast"
 name = "blast"

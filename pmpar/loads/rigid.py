@@ -26,8 +26,55 @@ from __future__ import annotations
 
 import numpy as np
 from mpi4py import MPI
+from numba import njit
 
 from .blast import work_half
+
+
+@njit(cache=True)
+def near_rows(x, n, X, reach2, mask, per):
+    """Rows ``0..n-1`` whose (masked, nearest-image) distance to ``X`` may be below ``reach``.
+
+    A filter with a relative margin of 1e-9 on ``reach2`` (the square [m^2]):
+    the caller recomputes the distances of these rows exactly as before and
+    keeps those inside, so the contacts do not depend on this kernel's
+    rounding; it only saves the whole-body array operations of every step.
+    """
+    d = x.shape[1]
+    lim = reach2 * (1.0 + 1e-9)
+    out = np.empty(n, dtype=np.int64)
+    m = 0
+    periodic = False
+    for c in range(d):
+        periodic |= per[c] > 0.0
+    if not periodic:  # the common case, unrolled: masked axes weigh 0
+        w0 = 1.0 if mask[0] else 0.0
+        w1 = 1.0 if mask[1] else 0.0
+        w2 = 1.0 if d == 3 and mask[2] else 0.0
+        X2 = X[2] if d == 3 else 0.0
+        for i in range(n):
+            a0 = x[i, 0] - X[0]
+            a1 = x[i, 1] - X[1]
+            r2 = w0 * a0 * a0 + w1 * a1 * a1
+            if d == 3:
+                a2 = x[i, 2] - X2
+                r2 += w2 * a2 * a2
+            if r2 < lim:
+                out[m] = i
+                m += 1
+        return out[:m]
+    for i in range(n):
+        r2 = 0.0
+        for c in range(d):
+            if mask[c]:
+                a = x[i, c] - X[c]
+                if per[c] > 0.0:
+                    a -= per[c] * np.rint(a / per[c])
+                r2 += a * a
+        if r2 < lim:
+            out[m] = i
+            m += 1
+    return out[:m]
 
 
 class Rigid:
@@ -48,11 +95,17 @@ class Rigid:
         self.mask = np.ones(len(self.X), dtype=bool)
         if deck.shape == "cylinder":
             self.mask["xyz".index(deck.axis)] = False
+        lat = sim.lattice
+        self._per = np.zeros(len(self.X))  # the period along each axis [m], 0 if none
+        for a in lat.periodic:
+            self._per[a] = lat.period_length[a]
         d = len(self.X)
         self.F = np.zeros(d)  # force of the particles on the rigid body at step k
         self.Vk = self.V.copy()
-        self._gid = np.zeros(0, dtype=np.int64)
-        self._f = np.zeros((0, d))
+        self.rows = self._no_rows = np.zeros(0, dtype=np.int64)
+        self.fv = self._no_f = np.zeros((0, d))
+        self._count = np.zeros(1, dtype=np.int64)  # this rank's contacts, for the Allgather
+        self._counts = np.zeros(sim.comm.Get_size(), dtype=np.int64)
         self.work_local = 0.0  # this rank's work of the contact forces on the body
         self.work_pending = 0.0
 
@@ -70,24 +123,37 @@ class Rigid:
     def apply(self, sim) -> None:
         st = sim.store
         n = st.n_owned
-        d = st.x[:n] - self.X
-        if sim.lattice.periodic:  # the nearest image of every particle
-            d = sim.lattice.min_image(d)
-        d[:, ~self.mask] = 0.0
-        r2 = np.einsum("ij,ij->i", d, d)
-        rows = np.nonzero(r2 < self.R * self.R)[0]
-        r = np.sqrt(r2[rows])
-        delta = self.R - r
-        with np.errstate(invalid="ignore", divide="ignore"):
-            fv = (self.K * delta * delta / np.where(r > 0, r, 1.0))[:, None] * d[rows]
-        sim.f[rows] += fv
+        near = near_rows(st.x, n, self.X, self.R * self.R, self.mask, self._per)
+        rows, fv = self._no_rows, self._no_f
+        if len(near):  # (the whole-body arrays are left to near_rows)
+            d = st.x[near] - self.X
+            if sim.lattice.periodic:  # the nearest image of every particle
+                d = sim.lattice.min_image(d)
+            d[:, ~self.mask] = 0.0
+            r2 = np.einsum("ij,ij->i", d, d)
+            inside = np.nonzero(r2 < self.R * self.R)[0]
+            rows = near[inside]
+            d = d[inside]
+            r = np.sqrt(r2[inside])
+            delta = self.R - r
+            with np.errstate(invalid="ignore", divide="ignore"):
+                fv = (self.K * delta * delta / np.where(r > 0, r, 1.0))[:, None] * d
+            sim.f[rows] += fv
         self.rows, self.fv = rows, fv
-        self.work_pending = work_half(sim, fv, st.v[rows])
+        self.work_pending = work_half(sim, fv, st.v[rows]) if len(rows) else 0.0
         # the reaction on the rigid body: an ordered sum over all ranks' contacts
         comm = sim.comm
         gid = st.gid[rows]
-        counts = np.array(comm.allgather(len(rows)), dtype=np.int64)
+        self._count[0] = len(rows)
+        counts = self._counts
+        comm.Allgather(self._count, counts)
         tot = int(counts.sum())
+        self.n_contacts = tot
+        if tot == 0:  # no contact anywhere: no force, nothing to gather
+            self.F = np.zeros(fv.shape[1])
+            if self.moving:
+                self.Vk = self.V.copy()
+            return
         g_all = np.empty(tot, dtype=np.int64)
         f_all = np.empty((tot, fv.shape[1]))
         displ = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -95,8 +161,7 @@ class Rigid:
         dd = fv.shape[1]
         comm.Allgatherv(np.ascontiguousarray(fv), [f_all, (counts * dd, displ * dd), MPI.DOUBLE])
         order = np.argsort(g_all, kind="stable")
-        self.F = -np.sum(f_all[order], axis=0) if tot else np.zeros(dd)
-        self.n_contacts = tot
+        self.F = -np.sum(f_all[order], axis=0)
         if self.moving:
             if sim.step_index == 0:
                 self.Vk = self.V.copy()
@@ -104,8 +169,9 @@ class Rigid:
                 self.Vk = self.V + (0.5 * sim.dt_prev / self.M) * self.F
 
     def after_integrate(self, sim) -> None:
-        v = sim.store.v[self.rows]  # v_{k+1/2}
-        self.work_local += self.work_pending + 0.5 * sim.dt * float(np.sum(self.fv * v))
+        if len(self.rows):  # (no contact on this rank: no work)
+            v = sim.store.v[self.rows]  # v_{k+1/2}
+            self.work_local += self.work_pending + 0.5 * sim.dt * float(np.sum(self.fv * v))
         self.work_pending = 0.0
         if self.moving:
             # Eq. 16 on the first step; the two half-kicks around t_k (see Simulation.set_dt)
