@@ -309,10 +309,11 @@ def test_indenter_breaking_a_free_plate_conserves_momentum_and_energy():
     assert max(abs(r["balance"]) for r in ledger) < 0.01 * e_ind0
 
 
-def test_near_rows_keeps_every_row_inside_the_rigid_body():
-    # the filter before the exact distances: every row within R (masked axes left
-    # out, the nearest image along periodic ones) is kept, and only rows near R
-    from pmpar.loads.rigid import near_rows
+def test_rigid_contacts_are_the_numpy_expression():
+    # the compiled contact pass does the scalar operations of the numpy
+    # expression it replaced (nearest image, masked axes, K delta^2 along x - X),
+    # the squared distance summed in axis order
+    from pmpar.loads.rigid import rigid_contacts
 
     rng = np.random.default_rng(3)
     for d, mask, per in (
@@ -323,14 +324,27 @@ def test_near_rows_keeps_every_row_inside_the_rigid_body():
     ):
         x = rng.uniform(-1.0, 1.0, size=(4000, d))
         X = rng.uniform(-0.3, 0.3, size=d)
-        R = 0.4
-        a = x - X
+        R, K, n = 0.4, 3.0e7, 3500
+        mask, per = np.array(mask), np.array(per)
+        a = x[:n] - X
         for c in range(d):
             if per[c] > 0:
                 a[:, c] -= per[c] * np.rint(a[:, c] / per[c])
-        r2 = np.sum(a[:, np.array(mask)] ** 2, axis=1)
-        got = near_rows(x, 3500, X, R * R, np.array(mask), np.array(per))
-        want = np.nonzero(r2[:3500] < R * R)[0]
-        assert len(want) > 50
-        assert np.all(np.isin(want, got)), (d, mask, per)
-        assert np.all(r2[got] < R * R * (1 + 1e-8)) and np.all(got < 3500)
+        a[:, ~mask] = 0.0
+        r2 = np.zeros(n)
+        for c in range(d):  # in axis order
+            r2 += a[:, c] * a[:, c]
+        want = np.nonzero(r2 < R * R)[0]
+        r = np.sqrt(r2[want])
+        delta = R - r
+        fv_want = (K * delta * delta / np.where(r > 0, r, 1.0))[:, None] * a[want]
+        f0 = rng.normal(size=x.shape)
+        f_want = f0.copy()
+        f_want[want] += fv_want
+        f = f0.copy()
+        rows, fv = np.empty(4000, dtype=np.int64), np.empty((4000, d))
+        m = rigid_contacts(x, n, X, R, K, mask, per, f, rows, fv)
+        assert m == len(want) > 50
+        assert np.array_equal(rows[:m], want), (d, mask, per)
+        assert np.array_equal(fv[:m], fv_want), (d, mask, per, np.sum(fv[:m] != fv_want))
+        assert np.array_equal(f, f_want), (d, mask, per)

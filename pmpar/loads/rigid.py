@@ -24,6 +24,8 @@ displacement ``(X - X0) . e`` [m], speed ``V . e`` [m/s] and energy absorbed
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from mpi4py import MPI
 from numba import njit
@@ -32,49 +34,41 @@ from .blast import work_half
 
 
 @njit(cache=True)
-def near_rows(x, n, X, reach2, mask, per):
-    """Rows ``0..n-1`` whose (masked, nearest-image) distance to ``X`` may be below ``reach``.
+def rigid_contacts(x, n, X, R, K, mask, per, f, rows, fv):
+    """Rows of ``0..n-1`` inside the rigid body, and its push on them, added to ``f``.
 
-    A filter with a relative margin of 1e-9 on ``reach2`` (the square [m^2]):
-    the caller recomputes the distances of these rows exactly as before and
-    keeps those inside, so the contacts do not depend on this kernel's
-    rounding; it only saves the whole-body array operations of every step.
+    ``delta = R - r`` (``r`` the distance to ``X`` over the axes of ``mask``,
+    the nearest image along axes with ``per[c] > 0``), ``F = K delta^2`` along
+    ``x_i - X``. Writes the rows and their forces into ``rows`` and ``fv``
+    (at least ``n`` long) and returns how many. The squared distance is summed
+    in axis order; otherwise scalar for scalar the numpy expression it
+    replaced (2D runs bitwise the same; in 3D numpy's einsum added axes 0 and
+    2 first, so 3D runs with a rigid body moved in the last bits).
     """
     d = x.shape[1]
-    lim = reach2 * (1.0 + 1e-9)
-    out = np.empty(n, dtype=np.int64)
+    a = np.zeros(3)
     m = 0
-    periodic = False
-    for c in range(d):
-        periodic |= per[c] > 0.0
-    if not periodic:  # the common case, unrolled: masked axes weigh 0
-        w0 = 1.0 if mask[0] else 0.0
-        w1 = 1.0 if mask[1] else 0.0
-        w2 = 1.0 if d == 3 and mask[2] else 0.0
-        X2 = X[2] if d == 3 else 0.0
-        for i in range(n):
-            a0 = x[i, 0] - X[0]
-            a1 = x[i, 1] - X[1]
-            r2 = w0 * a0 * a0 + w1 * a1 * a1
-            if d == 3:
-                a2 = x[i, 2] - X2
-                r2 += w2 * a2 * a2
-            if r2 < lim:
-                out[m] = i
-                m += 1
-        return out[:m]
     for i in range(n):
         r2 = 0.0
         for c in range(d):
+            v = 0.0
             if mask[c]:
-                a = x[i, c] - X[c]
+                v = x[i, c] - X[c]
                 if per[c] > 0.0:
-                    a -= per[c] * np.rint(a / per[c])
-                r2 += a * a
-        if r2 < lim:
-            out[m] = i
-            m += 1
-    return out[:m]
+                    v -= per[c] * np.rint(v / per[c])
+            a[c] = v
+            r2 += v * v
+        if not r2 < R * R:
+            continue
+        r = math.sqrt(r2)
+        delta = R - r
+        coef = K * delta * delta / (r if r > 0.0 else 1.0)
+        rows[m] = i
+        for c in range(d):
+            fv[m, c] = coef * a[c]
+            f[i, c] += fv[m, c]
+        m += 1
+    return m
 
 
 class Rigid:
@@ -102,8 +96,10 @@ class Rigid:
         d = len(self.X)
         self.F = np.zeros(d)  # force of the particles on the rigid body at step k
         self.Vk = self.V.copy()
-        self.rows = self._no_rows = np.zeros(0, dtype=np.int64)
-        self.fv = self._no_f = np.zeros((0, d))
+        self.rows = np.zeros(0, dtype=np.int64)
+        self.fv = np.zeros((0, d))
+        self._rows_buf = np.empty(0, dtype=np.int64)
+        self._f_buf = np.empty((0, d))
         self._count = np.zeros(1, dtype=np.int64)  # this rank's contacts, for the Allgather
         self._counts = np.zeros(sim.comm.Get_size(), dtype=np.int64)
         self.work_local = 0.0  # this rank's work of the contact forces on the body
@@ -123,22 +119,12 @@ class Rigid:
     def apply(self, sim) -> None:
         st = sim.store
         n = st.n_owned
-        near = near_rows(st.x, n, self.X, self.R * self.R, self.mask, self._per)
-        rows, fv = self._no_rows, self._no_f
-        if len(near):  # (the whole-body arrays are left to near_rows)
-            d = st.x[near] - self.X
-            if sim.lattice.periodic:  # the nearest image of every particle
-                d = sim.lattice.min_image(d)
-            d[:, ~self.mask] = 0.0
-            r2 = np.einsum("ij,ij->i", d, d)
-            inside = np.nonzero(r2 < self.R * self.R)[0]
-            rows = near[inside]
-            d = d[inside]
-            r = np.sqrt(r2[inside])
-            delta = self.R - r
-            with np.errstate(invalid="ignore", divide="ignore"):
-                fv = (self.K * delta * delta / np.where(r > 0, r, 1.0))[:, None] * d
-            sim.f[rows] += fv
+        if len(self._rows_buf) < n:  # (grown with the rank's rows: rebalancing)
+            self._rows_buf = np.empty(n, dtype=np.int64)
+            self._f_buf = np.empty((n, len(self.X)))
+        m = rigid_contacts(st.x, n, self.X, self.R, self.K, self.mask, self._per, sim.f,
+                           self._rows_buf, self._f_buf)  # fmt: skip
+        rows, fv = self._rows_buf[:m].copy(), self._f_buf[:m].copy()
         self.rows, self.fv = rows, fv
         self.work_pending = work_half(sim, fv, st.v[rows]) if len(rows) else 0.0
         # the reaction on the rigid body: an ordered sum over all ranks' contacts
