@@ -16,7 +16,11 @@ Layout (H5MD 1.1; documented in docs/output.md)::
     /connectivity/broken_bonds          [M][4+D]: id_i, id_j, step, time, midpoint
     /parameters                         deck text, version, ranks, dt, law constants
 
-Every frame and every thermo row is flushed to disk before the run goes on.
+Every frame is flushed to disk before the run goes on; thermo rows are kept
+in memory and written in batches: with every frame, checkpoint and at the end,
+and whenever :data:`OBS_BATCH` rows are waiting (one collective resize per
+series and batch instead of per row: the rows of a run killed between two
+writes are still on its standard output).
 """
 
 from __future__ import annotations
@@ -51,6 +55,9 @@ def _io(method):
 
     return wrapper
 
+
+#: thermo rows kept before they are written (see the module docstring)
+OBS_BATCH = 64
 
 #: fragment statistics, written with every frame (their own step/time)
 FRAGMENT_SERIES = (
@@ -112,6 +119,7 @@ class H5MDWriter:
         self.fields = sim.deck.output.fields
         self.series = list(OBSERVABLES) + [o[0] for o in sim.extra_observables]
         self._events: list[np.ndarray] = []
+        self._rows: list[dict] = []  # thermo rows not yet written (observe)
         try:
             self.f = h5py.File(self.path, "r+" if resume else "w", driver="mpio", comm=comm)
         except OSError as e:
@@ -264,7 +272,8 @@ class H5MDWriter:
     # ------------------------------------------------------------------
     @_io
     def frame(self, sim) -> None:
-        """Append one frame of every field (collective)."""
+        """Append one frame of every field (collective), after the kept thermo rows."""
+        self.flush_rows()
         self.flush_breaks()
         st = sim.store
         k = st.n_owned
@@ -311,20 +320,33 @@ class H5MDWriter:
         )
         write_text_atomic(self.xmf_path, text)
 
-    @_io
     def observe(self, row: dict) -> None:
-        """Append one thermo row to ``/observables`` (collective resize, rank 0 writes)."""
-        self.flush_breaks()
+        """Keep one thermo row for ``/observables`` (written by :meth:`flush_rows`)."""
+        keep = ("step", "time", *self.series)
+        self._rows.append({k: np.copy(row[k]) if isinstance(row[k], np.ndarray) else row[k]
+                           for k in keep})  # fmt: skip
+        if len(self._rows) >= OBS_BATCH:
+            self.flush_rows()
+
+    @_io
+    def flush_rows(self) -> None:
+        """Append the kept thermo rows to ``/observables`` (collective resize, rank 0 writes)."""
+        rows, self._rows = self._rows, []
+        if not rows:
+            return
         t = self.n_observations
+        m = len(rows)
         obs = self.f["observables"]
+        steps = np.array([r["step"] for r in rows], dtype=np.int64)
+        times = np.array([r["time"] for r in rows], dtype=np.float64)
         for name in self.series:
             g = obs[name]
             for k in ("step", "time", "value"):
-                g[k].resize(t + 1, axis=0)
+                g[k].resize(t + m, axis=0)
             if self.comm.Get_rank() == 0:
-                g["step"][t] = row["step"]
-                g["time"][t] = row["time"]
-                g["value"][t] = row[name]
+                g["step"][t:] = steps
+                g["time"][t:] = times
+                g["value"][t:] = np.array([r[name] for r in rows])
         self.f.flush()
 
     def record_breaks(self, sim, where) -> None:
@@ -353,7 +375,8 @@ class H5MDWriter:
 
     @_io
     def resume_point(self) -> dict:
-        """What a checkpoint taken now must remember of this file (flushes breaks)."""
+        """What a checkpoint taken now must remember of this file (flushes rows and breaks)."""
+        self.flush_rows()
         self.flush_breaks()
         self.f.flush()
         return {
@@ -377,6 +400,7 @@ class H5MDWriter:
     @_io
     def close(self) -> None:
         if self.f:
+            self.flush_rows()
             self.flush_breaks()
             if WRITING in self.f.attrs:
                 del self.f.attrs[WRITING]
