@@ -226,19 +226,38 @@ def active_contacts(x, gid, rows, start, cand, ex_row, ex_j, distance, per):
     increasing, partners in global-id order within a row).
     """
     d = x.shape[1]
+    three = d == 3
+    periodic = False
+    for c in range(d):
+        periodic |= per[c] > 0.0
+    dist2 = distance * distance
     visit, vstart, partner = merged_contact_lists(gid, rows, start, cand, ex_row, ex_j)
     pi = np.empty(partner.shape[0], dtype=np.int64)
     pj = np.empty(partner.shape[0], dtype=np.int64)
     m = 0
     for t in range(visit.shape[0]):
         i = visit[t]
+        xi0 = x[i, 0]
+        xi1 = x[i, 1]
+        xi2 = x[i, 2] if three else 0.0
         for p in range(vstart[t], vstart[t + 1]):
             j = partner[p]
-            r2 = 0.0
-            for c in range(d):
-                dc = _sep(x, i, j, c, per)
-                r2 += dc * dc
-            if r2 >= distance * distance or r2 == 0.0:
+            # |x_i - x_j|^2 summed in axis order, the nearest image as _sep (in
+            # registers: a call of _sep per axis is 3x slower)
+            d0 = xi0 - x[j, 0]
+            d1 = xi1 - x[j, 1]
+            d2 = xi2 - x[j, 2] if three else 0.0
+            if periodic:
+                if per[0] > 0.0:
+                    d0 -= per[0] * np.rint(d0 / per[0])
+                if per[1] > 0.0:
+                    d1 -= per[1] * np.rint(d1 / per[1])
+                if three and per[2] > 0.0:
+                    d2 -= per[2] * np.rint(d2 / per[2])
+            r2 = 0.0 + d0 * d0 + d1 * d1
+            if three:
+                r2 += d2 * d2
+            if r2 >= dist2 or r2 == 0.0:
                 continue
             pi[m] = i
             pj[m] = j
@@ -274,7 +293,7 @@ def contact_tangent(x, mat, pi, pj, pair_law, laws, distance, factor, per, u, ou
             out[i, c] += g * (u[i, c] - u[j, c]) + kg * nd * dd[c]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _add_positive_block(D, i, dd, r2, kn, g, w):
     """``D[i] += w (kn^+ n n^T + g^+ (I - n n^T))`` with ``n = dd / sqrt(r2)``."""
     d = D.shape[1]
@@ -522,9 +541,12 @@ class Tangent:
     Parameters
     ----------
     sim : pmpar.sim.Simulation
+    products : bool
+        False for :meth:`local_bound` alone: the bonds' coefficients that
+        :meth:`apply` needs are not computed.
     """
 
-    def __init__(self, sim):
+    def __init__(self, sim, products: bool = True):
         if sim._need_rebuild:
             sim.rebuild()
         self.sim = sim
@@ -537,10 +559,13 @@ class Tangent:
         self.per = np.ascontiguousarray(sim.period, dtype=np.float64)
         self.order = np.ascontiguousarray(sim.sum_order, dtype=np.int64)
         #: per bond slot: g and (k_n - g)/r^2 (n_owned z 16 B while the estimate lives)
-        self.coef = np.empty(st.state.shape + (2,))
-        bond_coefficients(
-            self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per, self.coef
-        )
+        self.coef = None  # (products=False: the local bound only, which does not need them)
+        if products:
+            self.coef = np.empty(st.state.shape + (2,))
+            bond_coefficients(
+                self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per,
+                self.coef,
+            )  # fmt: skip
         if sim.contact.enabled:
             self.pi, self.pj = active_contacts(
                 self.x, st.gid, sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j,
@@ -771,7 +796,7 @@ def local_bound(sim) -> float:
     cheap check between full estimates. Never below the true value; on the
     retrofit walls 9 % above it at rest, 15-39 % above when compressed by 5-10 %.
     """
-    op = Tangent(sim)
+    op = Tangent(sim, products=False)
     return op.local_bound(sim.store.bc[: op.n] < 0)
 
 
