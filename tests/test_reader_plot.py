@@ -293,3 +293,27 @@ def test_two_ranks_give_the_same_arrays(tmp_path, run_dir):
         np.testing.assert_array_equal(a.broken_bonds(), b.broken_bonds())
         ua, ub = a.broken_bonds(sort=False), b.broken_bonds(sort=False)
         assert len(ua) == len(ub) and set(ua.tolist()) == set(ub.tolist())
+
+
+def test_thermo_rows_written_in_batches_are_all_in_the_file(tmp_path):
+    # rows are kept and written in batches (OBS_BATCH), with frames and at the end:
+    # the file holds every row the run printed, in order, with its values
+    from mpi4py import MPI
+
+    from pmpar.io.writer import OBS_BATCH, H5MDWriter
+    from pmpar.sim import Simulation
+
+    text = (ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", "steps = 150")
+    d = deckmod.loads(text, sets=["lattice.spacing=0.01", "run.thermo_every=1", "output.every=70"])
+    sim = Simulation(d, MPI.COMM_SELF, log=None)
+    w = H5MDWriter(sim, tmp_path / "o")
+    sim.run(w)
+    w.close()
+    assert len(sim.thermo_rows) == 151 > 2 * OBS_BATCH
+    with h5py.File(tmp_path / "o" / "particles.h5", "r") as f:
+        steps = f["observables/total/step"][()]
+        total = f["observables/total/value"][()]
+        times = f["observables/kinetic/time"][()]
+    assert np.array_equal(steps, np.arange(151))
+    assert np.array_equal(total, [r["total"] for r in sim.thermo_rows])
+    assert np.array_equal(times, [r["time"] for r in sim.thermo_rows])
