@@ -654,10 +654,13 @@ class Simulation:
         since contact forces are added after the bond kernel.
         """
         self.hold[rows] = 1
-        r = np.concatenate([self.c_ex_row, rows])
-        j = np.concatenate([self.c_ex_j, partners.astype(np.int64)])
-        o = np.lexsort((self.store.gid[j], r))
-        self.c_ex_row, self.c_ex_j = r[o], j[o]
+        gid = self.store.gid
+        r = np.asarray(rows, dtype=np.int64)
+        j = np.asarray(partners, dtype=np.int64)
+        o = np.lexsort((gid[j], r))  # this step's pairs, then merged into the sorted lists
+        self.c_ex_row, self.c_ex_j = kernels.merge_pairs(
+            gid, self.c_ex_row, self.c_ex_j, r[o], j[o]
+        )
 
     def integrate(self, advance: bool = True) -> float:
         """Leapfrog from step k to k+1 (Eqs. 16-18); returns KE at step k [J]."""

@@ -95,8 +95,7 @@ def main() -> None:
         print("| deck | particles | steps | p-steps/s | outside | pristine block | share |")
         print("|---|---:|---:|---:|---:|---:|---:|")
         for r in sorted(_load(a.upscaled), key=lambda r: r["deck"]):
-            if "rate" not in r:
-                print(f"| {r['deck']} | failed: {r.get('error', '')[:60]} |")
+            if "rate" not in r:  # (failed or stopped: said in the text)
                 continue
             b = blocks.get(r["kind"])
             rate_b = b.get("particle_steps_per_s") if b else None

@@ -117,3 +117,22 @@ def test_contact_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
         assert np.array_equal(x[1][0], x[n][0]) and np.array_equal(x[1][1], x[n][1])
     v_last = x[1][1][-1]
     assert v_last[: len(v_last) // 2, 0].mean() < 0  # the collision happened
+
+
+def test_merge_pairs_is_the_sort_of_both_lists():
+    # the pairs broken this step merged into the sorted lists: the order a sort of
+    # all of them (by row, then the partner's global id) gives
+    from pmpar.kernels import merge_pairs
+
+    rng = np.random.default_rng(7)
+    gid = rng.permutation(5000).astype(np.int64)
+    pairs = {(int(r), int(j)) for r, j in rng.integers(0, 5000, size=(3000, 2)) if r != j}
+    pairs = np.array(sorted(pairs), dtype=np.int64)
+    old = rng.random(len(pairs)) < 0.8
+    for take in (old, np.zeros(len(pairs), bool), np.ones(len(pairs), bool)):
+        a, b = pairs[take], pairs[~take]
+        a = a[np.lexsort((gid[a[:, 1]], a[:, 0]))]
+        b = b[np.lexsort((gid[b[:, 1]], b[:, 0]))]
+        r, j = merge_pairs(gid, a[:, 0].copy(), a[:, 1].copy(), b[:, 0].copy(), b[:, 1].copy())
+        o = np.lexsort((gid[pairs[:, 1]], pairs[:, 0]))
+        assert np.array_equal(r, pairs[o, 0]) and np.array_equal(j, pairs[o, 1])

@@ -65,7 +65,7 @@ from .bonds import (
     wrap_bond_forces,
     wrap_rows,
 )
-from .contact import contact_candidates, contact_forces, merged_contact_lists
+from .contact import contact_candidates, contact_forces, merge_pairs, merged_contact_lists
 from .graph import local_components, min_label_per_root
 from .laws import (
     _EBC,
@@ -124,6 +124,7 @@ __all__ = [
     # contact
     "contact_candidates",
     "contact_forces",
+    "merge_pairs",
     "merged_contact_lists",
     # fragments
     "local_components",

@@ -395,3 +395,35 @@ def contact_forces(
         if three:
             f[i, 2] = f2
     return pe
+
+
+@njit(cache=True)
+def merge_pairs(gid, ex_row, ex_j, new_row, new_j):
+    """The pairs ``(ex_row, ex_j)`` and ``(new_row, new_j)`` as one list, sorted.
+
+    Both inputs are sorted by row, then by ``gid`` of the partner (the order
+    :func:`contact_forces` walks them in); so is the result. A merge, linear in
+    the pairs, instead of sorting every pair again each time bonds break (a
+    lexsort of all the pairs broken since the build, per step, was a third of
+    a breaking 3D wall's step). A pair is in at most one of the two lists.
+    """
+    n_a = ex_row.shape[0]
+    n_b = new_row.shape[0]
+    rows = np.empty(n_a + n_b, dtype=np.int64)
+    js = np.empty(n_a + n_b, dtype=np.int64)
+    a = 0
+    b = 0
+    for t in range(n_a + n_b):
+        take_b = a == n_a
+        if not take_b and b < n_b:
+            ra, rb = ex_row[a], new_row[b]
+            take_b = rb < ra or (rb == ra and gid[new_j[b]] < gid[ex_j[a]])
+        if take_b:
+            rows[t] = new_row[b]
+            js[t] = new_j[b]
+            b += 1
+        else:
+            rows[t] = ex_row[a]
+            js[t] = ex_j[a]
+            a += 1
+    return rows, js
