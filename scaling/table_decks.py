@@ -5,8 +5,8 @@ usage: python scaling/table_decks.py DECKS.jsonl [--upscaled UP.jsonl] [--blocks
 
 Prints, per deck, the loop rate (particle-steps/s), wall time and the share of
 the loop outside the force, contact and leapfrog kernels for each label
-(measured back to back), the ratio of the last label to the first where both
-ran, the sections of the last label, and the full-size core-hours; with
+(measured back to back), the ratio of the last label's rate to each other's,
+the sections of the last label, and the full-size core-hours; with
 ``--upscaled`` the rates at about 1e5 particles per rank against the pristine
 block of the same dimension (``--blocks``: ``bench_throughput.py`` records).
 """
@@ -39,8 +39,9 @@ def main() -> None:
     last = labels[-1]
 
     head = " | ".join(f"{lb}: p-steps/s, wall, outside" for lb in labels)
-    print(f"| deck | particles (at {last}) | steps | {head} | {last} / {labels[0]} |")
-    print("|---|---:|---:|" + "---|" * len(labels) + "---:|")
+    ratios = " | ".join(f"{last} / {lb}" for lb in labels[:-1])
+    print(f"| deck | particles (at {last}) | steps | {head} | {ratios} |")
+    print("|---|---:|---:|" + "---|" * len(labels) + "---:|" * (len(labels) - 1))
     for d in decks:
         r_last = recs.get((last, d))
         cells = []
@@ -49,11 +50,9 @@ def main() -> None:
             cells.append(
                 f"{_g(r['rate'])}, {r['loop_s']:.1f} s, {r['outside_pct']:.0f} %" if r else "-"
             )
-        first = next((recs[(lb, d)] for lb in labels if (lb, d) in recs), None)
-        ratio = (
-            f"{r_last['rate'] / first['rate']:.2f}×"
-            if r_last and first and first is not r_last
-            else "-"
+        ratio = " | ".join(
+            f"{r_last['rate'] / recs[(lb, d)]['rate']:.2f}×" if r_last and (lb, d) in recs else "-"
+            for lb in labels[:-1]
         )
         n = r_last["particles"] if r_last else "-"
         steps = r_last["steps"] if r_last else "-"
@@ -87,18 +86,17 @@ def main() -> None:
             )
 
     if a.upscaled:
-        blocks = {}
-        if a.blocks:
-            for b in _load(a.blocks):
-                blocks[b.get("kind")] = b
+        blocks = _load(a.blocks) if a.blocks else []
         print()
         print("| deck | particles | steps | p-steps/s | outside | pristine block | share |")
         print("|---|---:|---:|---:|---:|---:|---:|")
         for r in sorted(_load(a.upscaled), key=lambda r: r["deck"]):
             if "rate" not in r:  # (failed or stopped: said in the text)
                 continue
-            b = blocks.get(r["kind"])
-            rate_b = b.get("particle_steps_per_s") if b else None
+            # the block of this dimension nearest in size
+            same = [b for b in blocks if b.get("kind") == r["kind"]]
+            b = min(same, key=lambda b: abs(b["particles"] - r["particles"]), default=None)
+            rate_b = b["particle_steps_per_s"] if b else None
             share = f"{100 * r['rate'] / rate_b:.0f} %" if rate_b else "-"
             print(
                 f"| {r['deck']} | {r['particles']} | {r['steps']} | {_g(r['rate'])} | "
