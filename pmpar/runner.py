@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 
 def run_deck(d, outdir, comm, overwrite=False, restart=None, unsafe_dt=False, log=print):
     """Run a validated deck into ``outdir`` on ``comm`` (collective).
@@ -100,10 +102,20 @@ def _touch() -> None:
     the signatures the step loop really uses, is compiled or loaded from the cache."""
     from mpi4py import MPI
 
+    from . import kernels
     from .deck import loads
+    from .loads.rigid import rigid_contacts
     from .sim import Simulation
 
     for kind, size in (("triangular", "[3.0, 3.0]"), ("fcc", "[2.0, 2.0, 2.0]")):
         sim = Simulation(loads(_TINY.format(kind=kind, size=size)), MPI.COMM_SELF, log=None)
         sim.step(want_energy=True)
         sim.step()
+        # kernels the tiny body does not reach: rigid bodies, bonds breaking into contact
+        st = sim.store
+        d = st.x.shape[1]
+        rows, fv = np.empty(st.n_owned, dtype=np.int64), np.empty((st.n_owned, d))
+        rigid_contacts(st.x, st.n_owned, np.zeros(d), 0.5, 1.0, np.ones(d, dtype=np.bool_),
+                       np.zeros(d), np.zeros_like(st.x), rows, fv)  # fmt: skip
+        none = np.zeros(0, dtype=np.int64)
+        kernels.merge_pairs(st.gid, none, none, none, none)

@@ -36,11 +36,13 @@ from .errors import DeckError, RunError, StabilityError
 from .io.series import OBSERVABLES
 
 #: sections of the step loop's time (Simulation.timers, the run's timing table):
-#: "force" the bond kernels, "contact" contact, friction and damping, "integrate"
-#: leapfrog, "loads" loads, probes and monitors (apply, measure, after_integrate),
-#: "halo" the ghost exchange's waits, "rebuild" the neighbour/ghost rebuilds, "dt"
-#: the body's stability checks, "output" frames, thermo sums and checkpoints;
-#: "other" (the table's last line) is the loop's time outside all of them
+#: "force" the bond kernels (with the broken bonds' bookkeeping), "contact"
+#: contact, friction and damping, "integrate" leapfrog, "loads" loads, probes and
+#: monitors (apply, measure, after_integrate), "halo" the ghost exchange's waits,
+#: "rebuild" the neighbour/ghost rebuilds at a step's start, "dt" the body's
+#: stability checks (with a rebuild one of them needs), "output" frames, thermo
+#: sums and checkpoints; "other" (the table's last line) is the loop's time
+#: outside all of them, the rebuild check's all-reduce among it
 PHASES = ("force", "contact", "integrate", "loads", "halo", "rebuild", "dt", "output")
 
 
@@ -574,6 +576,7 @@ class Simulation:
             if self.contact.enabled:  # in this very step: the bond hands over to contact
                 self._add_contact_pairs(rows, st.nbr[rows, slots])
         t_ct = time.perf_counter()
+        tm["force"] += t_ct - t2
         self.pe_contact_local = 0.0
         if self.contact.enabled and (len(self.c_cand) or len(self.c_ex_row)):
             self.pe_contact_local = kernels.contact_forces(
@@ -606,9 +609,7 @@ class Simulation:
                 )  # fmt: skip
                 self._fr = None
             self._fr_before = self.w_fric_local + h * self._fr_power  # (trapezoid, as damping)
-        t_end = time.perf_counter()
-        tm["contact"] += t_end - t_ct
-        tm["force"] += t_ct - t2
+        tm["contact"] += time.perf_counter() - t_ct
         return pe
 
     def _add_friction(self) -> float:

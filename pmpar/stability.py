@@ -607,6 +607,8 @@ class Tangent:
 
         Ghost values of ``u`` are exchanged on an internal copy (collective).
         """
+        if self.coef is None:
+            raise RuntimeError("Tangent(sim, products=False) has no products: local_bound only")
         sim, st, n = self.sim, self.sim.store, self.n
         w = self._u
         w[:n] = u

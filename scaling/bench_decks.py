@@ -93,7 +93,8 @@ def parse_log(text: str) -> dict:
             sections["other"] = max(loop - sum(sections.values()), 0.0)
         out["sections_pct"] = {k: round(100 * v / loop, 1) for k, v in sections.items()}
         kernels = sum(sections.get(k, 0.0) for k in ("force", "contact", "integrate"))
-        # an older table counts contact, loads and dt checks inside "force"
+        # an older table counts contact and loads' apply inside "force" and left the
+        # thermo sums, measurements and dt checks untimed (so in the remainder)
         out["outside_pct"] = round(100 * (1 - kernels / loop), 1)
         out["old_table"] = "contact" not in sections
     m = re.search(r"results: \S+ +\((\d+) bonds broken\)", text)

@@ -58,7 +58,8 @@ BENCH = HERE / "bench_throughput.py"
 #: sections of ``Simulation.timers`` shown in the breakdown ("output" is always
 #: zero in the benchmark block; it is counted in the sum, not shown)
 SECTIONS = ("force", "integrate", "halo", "rebuild")
-ALL_SECTIONS = (*SECTIONS, "output")
+#: every timed section (pmpar.sim.PHASES; not imported: this driver starts no MPI)
+ALL_SECTIONS = ("force", "contact", "integrate", "loads", "halo", "rebuild", "dt", "output")
 KINDS = ("fcc", "triangular")
 QUICK = {"n_strong": 5e4, "n_weak_per_rank": 2.5e4, "steps": 20}
 DEFAULTS = {"n_strong": 1e6, "n_weak_per_rank": 5e5, "steps": 100}

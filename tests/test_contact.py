@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from conftest import run_pmpar
@@ -136,3 +138,77 @@ def test_merge_pairs_is_the_sort_of_both_lists():
         r, j = merge_pairs(gid, a[:, 0].copy(), a[:, 1].copy(), b[:, 0].copy(), b[:, 1].copy())
         o = np.lexsort((gid[pairs[:, 1]], pairs[:, 0]))
         assert np.array_equal(r, pairs[o, 0]) and np.array_equal(j, pairs[o, 1])
+
+
+def _reference_contact_forces(x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws,
+                              distance, factor, f, per):  # fmt: skip
+    """The contact sum as it was written before the register walk: f[i] per pair."""
+    from pmpar.kernels.laws import _S0
+
+    pe = 0.0
+    pairs = {}
+    for a, i in enumerate(rows):
+        pairs.setdefault(int(i), []).extend(int(j) for j in cand[start[a] : start[a + 1]])
+    for i, j in zip(ex_row, ex_j, strict=True):
+        pairs.setdefault(int(i), []).append(int(j))
+    for i in sorted(pairs):
+        for j in sorted(pairs[i], key=lambda j: gid[j]):
+            dd = x[i] - x[j]
+            for c in range(x.shape[1]):
+                if per[c] > 0:
+                    dd[c] -= per[c] * np.rint(dd[c] / per[c])
+            r2 = 0.0
+            for c in range(x.shape[1]):
+                r2 += dd[c] * dd[c]
+            if r2 >= distance * distance:
+                continue
+            r = math.sqrt(r2)
+            k = factor * laws[pair_law[mat[i], mat[j]], _S0]
+            over = distance - r
+            if r > 0.0:
+                for c in range(x.shape[1]):
+                    f[i, c] += k * over / r * dd[c]
+            if gid[i] < gid[j]:
+                pe += 0.5 * k * over * over
+    return pe
+
+
+def test_contact_forces_are_the_pair_by_pair_sum_bitwise():
+    # the register walk adds each pair's term to f[i] in the same order as adding
+    # to f[i] pair by pair: bitwise the same forces and energy, 2D and 3D,
+    # periodic or not, with pairs broken since the build (the merging walk)
+    from pmpar.kernels import contact_forces
+
+    rng = np.random.default_rng(11)
+    laws = np.zeros((2, 20))
+    laws[:, 2] = (3.0e5, 7.0e5)  # S0 of two laws (column _S0)
+    pair_law = np.array([[0, 1], [1, 0]], dtype=np.int64)
+    from pmpar.kernels.laws import _S0
+
+    assert _S0 == 2
+    for d, per in ((2, [0.0, 0.0]), (3, [0.0, 0.0, 0.0]), (3, [0.0, 0.0, 0.5])):
+        n = 400
+        x = rng.uniform(0.0, 1.0, size=(n, d))
+        gid = rng.permutation(n).astype(np.int64)
+        mat = rng.integers(0, 2, size=n).astype(np.int32)
+        rows = np.sort(rng.choice(n, 150, replace=False)).astype(np.int32)
+        cand, start = [], [0]
+        for i in rows:
+            js = [j for j in rng.choice(n, 12, replace=False) if j != i]
+            cand += sorted(js, key=lambda j: gid[j])
+            start.append(len(cand))
+        cand = np.array(cand, dtype=np.int32)
+        start = np.array(start, dtype=np.int64)
+        ex = {(int(i), int(j)) for i, j in rng.integers(0, n, size=(60, 2)) if i != j}
+        ex = sorted(ex, key=lambda p: (p[0], gid[p[1]]))
+        ex_row = np.array([p[0] for p in ex], dtype=np.int64)
+        ex_j = np.array([p[1] for p in ex], dtype=np.int64)
+        per = np.array(per)
+        f0 = rng.normal(size=(n, d))
+        got, want = f0.copy(), f0.copy()
+        args = (x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, 0.12, 2.0)
+        pe = contact_forces(*args, got, True, per)
+        pe_want = _reference_contact_forces(*args, want, per)
+        assert np.array_equal(got, want), (d, per)
+        assert pe == pe_want and pe > 0.0
+        assert not np.array_equal(got, f0)

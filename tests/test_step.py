@@ -214,3 +214,24 @@ def test_timing_table_accounts_for_the_loop():
     other = float(table[-1].split()[1])
     assert abs(other - (sim.wall_seconds - sum(tm.values()))) < 2e-3
     assert "outside force, contact, integrate" in table[-1]
+
+
+def test_friction_halo_wait_is_halo_not_force():
+    # friction's exchange of predicted velocities is timed as "halo" only
+    import time as _time
+
+    text = BLASTED.format(v=0.0) + "[contact]\nfriction = 0.5\n"
+    sim = Simulation(deckmod.loads(text), MPI.COMM_SELF, log=None)
+    assert sim.friction
+    update = sim.halo.update
+
+    def slow(a):
+        _time.sleep(0.002)
+        update(a)
+
+    sim.halo.update = slow
+    sim.run()
+    slept = 0.002 * sim.n_steps
+    assert sim.timers["halo"] >= slept
+    assert sim.timers["force"] < 0.5 * slept and sim.timers["contact"] < 0.5 * slept
+    assert sum(sim.timers.values()) <= sim.wall_seconds

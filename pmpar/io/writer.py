@@ -17,10 +17,12 @@ Layout (H5MD 1.1; documented in docs/output.md)::
     /parameters                         deck text, version, ranks, dt, law constants
 
 Every frame is flushed to disk before the run goes on; thermo rows are kept
-in memory and written in batches: with every frame, checkpoint and at the end,
-and whenever :data:`OBS_BATCH` rows are waiting (one collective resize per
-series and batch instead of per row: the rows of a run killed between two
-writes are still on its standard output).
+in memory and written in batches, with the broken bonds so far: with every
+frame, checkpoint and at the end, and whenever :data:`OBS_BATCH` rows are
+waiting (one collective resize per series and batch instead of per row). A
+run killed, or stopped by an error, between two writes loses the rows since
+the last one in the file (they are on its standard output) and the breaks
+since then.
 """
 
 from __future__ import annotations
@@ -331,6 +333,7 @@ class H5MDWriter:
     @_io
     def flush_rows(self) -> None:
         """Append the kept thermo rows to ``/observables`` (collective resize, rank 0 writes)."""
+        self.flush_breaks()  # (collective: the broken bonds so far, with every batch)
         rows, self._rows = self._rows, []
         if not rows:
             return

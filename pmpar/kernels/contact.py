@@ -6,7 +6,9 @@
   lists merged with the pairs whose bond broke since, in increasing global id,
   so the sum does not depend on the rank count;
 * :func:`merged_contact_lists`: the same merge as CSR, for the walks after the
-  forces (friction, the stability estimate).
+  forces (friction, the stability estimate);
+* :func:`merge_pairs`: the pairs whose bond broke this step, merged into the
+  sorted lists of those broken since the build.
 """
 
 from __future__ import annotations
@@ -290,7 +292,7 @@ def contact_forces(
     Each row's force is carried in registers over its pairs, starting from
     ``f[i]`` and adding each pair's term in partner order: the same additions
     in the same order as adding to ``f[i]`` pair by pair, so bitwise the same,
-    without a store and reload of ``f[i]`` per pair (6x faster on rubble).
+    without a store and reload of ``f[i]`` per pair (5x faster on rubble).
     """
     d = x.shape[1]
     three = d == 3

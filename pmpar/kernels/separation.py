@@ -4,8 +4,10 @@
 periodic. The nearest image ``d - L rint(d / L)`` is exactly the negative of
 what the pair ``(j, i)`` gives, so both endpoints of a bond across a periodic
 boundary, or of a contact pair, see the same length. Used by the bonds across
-a periodic boundary (:func:`pmpar.kernels.bonds.wrap_bond_forces`), contact
-(:mod:`pmpar.kernels.contact`), friction and the stability estimate.
+a periodic boundary (:func:`pmpar.kernels.bonds.wrap_bond_forces`), friction
+and the stability estimate; :func:`pmpar.kernels.contact.contact_forces` and
+:func:`pmpar.stability.active_contacts` write the same arithmetic out in their
+loops (tests/test_contact.py holds them to it).
 """
 
 from __future__ import annotations
