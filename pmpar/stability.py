@@ -110,7 +110,7 @@ from .errors import RunError
 from .kernels.contact import merged_contact_lists
 from .kernels.laws import _G, _H, _KIND, _P, _Q, _R0, _RP, _RT, _S0, _force, _pow_neg
 from .kernels.rng import uniform
-from .kernels.separation import _sep, _sep_into
+from .kernels.separation import _half, _sep, _sep_into, _wrap
 from .kernels.state import INTACT, WRAP
 
 #: counter-based random stream of the Lanczos start vector (pmpar.kernels.uniform)
@@ -227,9 +227,10 @@ def active_contacts(x, gid, rows, start, cand, ex_row, ex_j, distance, per):
     """
     d = x.shape[1]
     three = d == 3
-    periodic = False
-    for c in range(d):
-        periodic |= per[c] > 0.0
+    L0 = per[0]
+    L1 = per[1]
+    L2 = per[2] if three else 0.0
+    H0, H1, H2 = _half(L0), _half(L1), _half(L2)
     dist2 = distance * distance
     visit, vstart, partner = merged_contact_lists(gid, rows, start, cand, ex_row, ex_j)
     pi = np.empty(partner.shape[0], dtype=np.int64)
@@ -244,16 +245,9 @@ def active_contacts(x, gid, rows, start, cand, ex_row, ex_j, distance, per):
             j = partner[p]
             # |x_i - x_j|^2 summed in axis order, the nearest image as _sep (in
             # registers: a call of _sep per axis is 3x slower)
-            d0 = xi0 - x[j, 0]
-            d1 = xi1 - x[j, 1]
-            d2 = xi2 - x[j, 2] if three else 0.0
-            if periodic:
-                if per[0] > 0.0:
-                    d0 -= per[0] * np.rint(d0 / per[0])
-                if per[1] > 0.0:
-                    d1 -= per[1] * np.rint(d1 / per[1])
-                if three and per[2] > 0.0:
-                    d2 -= per[2] * np.rint(d2 / per[2])
+            d0 = _wrap(xi0 - x[j, 0], L0, H0)
+            d1 = _wrap(xi1 - x[j, 1], L1, H1)
+            d2 = _wrap(xi2 - x[j, 2], L2, H2) if three else 0.0
             r2 = 0.0 + d0 * d0 + d1 * d1
             if three:
                 r2 += d2 * d2

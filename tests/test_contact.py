@@ -212,3 +212,32 @@ def test_contact_forces_are_the_pair_by_pair_sum_bitwise():
         assert np.array_equal(got, want), (d, per)
         assert pe == pe_want and pe > 0.0
         assert not np.array_equal(got, f0)
+
+
+def test_nearest_image_skips_the_divide_only_where_it_gives_d_itself():
+    # _wrap divides only where |d| > L/2; below, d - L rint(d/L) is d itself: the same
+    # bits as the formula for every separation (zeros compared as numbers: the formula
+    # turns -0.0 into +0.0), periods that are not powers of two, the edges of L/2
+    from numba import njit
+
+    from pmpar.kernels import _half, _wrap
+
+    @njit
+    def wrap_all(a, L):
+        out = np.empty_like(a)
+        for k in range(a.shape[0]):
+            out[k] = _wrap(a[k], L, _half(L))
+        return out
+
+    rng = np.random.default_rng(5)
+    for L in (0.12247448713915890, 1.0, 0.3, 7.0e-3):
+        h = 0.5 * L
+        edges = [h, -h, 1.5 * L, -1.5 * L, L, -L, 0.0, 2.5 * L]
+        edges += [np.nextafter(e, s) for e in edges for s in (-np.inf, np.inf)]
+        a = np.concatenate([rng.uniform(-3.0 * L, 3.0 * L, 20000), np.array(edges)])
+        got = wrap_all(a, L)
+        want = a - L * np.rint(a / L)
+        assert np.array_equal(got, want), L
+        nz = want != 0.0
+        assert got[nz].tobytes() == want[nz].tobytes()
+        assert np.array_equal(wrap_all(a, 0.0), a)  # not periodic: d itself

@@ -16,7 +16,8 @@ module                              what it holds
                                     softening law): ``_ipow``, ``_pow_neg``,
                                     ``_force``, ``_phi``, ``_fail_energy``
 :mod:`~pmpar.kernels.separation`    ``x_i - x_j`` with the nearest image along
-                                    periodic axes (``_sep``, ``_sep_into``)
+                                    periodic axes (``_sep``, ``_sep_into``,
+                                    ``_wrap``, ``_half``)
 :mod:`~pmpar.kernels.bonds`         the bond-force kernels: :func:`bond_forces_push`,
                                     :func:`bond_forces_pull` (the factory
                                     ``_make_bond_kernels``), :func:`wrap_bond_forces`,
@@ -92,7 +93,7 @@ from .leapfrog import gather_rows, leapfrog, max_displacement2, set_reference
 from .plan import bond_plan, check_slot_order, hold_rows, rows_pulling_below, unsorted_rows
 from .rng import uniform
 from .runs import _SCRATCH, _TERMS, RUN_MAX, RUN_MIN, bond_runs
-from .separation import _sep, _sep_into
+from .separation import _half, _sep, _sep_into, _wrap
 from .state import BROKEN, BROKEN_NOW, INTACT, NO_BOND, WRAP, take_broken_now
 
 __all__ = [
@@ -154,6 +155,8 @@ __all__ = [
     # used by pmpar.stability, pmpar.friction, tests and scaling/profile_step.py
     "_sep",
     "_sep_into",
+    "_wrap",
+    "_half",
     "_BOND_KERNELS",
     "_TERMS",
     "_SCRATCH",

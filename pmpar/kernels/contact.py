@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from .laws import _S0
+from .separation import _half, _wrap
 from .state import _bonded
 
 
@@ -123,9 +124,6 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     for p in range(n):
         for c in range(d):
             xs[p, c] = x[order[p], c]
-    periodic = False
-    for c in range(d):
-        periodic |= per[c] > 0.0
     reach2 = reach * reach
     cap_r = 64
     rows = np.empty(cap_r, dtype=np.int32)
@@ -141,9 +139,17 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     r_hi = np.zeros((3, 2), dtype=np.int64)
     n_rg = np.ones(3, dtype=np.int64)
     ncz = nc[2] if d == 3 else 1
+    three = d == 3
+    L0 = per[0]
+    L1 = per[1]
+    L2 = per[2] if three else 0.0
+    H0, H1, H2 = _half(L0), _half(L1), _half(L2)
     for i in range(n_owned):
         for c in range(d):
             idx[c] = _cell_index(x, i, c, lo, cw, nc, per)
+        xi0 = x[i, 0]
+        xi1 = x[i, 1]
+        xi2 = x[i, 2] if three else 0.0
         for c in range(d):
             a0, a1 = idx[c] - 1, idx[c] + 2
             n_rg[c] = 1
@@ -176,12 +182,13 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
                         for g2 in range(n_rg[last]):
                             e_lo, e_hi = r_lo[last, g2], r_hi[last, g2]
                             for p in range(head[k + e_lo], head[k + e_hi]):
-                                r2 = 0.0
-                                for c in range(d):
-                                    dd = x[i, c] - xs[p, c]
-                                    if periodic and per[c] > 0.0:
-                                        dd -= per[c] * np.rint(dd / per[c])
-                                    r2 += dd * dd
+                                # |x_i - x_j|^2 in axis order, the nearest image (_wrap)
+                                a0 = _wrap(xi0 - xs[p, 0], L0, H0)
+                                a1 = _wrap(xi1 - xs[p, 1], L1, H1)
+                                r2 = 0.0 + a0 * a0 + a1 * a1
+                                if three:
+                                    a2 = _wrap(xi2 - xs[p, 2], L2, H2)
+                                    r2 += a2 * a2
                                 if not r2 < reach2:
                                     continue
                                 j = order[p]
@@ -274,7 +281,118 @@ def merged_contact_lists(gid, rows, start, cand, ex_row, ex_j):
     return visit[:t], vstart[: t + 1], partner[:m]
 
 
-@njit(cache=True)
+def _make_contact_forces(D):
+    """Compile :func:`contact_forces` for dimension ``D`` (2 or 3).
+
+    With ``D`` a compile-time constant the positions are read flat at a
+    constant stride and no axis test is left in the pair loops (1.5x faster
+    on a cracked periodic 3D wall than the same loops with ``x.shape[1]``).
+    """
+
+    @njit(cache=True, error_model="numpy")
+    def kernel(x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor,
+               f, want_energy, per):  # fmt: skip
+        three = D == 3
+        xf = x.reshape(-1)  # flat, at the compile-time stride D
+        dd = np.uint64(D)
+        L0 = per[0]
+        L1 = per[1]
+        L2 = per[2] if three else 0.0
+        H0, H1, H2 = _half(L0), _half(L1), _half(L2)
+        dist2 = distance * distance
+        pe = 0.0
+        big = np.iinfo(np.int64).max
+        n_rows = rows.shape[0]
+        n_ex = ex_row.shape[0]
+        a = 0  # next entry of rows
+        q = 0  # next entry of ex_row
+        while a < n_rows or q < n_ex:
+            ra = rows[a] if a < n_rows else big
+            rq = ex_row[q] if q < n_ex else big
+            i = min(ra, rq)
+            p, p_end = 0, 0
+            if ra == i:
+                p, p_end = start[a], start[a + 1]
+                a += 1
+            gi = gid[i]
+            mi = mat[i]
+            f0 = f[i, 0]  # the row's running force, in registers
+            f1 = f[i, 1]
+            f2 = f[i, 2] if three else 0.0
+            xi0 = x[i, 0]
+            xi1 = x[i, 1]
+            xi2 = x[i, 2] if three else 0.0
+            # the pair term below is written twice, in the two loops: numba keeps the
+            # running force in registers only when it is inline (an inline helper
+            # returning it, or a 3-array, is 3x slower)
+            if rq != i:  # no pair broken since the build: the list alone
+                for t in range(p, p_end):
+                    j = cand[t]
+                    pj = np.uint64(j) * dd
+                    # x_i - x_j, the nearest image along periodic axes (_sep)
+                    d0 = _wrap(xi0 - xf[pj], L0, H0)
+                    d1 = _wrap(xi1 - xf[pj + np.uint64(1)], L1, H1)
+                    d2 = _wrap(xi2 - xf[pj + np.uint64(2)], L2, H2) if three else 0.0
+                    r2 = 0.0 + d0 * d0 + d1 * d1  # (the order of a sum over the axes)
+                    if three:
+                        r2 += d2 * d2
+                    if r2 >= dist2:
+                        continue
+                    r = math.sqrt(r2)
+                    k = factor * laws[pair_law[mi, mat[j]], _S0]
+                    over = distance - r
+                    if r > 0.0:
+                        c0 = k * over / r
+                        f0 += c0 * d0
+                        f1 += c0 * d1
+                        if three:
+                            f2 += c0 * d2
+                    if want_energy and gi < gid[j]:
+                        pe += 0.5 * k * over * over
+            else:
+                while p < p_end or (q < n_ex and ex_row[q] == i):
+                    # next partner in global-id order from the two sorted lists
+                    take_ex = q < n_ex and ex_row[q] == i
+                    if take_ex and p < p_end:
+                        take_ex = gid[ex_j[q]] < gid[cand[p]]
+                    if take_ex:
+                        j = ex_j[q]
+                        q += 1
+                    else:
+                        j = cand[p]
+                        p += 1
+                    pj = np.uint64(j) * dd
+                    d0 = _wrap(xi0 - xf[pj], L0, H0)
+                    d1 = _wrap(xi1 - xf[pj + np.uint64(1)], L1, H1)
+                    d2 = _wrap(xi2 - xf[pj + np.uint64(2)], L2, H2) if three else 0.0
+                    r2 = 0.0 + d0 * d0 + d1 * d1
+                    if three:
+                        r2 += d2 * d2
+                    if r2 >= dist2:
+                        continue
+                    r = math.sqrt(r2)
+                    k = factor * laws[pair_law[mi, mat[j]], _S0]
+                    over = distance - r
+                    if r > 0.0:
+                        c0 = k * over / r
+                        f0 += c0 * d0
+                        f1 += c0 * d1
+                        if three:
+                            f2 += c0 * d2
+                    if want_energy and gi < gid[j]:
+                        pe += 0.5 * k * over * over
+            f[i, 0] = f0
+            f[i, 1] = f1
+            if three:
+                f[i, 2] = f2
+        return pe
+
+    return kernel
+
+
+_CONTACT_FORCES = {D: _make_contact_forces(D) for D in (2, 3)}
+
+
 def contact_forces(
     x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
     want_energy, per,
@@ -287,116 +405,18 @@ def contact_forces(
     built (``ex_row`` increasing, then ``gid[ex_j]`` increasing), in increasing
     global id. Returns the contact energy ``k (distance - r)^2 / 2`` counted at
     the smaller-id particle. ``per``: the period along each axis [m], 0 where
-    not periodic (nearest-image separations).
+    not periodic (nearest-image separations, :func:`pmpar.kernels.separation._wrap`).
+    ``x`` and ``f`` must be C-contiguous.
 
     Each row's force is carried in registers over its pairs, starting from
     ``f[i]`` and adding each pair's term in partner order: the same additions
     in the same order as adding to ``f[i]`` pair by pair, so bitwise the same,
     without a store and reload of ``f[i]`` per pair (5x faster on rubble).
     """
-    d = x.shape[1]
-    three = d == 3
-    periodic = False
-    for c in range(d):
-        periodic |= per[c] > 0.0
-    dist2 = distance * distance
-    pe = 0.0
-    big = np.iinfo(np.int64).max
-    n_rows = rows.shape[0]
-    n_ex = ex_row.shape[0]
-    a = 0  # next entry of rows
-    q = 0  # next entry of ex_row
-    while a < n_rows or q < n_ex:
-        ra = rows[a] if a < n_rows else big
-        rq = ex_row[q] if q < n_ex else big
-        i = min(ra, rq)
-        p, p_end = 0, 0
-        if ra == i:
-            p, p_end = start[a], start[a + 1]
-            a += 1
-        gi = gid[i]
-        mi = mat[i]
-        f0 = f[i, 0]  # the row's running force, in registers
-        f1 = f[i, 1]
-        f2 = f[i, 2] if three else 0.0
-        xi0 = x[i, 0]
-        xi1 = x[i, 1]
-        xi2 = x[i, 2] if three else 0.0
-        # the pair term below is written twice, in the two loops: numba keeps the
-        # running force in registers only when it is inline (an inline helper
-        # returning it, or a 3-array, is 3x slower)
-        if rq != i:  # no pair broken since the build: the list alone
-            for t in range(p, p_end):
-                j = cand[t]
-                d0 = xi0 - x[j, 0]  # x_i - x_j, the nearest image along periodic axes (_sep)
-                d1 = xi1 - x[j, 1]
-                d2 = xi2 - x[j, 2] if three else 0.0
-                if periodic:
-                    if per[0] > 0.0:
-                        d0 -= per[0] * np.rint(d0 / per[0])
-                    if per[1] > 0.0:
-                        d1 -= per[1] * np.rint(d1 / per[1])
-                    if three and per[2] > 0.0:
-                        d2 -= per[2] * np.rint(d2 / per[2])
-                r2 = 0.0 + d0 * d0 + d1 * d1  # (the order of a sum over the axes)
-                if three:
-                    r2 += d2 * d2
-                if r2 >= dist2:
-                    continue
-                r = math.sqrt(r2)
-                k = factor * laws[pair_law[mi, mat[j]], _S0]
-                over = distance - r
-                if r > 0.0:
-                    c0 = k * over / r
-                    f0 += c0 * d0
-                    f1 += c0 * d1
-                    if three:
-                        f2 += c0 * d2
-                if want_energy and gi < gid[j]:
-                    pe += 0.5 * k * over * over
-        else:
-            while p < p_end or (q < n_ex and ex_row[q] == i):
-                # next partner in global-id order from the two sorted lists
-                take_ex = q < n_ex and ex_row[q] == i
-                if take_ex and p < p_end:
-                    take_ex = gid[ex_j[q]] < gid[cand[p]]
-                if take_ex:
-                    j = ex_j[q]
-                    q += 1
-                else:
-                    j = cand[p]
-                    p += 1
-                d0 = xi0 - x[j, 0]  # x_i - x_j, the nearest image along periodic axes (_sep)
-                d1 = xi1 - x[j, 1]
-                d2 = xi2 - x[j, 2] if three else 0.0
-                if periodic:
-                    if per[0] > 0.0:
-                        d0 -= per[0] * np.rint(d0 / per[0])
-                    if per[1] > 0.0:
-                        d1 -= per[1] * np.rint(d1 / per[1])
-                    if three and per[2] > 0.0:
-                        d2 -= per[2] * np.rint(d2 / per[2])
-                r2 = 0.0 + d0 * d0 + d1 * d1  # (the order of a sum over the axes)
-                if three:
-                    r2 += d2 * d2
-                if r2 >= dist2:
-                    continue
-                r = math.sqrt(r2)
-                k = factor * laws[pair_law[mi, mat[j]], _S0]
-                over = distance - r
-                if r > 0.0:
-                    c0 = k * over / r
-                    f0 += c0 * d0
-                    f1 += c0 * d1
-                    if three:
-                        f2 += c0 * d2
-                if want_energy and gi < gid[j]:
-                    pe += 0.5 * k * over * over
-        f[i, 0] = f0
-        f[i, 1] = f1
-        if three:
-            f[i, 2] = f2
-    return pe
+    return _CONTACT_FORCES[x.shape[1]](
+        x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
+        want_energy, per,
+    )  # fmt: skip
 
 
 @njit(cache=True)

@@ -3,7 +3,11 @@
 ``per[c]`` is the period along axis ``c`` [m], 0 where the axis is not
 periodic. The nearest image ``d - L rint(d / L)`` is exactly the negative of
 what the pair ``(j, i)`` gives, so both endpoints of a bond across a periodic
-boundary, or of a contact pair, see the same length. Used by the bonds across
+boundary, or of a contact pair, see the same length. The division is done
+only where ``|d| > L / 2``: below, ``rint(d / L)`` is 0 (``|d / L| <= 1/2``
+after rounding, and ``rint`` rounds a half to even), so ``d`` is the result
+bitwise, and a divide per axis and pair was 40 % of a periodic wall's contact
+forces. Used by the bonds across
 a periodic boundary (:func:`pmpar.kernels.bonds.wrap_bond_forces`), friction
 and the stability estimate; :func:`pmpar.kernels.contact.contact_forces` and
 :func:`pmpar.stability.active_contacts` write the same arithmetic out in their
@@ -22,10 +26,35 @@ def _sep(x, i, j, c, per):
 
     ``d - L rint(d / L)`` where ``L = per[c] > 0``: exactly the negative of
     what ``(j, i)`` gives (IEEE negation commutes with every rounding here).
+    Computed where ``|d| > L / 2`` only (below, the formula returns ``d``).
     """
-    a = x[i, c] - x[j, c]
-    if per[c] > 0.0:
-        a -= per[c] * np.rint(a / per[c])
+    L = per[c]
+    return _wrap(x[i, c] - x[j, c], L, _half(L))
+
+
+@njit(cache=True, inline="always")
+def _half(L):
+    """Half the period ``L`` [m], infinite where the axis is not periodic (``L = 0``):
+    the threshold of :func:`_wrap`, computed once per kernel call."""
+    return 0.5 * L if L > 0.0 else np.inf
+
+
+@njit(cache=True, inline="always")
+def _wrap(a, L, h):
+    """The nearest image ``a - L rint(a / L)`` of a separation ``a`` along an axis of
+    period ``L`` [m], bitwise; ``h = _half(L)`` (infinite: not periodic, ``a`` itself).
+
+    The formula gives ``a`` itself wherever ``|a| <= L / 2`` (``rint`` of a
+    quotient of at most 1/2 is zero; ``0.5 * L`` is exact), so the divide is
+    done only beyond, where a pair reaches across the boundary. (Written as two
+    branches with ``h`` hoisted: with ``abs(a) > 0.5 * L``, or with
+    ``a > h or a < -h``, LLVM computes the divide on every pair, and a contact
+    walk of a periodic wall is 1.4x slower.)
+    """
+    if a > h:
+        a -= L * np.rint(a / L)
+    elif a < -h:
+        a -= L * np.rint(a / L)
     return a
 
 
