@@ -288,87 +288,155 @@ def contact_tangent(x, mat, pi, pj, pair_law, laws, distance, factor, per, u, ou
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _add_positive_block(D, i, dd, r2, kn, g, w):
-    """``D[i] += w (kn^+ n n^T + g^+ (I - n n^T))`` with ``n = dd / sqrt(r2)``."""
-    d = D.shape[1]
-    kp = max(kn, 0.0)
-    gp = max(g, 0.0)
-    for a in range(d):
-        D[i, a, a] += w * gp
-        for b in range(d):
-            D[i, a, b] += w * (kp - gp) * dd[a] * dd[b] / r2
+def _sym_top(three, a00, a01, a02, a11, a12, a22):
+    """Largest eigenvalue of a symmetric 2x2 (``a00, a01, a11``) or 3x3 block, closed form.
 
-
-@njit(cache=True, error_model="numpy")
-def local_blocks(x, mat, n_owned, nbr, state, pair_law, laws, per, pi, pj, distance, factor, D):
-    """Add ``2 A_b^+`` of every bond and active contact of the owned rows to ``D[i]``."""
-    d = x.shape[1]
-    z = state.shape[1]
-    dd = np.empty(3)
-    for i in range(n_owned):
-        for s in range(z):
-            st = state[i, s]
-            if st != INTACT and st != WRAP:
-                continue
-            j = nbr[i, s]
-            r2 = 0.0
-            for c in range(d):
-                a = _sep(x, i, j, c, per) if st == WRAP else x[i, c] - x[j, c]
-                dd[c] = a
-                r2 += a * a
-            r = math.sqrt(r2)
-            law = pair_law[mat[i], mat[j]]
-            _add_positive_block(
-                D, i, dd, r2, _stiffness(law, r, laws), -_force(law, r, laws) / r, 2.0
-            )
-    for e in range(pi.shape[0]):
-        i = pi[e]
-        j = pj[e]
-        r2 = _sep_into(x, i, j, per, dd)
-        k, g = _contact_kn_g(mat, i, j, pair_law, laws, distance, factor, math.sqrt(r2))
-        _add_positive_block(D, i, dd, r2, k, g, 2.0)
-
-
-@njit(cache=True, error_model="numpy")
-def max_block_eig_over_mass(D, mass, free):
-    """``max_i lambda_max(D[i]) / mass[i]`` over rows with ``free[i]`` (2x2 or 3x3, closed form).
-
-    Returns the maximum and the number of rows whose value is not finite.
-    The symmetric 3x3 eigenvalue by the trigonometric formula (Smith 1961),
-    raised by ``1e-12`` of the block's norm for its rounding.
+    The 3x3 by the trigonometric formula (Smith 1961), raised by ``1e-12`` of
+    the block's norm for its rounding. (On an isotropic block it is about 2e-9
+    high: the angle of a block with three equal eigenvalues is rounding.)
     """
-    d = D.shape[1]
+    if not three:
+        h = 0.5 * (a00 + a11)
+        lam = h + math.sqrt(0.25 * (a00 - a11) * (a00 - a11) + a01 * a01)
+        scale = abs(a00) + abs(a11) + 2.0 * abs(a01)
+        return lam + 1e-12 * scale
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    qq = (a00 + a11 + a22) / 3.0
+    scale = abs(a00) + abs(a11) + abs(a22) + 2.0 * (abs(a01) + abs(a02) + abs(a12))
+    b00, b11, b22 = a00 - qq, a11 - qq, a22 - qq
+    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+    if p2 <= 0.0:
+        lam = qq
+    else:
+        pp = math.sqrt(p2 / 6.0)
+        det = (
+            b00 * (b11 * b22 - a12 * a12)
+            - a01 * (a01 * b22 - a12 * a02)
+            + a02 * (a01 * a12 - b11 * a02)
+        )
+        rr = det / (2.0 * pp * pp * pp)
+        rr = min(max(rr, -1.0), 1.0)
+        lam = qq + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
+    return lam + 1e-12 * scale
+
+
+@njit(cache=True, error_model="numpy")
+def local_bound_rows(
+    x, gid, mat, n_owned, nbr, state, pair_law, laws, per, rows, start, cand, ex_row, ex_j,
+    distance, factor, rig_rows, rig_plus, mass_of_mat, free,
+):  # fmt: skip
+    """``max_i lambda_max(sum 2 A_b^+ + R_i^+) / m_i`` over the owned rows with ``free[i]``.
+
+    The per-particle bound of the module docstring in one pass: each row's
+    block (its upper triangle, in registers) summed over its intact bonds
+    (INTACT and WRAP, the nearest image across a period), its active contacts
+    (the contact lists merged with the pairs broken since the build, as
+    :func:`pmpar.kernels.contact_forces` walks them; pairs closer than
+    ``distance``) and its rigid contacts (``rig_plus[t]`` for row
+    ``rig_rows[t]``, increasing), then its top eigenvalue (:func:`_sym_top`)
+    over its mass. Contacts: ``k_n = k = factor * S0``, ``g = -k (d_c - r) / r``.
+
+    Returns the maximum [1/s^2] and the number of free rows whose value is not finite.
+    """
+    d = x.shape[1]
+    three = d == 3
+    z = state.shape[1]
+    L0 = per[0]
+    L1 = per[1]
+    L2 = per[2] if three else 0.0
+    H0, H1, H2 = _half(L0), _half(L1), _half(L2)
+    dist2 = distance * distance
+    n_rows = rows.shape[0]
+    n_ex = ex_row.shape[0]
+    a = 0  # next entry of rows (contact lists)
+    q = 0  # next entry of ex_row
+    g_r = 0  # next entry of rig_rows
     best = 0.0
     bad = 0
-    for i in range(D.shape[0]):
+    for i in range(n_owned):
+        # the contact lists of row i (rows and ex_row are increasing, and owned)
+        p, p_end = 0, 0
+        if a < n_rows and rows[a] == i:
+            p, p_end = start[a], start[a + 1]
+            a += 1
         if not free[i]:
+            while q < n_ex and ex_row[q] == i:
+                q += 1
+            while g_r < rig_rows.shape[0] and rig_rows[g_r] == i:
+                g_r += 1
             continue
-        if d == 2:
-            a, b, c = D[i, 0, 0], D[i, 0, 1], D[i, 1, 1]
-            h = 0.5 * (a + c)
-            lam = h + math.sqrt(0.25 * (a - c) * (a - c) + b * b)
-            scale = abs(a) + abs(c) + 2.0 * abs(b)
-        else:
-            a00, a11, a22 = D[i, 0, 0], D[i, 1, 1], D[i, 2, 2]
-            a01, a02, a12 = D[i, 0, 1], D[i, 0, 2], D[i, 1, 2]
-            p1 = a01 * a01 + a02 * a02 + a12 * a12
-            qq = (a00 + a11 + a22) / 3.0
-            scale = abs(a00) + abs(a11) + abs(a22) + 2.0 * (abs(a01) + abs(a02) + abs(a12))
-            b00, b11, b22 = a00 - qq, a11 - qq, a22 - qq
-            p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
-            if p2 <= 0.0:
-                lam = qq
-            else:
-                pp = math.sqrt(p2 / 6.0)
-                det = (
-                    b00 * (b11 * b22 - a12 * a12)
-                    - a01 * (a01 * b22 - a12 * a02)
-                    + a02 * (a01 * a12 - b11 * a02)
-                )
-                rr = det / (2.0 * pp * pp * pp)
-                rr = min(max(rr, -1.0), 1.0)
-                lam = qq + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
-        lam = (lam + 1e-12 * scale) / mass[i]
+        mi = mat[i]
+        e00 = e01 = e02 = e11 = e12 = e22 = 0.0
+        xi0 = x[i, 0]
+        xi1 = x[i, 1]
+        xi2 = x[i, 2] if three else 0.0
+        # bonds, then contacts: one pair per pass of this loop
+        t = 0
+        while True:
+            if t < z:  # bond slot t
+                s = t
+                t += 1
+                st = state[i, s]
+                if st != INTACT and st != WRAP:
+                    continue
+                j = nbr[i, s]
+                d0 = xi0 - x[j, 0]
+                d1 = xi1 - x[j, 1]
+                d2 = xi2 - x[j, 2] if three else 0.0
+                if st == WRAP:
+                    d0 = _wrap(d0, L0, H0)
+                    d1 = _wrap(d1, L1, H1)
+                    d2 = _wrap(d2, L2, H2) if three else 0.0
+                r2 = 0.0 + d0 * d0 + d1 * d1
+                if three:
+                    r2 += d2 * d2
+                r = math.sqrt(r2)
+                law = pair_law[mi, mat[j]]
+                kn = _stiffness(law, r, laws)
+                g = -_force(law, r, laws) / r
+            else:  # the next contact partner in global-id order
+                take_ex = q < n_ex and ex_row[q] == i
+                if not take_ex and p >= p_end:
+                    break
+                if take_ex and p < p_end:
+                    take_ex = gid[ex_j[q]] < gid[cand[p]]
+                if take_ex:
+                    j = ex_j[q]
+                    q += 1
+                else:
+                    j = cand[p]
+                    p += 1
+                d0 = _wrap(xi0 - x[j, 0], L0, H0)
+                d1 = _wrap(xi1 - x[j, 1], L1, H1)
+                d2 = _wrap(xi2 - x[j, 2], L2, H2) if three else 0.0
+                r2 = 0.0 + d0 * d0 + d1 * d1
+                if three:
+                    r2 += d2 * d2
+                if r2 >= dist2 or r2 == 0.0:
+                    continue
+                r = math.sqrt(r2)
+                kn = factor * laws[pair_law[mi, mat[j]], _S0]
+                g = -kn * (distance - r) / r
+            # 2 A_b^+ = 2 (kn^+ n n^T + g^+ (I - n n^T))
+            gp = 2.0 * max(g, 0.0)
+            c = (2.0 * max(kn, 0.0) - gp) / r2
+            e00 += gp + c * d0 * d0
+            e01 += c * d0 * d1
+            e11 += gp + c * d1 * d1
+            if three:
+                e02 += c * d0 * d2
+                e12 += c * d1 * d2
+                e22 += gp + c * d2 * d2
+        while g_r < rig_rows.shape[0] and rig_rows[g_r] == i:
+            e00 += rig_plus[g_r, 0, 0]
+            e01 += rig_plus[g_r, 0, 1]
+            e11 += rig_plus[g_r, 1, 1]
+            if three:
+                e02 += rig_plus[g_r, 0, 2]
+                e12 += rig_plus[g_r, 1, 2]
+                e22 += rig_plus[g_r, 2, 2]
+            g_r += 1
+        lam = _sym_top(three, e00, e01, e02, e11, e12, e22) / mass_of_mat[mi]
         if not math.isfinite(lam):
             bad += 1
         elif lam > best:
@@ -536,8 +604,8 @@ class Tangent:
     ----------
     sim : pmpar.sim.Simulation
     products : bool
-        False for :meth:`local_bound` alone: the bonds' coefficients that
-        :meth:`apply` needs are not computed.
+        False for :meth:`local_bound` alone: the bonds' coefficients and the
+        active contact pairs that :meth:`apply` needs are not computed.
     """
 
     def __init__(self, sim, products: bool = True):
@@ -560,7 +628,7 @@ class Tangent:
                 self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per,
                 self.coef,
             )  # fmt: skip
-        if sim.contact.enabled:
+        if sim.contact.enabled and products:  # (the local bound walks the lists itself)
             self.pi, self.pj = active_contacts(
                 self.x, st.gid, sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j,
                 sim.contact_distance, self.per,
@@ -620,15 +688,20 @@ class Tangent:
     def local_bound(self, free: np.ndarray) -> float:
         """``lambda_loc`` of the module docstring over the rows with ``free`` [1/s^2] (global)."""
         sim, st, n = self.sim, self.sim.store, self.n
-        D = np.zeros((n, self.d, self.d))
-        local_blocks(
-            self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per,
-            self.pi, self.pj, sim.contact_distance, self.factor, D,
+        rig_rows, rig_plus = self.r_rows, self.r_plus
+        if len(rig_rows):  # one block per row, rows increasing (bodies may share a row)
+            rig_rows, inv = np.unique(rig_rows, return_inverse=True)
+            rig_plus = np.zeros((len(rig_rows), self.d, self.d))
+            np.add.at(rig_plus, inv, self.r_plus)
+        if sim.contact.enabled:
+            lists = (sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j)
+        else:  # (typed as the lists: one compiled kernel)
+            none, none32 = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int32)
+            lists = (none32, np.zeros(1, dtype=np.int64), none32, none, none)
+        lam, bad = local_bound_rows(
+            self.x, st.gid, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per,
+            *lists, sim.contact_distance, self.factor, rig_rows, rig_plus, sim.mass_of_mat, free,
         )  # fmt: skip
-        if len(self.r_rows):
-            np.add.at(D, self.r_rows, self.r_plus)
-        mass = sim.mass_of_mat[st.mat[:n]]
-        lam, bad = max_block_eig_over_mass(D, mass, free)
         if sim.comm.allreduce(bad):
             return math.nan
         return sim.comm.allreduce(lam, op=MPI.MAX)

@@ -256,6 +256,74 @@ CASES = {
 }  # fmt: skip
 
 
+def dense_local_bound(sim, broken=frozenset()):
+    """``lambda_loc`` of pmpar.stability's docstring, assembled independently (per row).
+
+    ``max_i lambda_max(sum_b 2 A_b^+ + R_i^+) / m_i`` over the free rows, with
+    ``A_b^+ = kn^+ n n^T + g^+ (I - n n^T)`` of every bond and active contact of
+    the row and ``R_i^+ = 2 K delta n n^T`` of a rigid contact.
+    """
+    st = sim.store
+    n, d = st.n_owned, st.x.shape[1]
+    x = st.x[:n]
+    gid = st.gid[:n]
+    B = np.zeros((n, d, d))
+
+    def add(i, j, dv, kn, g):
+        nv = dv / np.linalg.norm(dv)
+        blk = 2.0 * _pair_block(nv, max(kn, 0.0), max(g, 0.0))
+        B[i] += blk
+        B[j] += blk
+
+    a, b = _bonds(sim)
+    bonded = set()
+    for i, j in zip(a, b, strict=True):
+        key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
+        if key in broken:
+            continue
+        bonded.add(key)
+        dv = _min_image(sim, x[i] - x[j])
+        r = float(np.linalg.norm(dv))
+        law = sim.laws[sim.pair_law[st.mat[i], st.mat[j]]]
+        add(i, j, dv, float(law.stiffness(r)), -float(law.force(r)) / r)
+    dc = sim.contact.distance * sim.lattice.r0
+    for i in range(n):
+        for j in range(i + 1, n):
+            key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
+            if key in bonded:
+                continue
+            dv = _min_image(sim, x[i] - x[j])
+            r = float(np.linalg.norm(dv))
+            if r < dc:
+                k = sim.contact.stiffness * sim.laws[sim.pair_law[st.mat[i], st.mat[j]]].S0
+                add(i, j, dv, k, -k * (dc - r) / r)
+    for ld in sim.loads:
+        if not hasattr(ld, "R"):
+            continue
+        for i in range(n):
+            dv = _min_image(sim, x[i] - ld.X) * ld.mask
+            rho = float(np.linalg.norm(dv))
+            if 0 < rho < ld.R:
+                B[i] += 2 * ld.K * (ld.R - rho) * np.outer(dv / rho, dv / rho)
+    free = st.bc[:n] < 0
+    top = np.linalg.eigvalsh(B[free])[:, -1]
+    return float(np.max(top / sim.mass_of_mat[st.mat[:n]][free]))
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_local_bound_is_the_per_row_blocks(case):
+    # the per-particle bound that caps the estimate and decides the re-estimates,
+    # against the same sum of positive pair blocks assembled here
+    kind, size, periodic, extra, prep = CASES[case]
+    sim = make_sim(_deck(kind, size, periodic, extra))
+    broken = _prepare(sim, **prep)
+    want = dense_local_bound(sim, broken)
+    got = stability.local_bound(sim)
+    # (the closed-form 3x3 eigenvalue is 2e-9 high on an isotropic block at rest, where
+    # numpy's eigvalsh is exact; the dense test above holds it to never below)
+    assert got == pytest.approx(want, rel=1e-8)
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_lambda_max_bounds_the_dense_eigenvalue_within_two_percent(case):
     kind, size, periodic, extra, prep = CASES[case]
