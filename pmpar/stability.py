@@ -267,24 +267,45 @@ def _contact_kn_g(mat, i, j, pair_law, laws, distance, factor, r):
 
 
 @njit(cache=True, error_model="numpy")
-def contact_tangent(x, mat, pi, pj, pair_law, laws, distance, factor, per, u, out):
-    """Add ``K_c (u_i - u_j)`` of the active contact pairs ``(pi, pj)`` to ``out[pi]``.
-
-    ``K_c = k n n^T - (k (d_c - r) / r) (I - n n^T)``, ``k = factor * S0``.
-    """
+def contact_coefficients(x, mat, pi, pj, pair_law, laws, distance, factor, per):
+    """Per active contact pair ``(pi, pj)``: ``d = x_i - x_j`` (nearest image), ``g`` and
+    ``(k - g) / r^2`` of ``K_c = k n n^T + g (I - n n^T)``, ``k = factor * S0``,
+    ``g = -k (d_c - r) / r`` (positions fixed while an estimate lives: computed once)."""
     d = x.shape[1]
+    m = pi.shape[0]
+    sep = np.empty((m, d))
+    coef = np.empty((m, 2))
     dd = np.empty(3)
-    for e in range(pi.shape[0]):
+    for e in range(m):
         i = pi[e]
         j = pj[e]
         r2 = _sep_into(x, i, j, per, dd)
         k, g = _contact_kn_g(mat, i, j, pair_law, laws, distance, factor, math.sqrt(r2))
-        kg = (k - g) / r2
+        for c in range(d):
+            sep[e, c] = dd[c]
+        coef[e, 0] = g
+        coef[e, 1] = (k - g) / r2
+    return sep, coef
+
+
+@njit(cache=True, error_model="numpy")
+def contact_tangent(pi, pj, sep, coef, u, out):
+    """Add ``K_c (u_i - u_j)`` of the active contact pairs ``(pi, pj)`` to ``out[pi]``.
+
+    ``K_c du = g du + ((k - g) / r^2) (d . du) d`` with the separations and
+    coefficients of :func:`contact_coefficients`.
+    """
+    d = u.shape[1]
+    for e in range(pi.shape[0]):
+        i = pi[e]
+        j = pj[e]
+        g = coef[e, 0]
+        kg = coef[e, 1]
         nd = 0.0
         for c in range(d):
-            nd += dd[c] * (u[i, c] - u[j, c])
+            nd += sep[e, c] * (u[i, c] - u[j, c])
         for c in range(d):
-            out[i, c] += g * (u[i, c] - u[j, c]) + kg * nd * dd[c]
+            out[i, c] += g * (u[i, c] - u[j, c]) + kg * nd * sep[e, c]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -636,6 +657,11 @@ class Tangent:
         else:
             self.pi = self.pj = np.zeros(0, dtype=np.int64)
         self.factor = float(sim.contact.stiffness)
+        if len(self.pi):  # (m (d + 2) doubles while the estimate lives)
+            self.c_sep, self.c_coef = contact_coefficients(
+                self.x, st.mat, self.pi, self.pj, sim.pair_law, sim.law_table,
+                sim.contact_distance, self.factor, self.per,
+            )  # fmt: skip
         # rigid bodies: one diagonal block per particle in contact
         from .loads.rigid import Rigid
 
@@ -677,10 +703,7 @@ class Tangent:
         sim.halo.update(w)
         bond_tangent(self.x, n, st.nbr, st.state, self.order, self.per, self.coef, w, out)
         if len(self.pi):
-            contact_tangent(
-                self.x, st.mat, self.pi, self.pj, sim.pair_law, sim.law_table,
-                sim.contact_distance, self.factor, self.per, w, out,
-            )  # fmt: skip
+            contact_tangent(self.pi, self.pj, self.c_sep, self.c_coef, w, out)
         if len(self.r_rows):
             np.add.at(out, self.r_rows, np.einsum("iab,ib->ia", self.r_blocks, w[self.r_rows]))
         self.products += 1
