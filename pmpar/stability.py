@@ -193,29 +193,53 @@ def bond_tangent(x, n_owned, nbr, state, order, per, coef, u, out):
     out : (n_owned, d) float64
         Overwritten with the bond part of ``K u`` [N].
     """
-    d = x.shape[1]
+    three = x.shape[1] == 3
     z = state.shape[1]
-    dd = np.empty(3)
-    du = np.empty(3)
+    L0 = per[0]
+    L1 = per[1]
+    L2 = per[2] if three else 0.0
+    H0, H1, H2 = _half(L0), _half(L1), _half(L2)
     for i in range(n_owned):
-        for c in range(d):
-            out[i, c] = 0.0
+        # in registers: the row's sum, its position and u (the same operations in the
+        # same order as summing into out[i] slot by slot)
+        o0 = 0.0
+        o1 = 0.0
+        o2 = 0.0
+        xi0 = x[i, 0]
+        xi1 = x[i, 1]
+        xi2 = x[i, 2] if three else 0.0
+        ui0 = u[i, 0]
+        ui1 = u[i, 1]
+        ui2 = u[i, 2] if three else 0.0
         for t in range(z):
             s = order[t]
             st = state[i, s]
             if st != INTACT and st != WRAP:
                 continue
             j = nbr[i, s]
-            nd = 0.0
-            for c in range(d):
-                a = _sep(x, i, j, c, per) if st == WRAP else x[i, c] - x[j, c]
-                dd[c] = a
-                du[c] = u[i, c] - u[j, c]
-                nd += a * du[c]
+            d0 = xi0 - x[j, 0]
+            d1 = xi1 - x[j, 1]
+            d2 = xi2 - x[j, 2] if three else 0.0
+            if st == WRAP:  # the nearest image (_sep)
+                d0 = _wrap(d0, L0, H0)
+                d1 = _wrap(d1, L1, H1)
+                d2 = _wrap(d2, L2, H2) if three else 0.0
+            du0 = ui0 - u[j, 0]
+            du1 = ui1 - u[j, 1]
+            du2 = ui2 - u[j, 2] if three else 0.0
+            nd = 0.0 + d0 * du0 + d1 * du1
+            if three:
+                nd += d2 * du2
             g = coef[i, s, 0]
             kg = coef[i, s, 1] * nd
-            for c in range(d):
-                out[i, c] += g * du[c] + kg * dd[c]
+            o0 += g * du0 + kg * d0
+            o1 += g * du1 + kg * d1
+            if three:
+                o2 += g * du2 + kg * d2
+        out[i, 0] = o0
+        out[i, 1] = o1
+        if three:
+            out[i, 2] = o2
 
 
 @njit(cache=True)
@@ -292,20 +316,41 @@ def contact_coefficients(x, mat, pi, pj, pair_law, laws, distance, factor, per):
 def contact_tangent(pi, pj, sep, coef, u, out):
     """Add ``K_c (u_i - u_j)`` of the active contact pairs ``(pi, pj)`` to ``out[pi]``.
 
-    ``K_c du = g du + ((k - g) / r^2) (d . du) d`` with the separations and
-    coefficients of :func:`contact_coefficients`.
+    ``pi`` increasing (:func:`active_contacts`). ``K_c du = g du + ((k - g) / r^2)
+    (d . du) d`` with the separations and coefficients of :func:`contact_coefficients`.
     """
-    d = u.shape[1]
-    for e in range(pi.shape[0]):
+    three = u.shape[1] == 3
+    m = pi.shape[0]
+    e = 0
+    while e < m:
+        # the pairs of row i are consecutive (pi increasing): its sum in registers, the
+        # same additions in the same order as into out[i] pair by pair
         i = pi[e]
-        j = pj[e]
-        g = coef[e, 0]
-        kg = coef[e, 1]
-        nd = 0.0
-        for c in range(d):
-            nd += sep[e, c] * (u[i, c] - u[j, c])
-        for c in range(d):
-            out[i, c] += g * (u[i, c] - u[j, c]) + kg * nd * sep[e, c]
+        o0 = out[i, 0]
+        o1 = out[i, 1]
+        o2 = out[i, 2] if three else 0.0
+        ui0 = u[i, 0]
+        ui1 = u[i, 1]
+        ui2 = u[i, 2] if three else 0.0
+        while e < m and pi[e] == i:
+            j = pj[e]
+            g = coef[e, 0]
+            kg = coef[e, 1]
+            du0 = ui0 - u[j, 0]
+            du1 = ui1 - u[j, 1]
+            du2 = ui2 - u[j, 2] if three else 0.0
+            nd = 0.0 + sep[e, 0] * du0 + sep[e, 1] * du1
+            if three:
+                nd += sep[e, 2] * du2
+            o0 += g * du0 + kg * nd * sep[e, 0]
+            o1 += g * du1 + kg * nd * sep[e, 1]
+            if three:
+                o2 += g * du2 + kg * nd * sep[e, 2]
+            e += 1
+        out[i, 0] = o0
+        out[i, 1] = o1
+        if three:
+            out[i, 2] = o2
 
 
 @njit(cache=True, error_model="numpy", inline="always")
