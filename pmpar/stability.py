@@ -663,8 +663,9 @@ class Tangent:
 
     Takes a copy of the positions with current ghosts (``sim.store.x`` is not
     touched; a pending rebuild is done first: the partner rows and contact
-    lists must be current), the active contact pairs and the rigid-contact
-    blocks; :meth:`apply` then computes ``K u`` any number of times.
+    lists must be current), the rigid-contact blocks and (with ``products``)
+    the bonds' coefficients and the active contact pairs with theirs;
+    :meth:`apply` then computes ``K u`` any number of times.
 
     Parameters
     ----------
@@ -702,6 +703,7 @@ class Tangent:
         else:
             self.pi = self.pj = np.zeros(0, dtype=np.int64)
         self.factor = float(sim.contact.stiffness)
+        self.c_sep = self.c_coef = None
         if len(self.pi):  # (m (d + 2) doubles while the estimate lives)
             self.c_sep, self.c_coef = contact_coefficients(
                 self.x, st.mat, self.pi, self.pj, sim.pair_law, sim.law_table,

@@ -42,9 +42,10 @@ def _compiled_names() -> set:
         for m in pkgutil.iter_modules(kernels.__path__)
     ]
     for mod in (*subs, halo):
-        for obj in list(vars(mod).values()) + [
-            k for pair in kernels._BOND_KERNELS.values() for k in pair
-        ]:
+        # (and the kernels compiled per dimension, held in dicts)
+        per_dim = [k for pair in kernels._BOND_KERNELS.values() for k in pair]
+        per_dim += list(kernels.contact._CONTACT_FORCES.values())
+        for obj in list(vars(mod).values()) + per_dim:
             if isinstance(obj, CPUDispatcher):
                 code = obj.py_func.__code__
                 names.add((code.co_filename, code.co_name))

@@ -306,22 +306,57 @@ def dense_local_bound(sim, broken=frozenset()):
             if 0 < rho < ld.R:
                 B[i] += 2 * ld.K * (ld.R - rho) * np.outer(dv / rho, dv / rho)
     free = st.bc[:n] < 0
-    top = np.linalg.eigvalsh(B[free])[:, -1]
-    return float(np.max(top / sim.mass_of_mat[st.mat[:n]][free]))
+    top = np.full(n, np.nan)
+    top[free] = np.linalg.eigvalsh(B[free])[:, -1] / sim.mass_of_mat[st.mat[:n]][free]
+    return top  # per row [1/s^2], NaN for held rows
+
+
+def _break_after_the_build(sim, broken):
+    """Break the intact bonds across the mid-plane x = const after a rebuild, handing the
+    pairs to contact as a step does (the lists' pairs broken since the build)."""
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    y = st.x[:, 0]
+    at = 0.5 * (y[:n].min() + y[:n].max())
+    rows, partners = [], []
+    for i in range(n):
+        for s in range(st.state.shape[1]):
+            j = st.nbr[i, s]
+            if st.state[i, s] == kernels.INTACT and (y[i] - at) * (y[j] - at) < 0:
+                st.state[i, s] = kernels.BROKEN
+                rows.append(i)
+                partners.append(j)
+                broken.add((min(st.gid[i], st.gid[j]), max(st.gid[i], st.gid[j])))
+    sim._add_contact_pairs(np.array(rows, dtype=np.int64), np.array(partners, dtype=np.int64))
+    return broken
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_local_bound_is_the_per_row_blocks(case):
-    # the per-particle bound that caps the estimate and decides the re-estimates,
-    # against the same sum of positive pair blocks assembled here
+    # the per-particle bound that caps the estimate and decides the re-estimates, row
+    # by row, against the same sum of positive pair blocks assembled here; with bonds
+    # broken since the contact lists were built (the merged walk)
     kind, size, periodic, extra, prep = CASES[case]
     sim = make_sim(_deck(kind, size, periodic, extra))
-    broken = _prepare(sim, **prep)
+    broken = set(_prepare(sim, **prep))
+    broken = _break_after_the_build(sim, broken)
+    assert len(sim.c_ex_row) > 0
     want = dense_local_bound(sim, broken)
-    got = stability.local_bound(sim)
-    # (the closed-form 3x3 eigenvalue is 2e-9 high on an isotropic block at rest, where
-    # numpy's eigvalsh is exact; the dense test above holds it to never below)
-    assert got == pytest.approx(want, rel=1e-8)
+    n = sim.store.n_owned
+    op = stability.Tangent(sim, products=False)
+    # (the closed-form 3x3 eigenvalue is up to ~2e-9 high on an isotropic block at
+    # rest, where numpy's eigvalsh is exact; the dense test below holds the maximum
+    # to never below)
+    for i in range(n):
+        one = np.zeros(n, dtype=np.bool_)
+        one[i] = sim.store.bc[i] < 0  # (as local_bound passes it: held rows are not free)
+        got = op.local_bound(one)
+        if np.isnan(want[i]):
+            assert got == 0.0  # a held row takes no part
+        else:
+            assert got == pytest.approx(want[i], rel=1e-8), i
+    assert stability.local_bound(sim) == pytest.approx(np.nanmax(want), rel=1e-8)
 
 
 @pytest.mark.parametrize("case", list(CASES))

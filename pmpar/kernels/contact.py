@@ -183,12 +183,12 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
                             e_lo, e_hi = r_lo[last, g2], r_hi[last, g2]
                             for p in range(head[k + e_lo], head[k + e_hi]):
                                 # |x_i - x_j|^2 in axis order, the nearest image (_wrap)
-                                a0 = _wrap(xi0 - xs[p, 0], L0, H0)
-                                a1 = _wrap(xi1 - xs[p, 1], L1, H1)
-                                r2 = 0.0 + a0 * a0 + a1 * a1
+                                s0 = _wrap(xi0 - xs[p, 0], L0, H0)
+                                s1 = _wrap(xi1 - xs[p, 1], L1, H1)
+                                r2 = 0.0 + s0 * s0 + s1 * s1
                                 if three:
-                                    a2 = _wrap(xi2 - xs[p, 2], L2, H2)
-                                    r2 += a2 * a2
+                                    s2 = _wrap(xi2 - xs[p, 2], L2, H2)
+                                    r2 += s2 * s2
                                 if not r2 < reach2:
                                     continue
                                 j = order[p]
@@ -406,13 +406,15 @@ def contact_forces(
     global id. Returns the contact energy ``k (distance - r)^2 / 2`` counted at
     the smaller-id particle. ``per``: the period along each axis [m], 0 where
     not periodic (nearest-image separations, :func:`pmpar.kernels.separation._wrap`).
-    ``x`` and ``f`` must be C-contiguous.
+    ``x`` must be C-contiguous (it is read flat).
 
     Each row's force is carried in registers over its pairs, starting from
     ``f[i]`` and adding each pair's term in partner order: the same additions
     in the same order as adding to ``f[i]`` pair by pair, so bitwise the same,
     without a store and reload of ``f[i]`` per pair (5x faster on rubble).
     """
+    if not x.flags.c_contiguous:
+        raise ValueError("contact_forces: x must be C-contiguous (it is read flat)")
     return _CONTACT_FORCES[x.shape[1]](
         x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
         want_energy, per,

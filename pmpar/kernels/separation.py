@@ -6,12 +6,15 @@ what the pair ``(j, i)`` gives, so both endpoints of a bond across a periodic
 boundary, or of a contact pair, see the same length. The division is done
 only where ``|d| > L / 2``: below, ``rint(d / L)`` is 0 (``|d / L| <= 1/2``
 after rounding, and ``rint`` rounds a half to even), so ``d`` is the result
-bitwise, and a divide per axis and pair was 40 % of a periodic wall's contact
-forces. Used by the bonds across
-a periodic boundary (:func:`pmpar.kernels.bonds.wrap_bond_forces`), friction
-and the stability estimate; :func:`pmpar.kernels.contact.contact_forces` and
-:func:`pmpar.stability.active_contacts` write the same arithmetic out in their
-loops (tests/test_contact.py holds them to it).
+bitwise (up to the sign of a zero), and a divide per axis and pair was 40 % of a
+periodic wall's contact forces. :func:`_sep` and :func:`_sep_into` serve the
+bonds across a periodic boundary (:func:`pmpar.kernels.bonds.wrap_bond_forces`),
+friction and the stability estimate's contact coefficients; the loops that
+keep the separation in registers call :func:`_wrap` per axis with the
+threshold :func:`_half` hoisted (:func:`pmpar.kernels.contact.contact_forces`,
+:func:`pmpar.kernels.contact.contact_candidates`, and in :mod:`pmpar.stability`
+``active_contacts``, ``bond_tangent`` and ``local_bound_rows``);
+tests/test_contact.py holds :func:`_wrap` to the formula.
 """
 
 from __future__ import annotations
@@ -45,7 +48,8 @@ def _wrap(a, L, h):
     period ``L`` [m], bitwise; ``h = _half(L)`` (infinite: not periodic, ``a`` itself).
 
     The formula gives ``a`` itself wherever ``|a| <= L / 2`` (``rint`` of a
-    quotient of at most 1/2 is zero; ``0.5 * L`` is exact), so the divide is
+    quotient of at most 1/2 is zero; ``0.5 * L`` is exact for a period that is
+    not subnormal), so the divide is
     done only beyond, where a pair reaches across the boundary. (Written as two
     branches with ``h`` hoisted: with ``abs(a) > 0.5 * L``, or with
     ``a > h or a < -h``, LLVM computes the divide on every pair, and a contact
