@@ -46,10 +46,15 @@ def test_sweep_runs_ranks_by_the_metric_and_resumes(tmp_path, capsys):
     from pmpar.io import open_run
 
     path = _sweep(tmp_path, steps=300)
-    # the base deck has t_end; the sweep sets steps: drop t_end via a local copy
+    # the base deck has t_end; the sweep sets steps: drop t_end via a local copy, and
+    # take the lattice bound's step (the 52 us of blast these 300 steps were chosen for:
+    # at the body's 3.3x longer step two of the orders come within 0.03 % of each other)
     base = tmp_path / "wall_retrofit.toml"
     base.write_text(
-        (ROOT / "jobs" / "wall_retrofit.toml").read_text().replace("t_end =", "# t_end =")
+        (ROOT / "jobs" / "wall_retrofit.toml")
+        .read_text()
+        .replace("t_end =", "# t_end =")
+        .replace('dt_from = "body"', 'dt_from = "lattice"')
     )
     path.write_text(path.read_text().replace(str(ROOT / "jobs" / "wall_retrofit.toml"), str(base)))
     assert main(["sweep", str(path)]) == 0
