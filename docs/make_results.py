@@ -1303,6 +1303,17 @@ def write_page(args, info, res, figs) -> None:
             f"* Nothing crosses a monitor plane before {min(first) * 1e3:.2f} ms, so at the "
             "paper's 0.296 ms no wall has thrown anything into the protected area yet."
         )
+    w(
+        "* **Energy.** At the end the balance is "
+        + " / ".join(f"{r['ledger']['end']:+.2f} %" for r in (h, rf, r9))
+        + " of the work done (homogeneous / retrofit / Fig. 9 order), all three walls at the "
+        "concrete's step (the retrofit walls take the body's, `dt_from = \"body\"`, 3.3 times "
+        "the lattice bound's). It grows as the rubble flies and is a time-step error, not "
+        "bookkeeping: it falls as about dt^4 with the step, while the probe's displacement at "
+        "2 ms moves by at most 1.5 % and the broken bonds by 0.1 % (docs/deck.md, "
+        '"The step from the body"; at 1 ms the Fig. 9 order\'s probe moved by 4.6 % when the '
+        "step was changed from the lattice bound's to the body's)."
+    )
     w("")
 
     # ---------------------------------------------------------------- indenters
