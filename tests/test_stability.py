@@ -110,21 +110,14 @@ def _stiffness_checked(law, r):
     return k
 
 
-def dense_K(sim, broken=frozenset()):
-    """The tangent stiffness (n d x n d) [N/m], the active contacts and rigid contacts."""
+def _pair_terms(sim, broken=frozenset()):
+    """Every intact bond and active contact of the owned rows, by brute force:
+    ``(i, j, d, k_n, g, contact)`` with ``d = x_i - x_j`` (nearest image) and the
+    pair block ``k_n n n^T + g (I - n n^T)``, ``g = -F/r``."""
     st = sim.store
-    n, d = st.n_owned, st.x.shape[1]
+    n = st.n_owned
     x = st.x[:n]
     gid = st.gid[:n]
-    K = np.zeros((n * d, n * d))
-
-    def add(i, j, blk):
-        si, sj = slice(i * d, i * d + d), slice(j * d, j * d + d)
-        K[si, si] += blk
-        K[sj, sj] += blk
-        K[si, sj] -= blk
-        K[sj, si] -= blk
-
     a, b = _bonds(sim)
     bonded = set()
     for i, j in zip(a, b, strict=True):
@@ -135,36 +128,57 @@ def dense_K(sim, broken=frozenset()):
         dv = _min_image(sim, x[i] - x[j])
         r = float(np.linalg.norm(dv))
         law = sim.laws[sim.pair_law[st.mat[i], st.mat[j]]]
-        add(i, j, _pair_block(dv / r, _stiffness_checked(law, r), -float(law.force(r)) / r))
-    n_contacts = 0
-    if sim.contact.enabled:
-        dc = sim.contact.distance * sim.lattice.r0
-        for i in range(n):
-            for j in range(i + 1, n):
-                key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
-                if key in bonded:
-                    continue
-                dv = _min_image(sim, x[i] - x[j])
-                r = float(np.linalg.norm(dv))
-                if r < dc:
-                    k = sim.contact.stiffness * sim.laws[sim.pair_law[st.mat[i], st.mat[j]]].S0
-                    add(i, j, _pair_block(dv / r, k, -k * (dc - r) / r))  # F = k (dc - r)
-                    n_contacts += 1
-    n_rigid = 0
+        yield i, j, dv, _stiffness_checked(law, r), -float(law.force(r)) / r, False
+    if not sim.contact.enabled:
+        return
+    dc = sim.contact.distance * sim.lattice.r0
+    for i in range(n):
+        for j in range(i + 1, n):
+            key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
+            if key in bonded:
+                continue
+            dv = _min_image(sim, x[i] - x[j])
+            r = float(np.linalg.norm(dv))
+            if r < dc:
+                k = sim.contact.stiffness * sim.laws[sim.pair_law[st.mat[i], st.mat[j]]].S0
+                yield i, j, dv, k, -k * (dc - r) / r, True  # F = k (dc - r)
+
+
+def _rigid_terms(sim):
+    """Rigid-body contacts: ``(i, n, delta, rho, body)`` of every owned row inside a body."""
+    st = sim.store
+    x = st.x[: st.n_owned]
     for ld in sim.loads:
         if not hasattr(ld, "R"):
             continue
-        for i in range(n):
+        for i in range(len(x)):
             dv = _min_image(sim, x[i] - ld.X) * ld.mask
             rho = float(np.linalg.norm(dv))
             if 0 < rho < ld.R:
-                # phi = K delta^3 / 3, delta = R - rho: phi' = -K delta^2, phi'' = 2 K delta
-                nv = dv / rho
-                delta = ld.R - rho
-                nn = np.outer(nv, nv)
-                blk = 2 * ld.K * delta * nn - ld.K * delta**2 / rho * (np.diag(ld.mask * 1.0) - nn)
-                K[i * d : i * d + d, i * d : i * d + d] += blk
-                n_rigid += 1
+                yield i, dv / rho, ld.R - rho, rho, ld
+
+
+def dense_K(sim, broken=frozenset()):
+    """The tangent stiffness (n d x n d) [N/m], the active contacts and rigid contacts."""
+    st = sim.store
+    n, d = st.n_owned, st.x.shape[1]
+    K = np.zeros((n * d, n * d))
+    n_contacts = 0
+    for i, j, dv, kn, g, contact in _pair_terms(sim, broken):
+        blk = _pair_block(dv / np.linalg.norm(dv), kn, g)
+        si, sj = slice(i * d, i * d + d), slice(j * d, j * d + d)
+        K[si, si] += blk
+        K[sj, sj] += blk
+        K[si, sj] -= blk
+        K[sj, si] -= blk
+        n_contacts += contact
+    n_rigid = 0
+    for i, nv, delta, rho, ld in _rigid_terms(sim):
+        # phi = K delta^3 / 3, delta = R - rho: phi' = -K delta^2, phi'' = 2 K delta
+        nn = np.outer(nv, nv)
+        blk = 2 * ld.K * delta * nn - ld.K * delta**2 / rho * (np.diag(ld.mask * 1.0) - nn)
+        K[i * d : i * d + d, i * d : i * d + d] += blk
+        n_rigid += 1
     return K, n_contacts, n_rigid
 
 
@@ -259,52 +273,19 @@ CASES = {
 def dense_local_bound(sim, broken=frozenset()):
     """``lambda_loc`` of pmpar.stability's docstring, assembled independently (per row).
 
-    ``max_i lambda_max(sum_b 2 A_b^+ + R_i^+) / m_i`` over the free rows, with
+    ``lambda_max(sum_b 2 A_b^+ + R_i^+) / m_i`` of each free row, with
     ``A_b^+ = kn^+ n n^T + g^+ (I - n n^T)`` of every bond and active contact of
     the row and ``R_i^+ = 2 K delta n n^T`` of a rigid contact.
     """
     st = sim.store
     n, d = st.n_owned, st.x.shape[1]
-    x = st.x[:n]
-    gid = st.gid[:n]
     B = np.zeros((n, d, d))
-
-    def add(i, j, dv, kn, g):
-        nv = dv / np.linalg.norm(dv)
-        blk = 2.0 * _pair_block(nv, max(kn, 0.0), max(g, 0.0))
+    for i, j, dv, kn, g, _ in _pair_terms(sim, broken):
+        blk = 2.0 * _pair_block(dv / np.linalg.norm(dv), max(kn, 0.0), max(g, 0.0))
         B[i] += blk
         B[j] += blk
-
-    a, b = _bonds(sim)
-    bonded = set()
-    for i, j in zip(a, b, strict=True):
-        key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
-        if key in broken:
-            continue
-        bonded.add(key)
-        dv = _min_image(sim, x[i] - x[j])
-        r = float(np.linalg.norm(dv))
-        law = sim.laws[sim.pair_law[st.mat[i], st.mat[j]]]
-        add(i, j, dv, float(law.stiffness(r)), -float(law.force(r)) / r)
-    dc = sim.contact.distance * sim.lattice.r0
-    for i in range(n):
-        for j in range(i + 1, n):
-            key = (min(gid[i], gid[j]), max(gid[i], gid[j]))
-            if key in bonded:
-                continue
-            dv = _min_image(sim, x[i] - x[j])
-            r = float(np.linalg.norm(dv))
-            if r < dc:
-                k = sim.contact.stiffness * sim.laws[sim.pair_law[st.mat[i], st.mat[j]]].S0
-                add(i, j, dv, k, -k * (dc - r) / r)
-    for ld in sim.loads:
-        if not hasattr(ld, "R"):
-            continue
-        for i in range(n):
-            dv = _min_image(sim, x[i] - ld.X) * ld.mask
-            rho = float(np.linalg.norm(dv))
-            if 0 < rho < ld.R:
-                B[i] += 2 * ld.K * (ld.R - rho) * np.outer(dv / rho, dv / rho)
+    for i, nv, delta, _, ld in _rigid_terms(sim):
+        B[i] += 2 * ld.K * delta * np.outer(nv, nv)
     free = st.bc[:n] < 0
     top = np.full(n, np.nan)
     top[free] = np.linalg.eigvalsh(B[free])[:, -1] / sim.mass_of_mat[st.mat[:n]][free]
