@@ -122,6 +122,9 @@ class H5MDWriter:
         self.series = list(OBSERVABLES) + [o[0] for o in sim.extra_observables]
         self._events: list[np.ndarray] = []
         self._rows: list[dict] = []  # thermo rows not yet written (observe)
+        #: open dataset handles by path (a lookup by path costs about 0.1 ms; a batch of
+        #: thermo rows touches three datasets per series: they were 15 % of a 2D wall's loop)
+        self._handles: dict = {}
         try:
             self.f = h5py.File(self.path, "r+" if resume else "w", driver="mpio", comm=comm)
         except OSError as e:
@@ -259,17 +262,30 @@ class H5MDWriter:
         self.f["parameters"].attrs["ranks_restarted"] = np.int32(self.comm.Get_size())
         self.f.flush()
 
+    def _ds(self, path: str):
+        """The dataset at ``path`` in the file, its handle kept while the file is open."""
+        h = self._handles.get(path)
+        if h is None:
+            h = self._handles[path] = self.f[path]
+        return h
+
+    def _series_ds(self, group: str) -> dict:
+        """The ``step``, ``time`` and ``value`` datasets of an H5MD time series."""
+        return {k: self._ds(f"{group}/{k}") for k in ("step", "time", "value")}
+
     @property
     def n_frames(self) -> int:
-        return int(self.f["particles/all"][self.fields[0]]["step"].shape[0]) if self.fields else 0
+        if not self.fields:
+            return 0
+        return int(self._ds(f"particles/all/{self.fields[0]}/step").shape[0])
 
     @property
     def n_observations(self) -> int:
-        return int(self.f["observables/total/step"].shape[0])
+        return int(self._ds("observables/total/step").shape[0])
 
     @property
     def n_broken_rows(self) -> int:
-        return int(self.f["connectivity/broken_bonds"].shape[0])
+        return int(self._ds("connectivity/broken_bonds").shape[0])
 
     # ------------------------------------------------------------------
     @_io
@@ -287,10 +303,9 @@ class H5MDWriter:
             "fracture_density": st.fracture_density,
             "fragment": lambda: labels,
         }
-        part = self.f["particles/all"]
         t = self.n_frames
         for name in self.fields:
-            g = part[name]
+            g = self._series_ds(f"particles/all/{name}")
             for key in ("step", "time", "value"):
                 g[key].resize(t + 1, axis=0)
             write_rows(g["value"], gid, data[name](), frame=t)
@@ -299,9 +314,8 @@ class H5MDWriter:
                 g["time"][t] = sim.time
         if labels is not None:
             stats = fragments.statistics(sim, labels)
-            obs = self.f["observables"]
             for name, _, _ in FRAGMENT_SERIES:
-                g = obs[name]
+                g = self._series_ds(f"observables/{name}")
                 for key in ("step", "time", "value"):
                     g[key].resize(t + 1, axis=0)
                 if self.comm.Get_rank() == 0:
@@ -339,11 +353,10 @@ class H5MDWriter:
             return
         t = self.n_observations
         m = len(rows)
-        obs = self.f["observables"]
         steps = np.array([r["step"] for r in rows], dtype=np.int64)
         times = np.array([r["time"] for r in rows], dtype=np.float64)
         for name in self.series:
-            g = obs[name]
+            g = self._series_ds(f"observables/{name}")
             for k in ("step", "time", "value"):
                 g[k].resize(t + m, axis=0)
             if self.comm.Get_rank() == 0:
@@ -374,7 +387,7 @@ class H5MDWriter:
         """Append the buffered broken bonds of all ranks (collective)."""
         ev = np.concatenate(self._events) if self._events else np.zeros((0, 4 + self.dim))
         self._events = []
-        append_table(self.f["connectivity/broken_bonds"], ev, self.comm)
+        append_table(self._ds("connectivity/broken_bonds"), ev, self.comm)
 
     @_io
     def resume_point(self) -> dict:
@@ -407,5 +420,6 @@ class H5MDWriter:
             self.flush_breaks()
             if WRITING in self.f.attrs:
                 del self.f.attrs[WRITING]
+            self._handles = {}
             self.f.close()
             self.f = None
