@@ -24,19 +24,24 @@ from .state import _bonded
 
 
 @njit(cache=True, inline="always")
-def _cell_index(x, i, c, lo, cw, nc, per):
-    """Cell of row ``i`` along axis ``c`` (periodic axes: modulo the period)."""
+def _cell_index(x, i, c, lo, icw, nc, per, iper):
+    """Cell of row ``i`` along axis ``c`` (periodic axes: modulo the period).
+
+    ``icw`` and ``iper`` are the reciprocal cell widths and periods: products,
+    not divides (any binning that every row and search uses alike finds the
+    same pairs; the lists are sorted by global id after).
+    """
     u = x[i, c] - lo[c]
     if per[c] > 0.0:
-        u -= per[c] * math.floor(u / per[c])
-    return max(min(int(u / cw[c]), nc[c] - 1), 0)
+        u -= per[c] * math.floor(u * iper[c])
+    return max(min(int(u * icw[c]), nc[c] - 1), 0)
 
 
 @njit(cache=True, inline="always")
-def _cell_of(x, i, lo, cw, nc, per, d):
+def _cell_of(x, i, lo, icw, nc, per, iper, d):
     k = 0
     for c in range(d):
-        k = k * nc[c] + _cell_index(x, i, c, lo, cw, nc, per)
+        k = k * nc[c] + _cell_index(x, i, c, lo, icw, nc, per, iper)
     return k
 
 
@@ -97,26 +102,36 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
             break
         cs *= (fcell / cap) ** (1.0 / d) * 1.01
     ncell = 1
+    icw = np.empty(d)
+    iper = np.zeros(d)
     for c in range(d):
         if per[c] > 0.0:  # whole cells in the period, each at least cs wide
             nc[c] = max(1, int(per[c] / cs))
             cw[c] = per[c] / nc[c]
+            iper[c] = 1.0 / per[c]
         else:
             nc[c] = max(1, int((hi[c] - lo[c]) / cs) + 1)
             cw[c] = cs
+        # (a product with 1/cw may put a row on a cell edge one cell over: the cells
+        # are still cw wide to rounding, cw >= reach, and the search below bins alike)
+        icw[c] = 1.0 / cw[c]
         ncell *= nc[c]
-    # rows sorted by cell by counting (int32 order, no per-row cell array):
-    # head[k + 1] counts, then ends, then (filled from the back) starts of cell k
+    # rows sorted by cell by counting: head[k + 1] counts, then ends, then (filled
+    # from the back) starts of cell k; each row's cell computed once (int32)
     head = np.zeros(ncell + 2, dtype=np.int32)
+    cell = np.empty(n, dtype=np.int32)
     for i in range(n):
-        head[_cell_of(x, i, lo, cw, nc, per, d) + 1] += 1
+        k = _cell_of(x, i, lo, icw, nc, per, iper, d)
+        cell[i] = k
+        head[k + 1] += 1
     for k in range(ncell):
         head[k + 1] += head[k]
     order = np.empty(n, dtype=np.int32)
     for i in range(n - 1, -1, -1):
-        k = _cell_of(x, i, lo, cw, nc, per, d)
+        k = cell[i]
         head[k + 1] -= 1
         order[head[k + 1]] = i
+    cell = None  # (freed before the lists grow)
     head = head[1:]  # cell k: head[k]..head[k+1]-1
     head[ncell] = n
     # positions in cell order: a cell's members are contiguous in memory
@@ -146,7 +161,7 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     H0, H1, H2 = _half(L0), _half(L1), _half(L2)
     for i in range(n_owned):
         for c in range(d):
-            idx[c] = _cell_index(x, i, c, lo, cw, nc, per)
+            idx[c] = _cell_index(x, i, c, lo, icw, nc, per, iper)
         xi0 = x[i, 0]
         xi1 = x[i, 1]
         xi2 = x[i, 2] if three else 0.0
