@@ -927,12 +927,16 @@ class Simulation:
             f"rank(s), slabs along {'xyz'[self.axis]}, per-rank counts "
             f"{self.decomp.counts.min()}..{self.decomp.counts.max()}"
         )
+        from .deck import LAWS
+
         for law in self.laws:
             ebar = lat.elastic_constants(law.S0)["E_bar"]
+            peak = f"r_p = {law.r_p / lat.r0:.6g} r0, " if LAWS[law.kind] == "softening" else ""
             self.log(
-                f"  material {law.name!r}: {'linear' if law.kind == 0 else 'lj'}, "
+                f"  material {law.name!r}: {LAWS[law.kind]}, "
                 f"S0 = {law.S0:.4g} N/m, E (Eq. 2) = {law.E:.4g} Pa, lattice bar modulus = "
-                f"{ebar:.4g} Pa, r_t = {law.r_t / lat.r0:.6g} r0, r_c = {law.r_c / lat.r0:.4g} r0"
+                f"{ebar:.4g} Pa, {peak}r_t = {law.r_t / lat.r0:.6g} r0, "
+                f"r_c = {law.r_c / lat.r0:.4g} r0"
             )
         if self.dt_limit_body is None:
             self.log(

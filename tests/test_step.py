@@ -235,3 +235,54 @@ def test_friction_halo_wait_is_halo_not_force():
     assert sim.timers["halo"] >= slept
     assert sim.timers["force"] < 0.5 * slept and sim.timers["contact"] < 0.5 * slept
     assert sum(sim.timers.values()) <= sim.wall_seconds
+
+
+THREE_LAWS = """
+[lattice]
+kind = "triangular"
+spacing = 0.01
+size = [0.12, 0.05]
+[[material]]
+name = "lin"
+density = 1000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.05
+[[material]]
+name = "ljm"
+density = 1000.0
+law = "lj"
+p = 3
+q = 5
+E = 1.0e9
+[[material]]
+name = "soft"
+density = 1000.0
+law = "softening"
+E = 1.0e9
+r_p = 1.001
+r_t = 1.01
+[[region]]
+material = "ljm"
+shape = "box"
+min = [0.04, -1.0]
+max = [0.08, 1.0]
+[[region]]
+material = "soft"
+shape = "box"
+min = [0.08, -1.0]
+max = [1.0, 1.0]
+[run]
+steps = 1
+"""
+
+
+def test_the_run_header_names_each_material_s_law():
+    # (it called the softening law "lj")
+    lines = []
+    sim = Simulation(deckmod.loads(THREE_LAWS), MPI.COMM_SELF, log=lines.append)
+    sim.header()
+    text = "\n".join(lines)
+    assert "material 'lin': linear," in text
+    assert "material 'ljm': lj," in text
+    assert "material 'soft': softening," in text and "r_p = 1.001 r0" in text
