@@ -1,8 +1,8 @@
 """pmpar export: GSD and extended XYZ read back with gsd, with a parser of our own, and
 with OVITO's Python module; bad input is one line, exit 2, and no file left behind.
 
-The runs: the demo deck at a coarse spacing (2D, 2778 particles, 3 frames) and
-jobs/punch3d.toml (FCC, 6232 particles, 4 frames), made with ``python -m pmpar
+The runs: the demo deck at a coarse spacing (2D, 2778 particles, 5 frames) and
+jobs/punch3d.toml (FCC, 6232 particles, 6 frames), made with ``python -m pmpar
 run`` in a subprocess.
 """
 

@@ -27,6 +27,7 @@ HOLE = ((0.10, 0.06), 0.02)  # void disc of jobs/punch.toml: centre [m], radius 
 SETS = (
     f"lattice.spacing={SPACING}",
     "run.t_end=1e-4",
+    "run.dt_safety=0.5",  # (the frames below: steps 0, 100 and the last)
     "output.every=100",
     "run.thermo_every=50",
 )
