@@ -1502,7 +1502,10 @@ def write_page(args, info, res, figs) -> None:
         f"{e['grip_bonds']} of the broken bonds lie within 1 cm of the ends, next to the rows "
         "held at the grip velocity: cracks along the rigid grips, an artefact of the "
         "loading (the experiment's grips are not modelled). Energy balance at the end "
-        f"(largest over the run): {fmt_ledger(e)} % of the work done by the grips.\n"
+        f"(largest over the run): {fmt_ledger(e)} % of the work done by the grips: the "
+        "time step's error of bonds that snap inside a step, most of it when the plate "
+        "breaks (measured once, at 2026-12-18's deck: +0.41 % at dt_safety 0.5, +0.08 % "
+        "at 0.25).\n"
     )
 
     # ---------------------------------------------------------------- discussion
