@@ -160,6 +160,9 @@ def run_sweep(args, work: Path) -> dict:
         "sweep",
         str(sw),
     ]
+    # a fresh sweep: pmpar sweep skips the cases already done in its directory, which in a
+    # reused work directory are those of an older commit's decks
+    shutil.rmtree(work / "sweep", ignore_errors=True)
     t0 = time.perf_counter()
     log = work / "sweep.log"
     with open(log, "w") as f:
@@ -1309,7 +1312,7 @@ def write_page(args, info, res, figs) -> None:
         + " of the work done (homogeneous / retrofit / Fig. 9 order), all three walls at the "
         "concrete's step (the retrofit walls take the body's, `dt_from = \"body\"`, 3.3 times "
         "the lattice bound's). It grows as the rubble flies and is a time-step error, not "
-        "bookkeeping: it falls as about dt^4 with the step, while the probe's displacement at "
+        "bookkeeping: it falls at least as fast as dt^4, while the probe's displacement at "
         "2 ms moves by at most 1.5 % and the broken bonds by 0.1 % (docs/deck.md, "
         '"The step from the body"; at 1 ms the Fig. 9 order\'s probe moved by 4.6 % when the '
         "step was changed from the lattice bound's to the body's)."

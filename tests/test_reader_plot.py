@@ -104,8 +104,11 @@ def test_shapes_match_the_deck(run):
     assert run.spacing == SPACING
     assert run.parameters["ranks"] == 1 and run.parameters["n_particles"] == n
     assert set(run.materials) == {"concrete"}
-    deck_e = deckmod.load(ROOT / "jobs" / "punch.toml").materials[0].E
-    assert run.materials["concrete"]["E"] == deck_e  # the deck's (lab-fitted) E
+    deck_m = deckmod.load(ROOT / "jobs" / "punch.toml").materials[0]
+    assert run.materials["concrete"]["E"] == deck_m.E  # the deck's (lab-fitted) E
+    # the law by name, and the softening law's peak as the deck gives it (units of r0)
+    assert run.materials["concrete"]["law"] == deck_m.law == "softening"
+    assert run.materials["concrete"]["r_p_over_r0"] == pytest.approx(deck_m.r_p, rel=1e-12)
     np.testing.assert_allclose(run.mass, run.materials["concrete"]["mass"])
 
 

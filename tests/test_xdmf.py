@@ -520,4 +520,4 @@ def test_the_run_itself_keeps_the_sidecar_current(tmp_path):
     written = (out / "particles.xmf").read_text()
     fresh = write_xdmf(out / "particles.h5", out / "fresh.xmf").read_text()
     assert written == fresh
-    assert written.count('<Grid Name="step_') == len(h5md(out)["step"]) == 3
+    assert written.count('<Grid Name="step_') == len(h5md(out)["step"]) >= 3

@@ -37,6 +37,7 @@ import numpy as np
 
 from .. import __version__
 from ..comm import fragments
+from ..deck import LAWS
 from ..errors import OutputError, RunError
 from .parallel import append_table, write_rows
 from .reader import WRITING
@@ -229,12 +230,12 @@ class H5MDWriter:
         p.attrs["n_particles"] = np.int64(n)
         for law in sim.laws:
             g = p.create_group(f"material/{law.name}")
-            for k in ("r0", "S0", "E", "G", "H", "p", "q", "r_t", "r_c", "r_d"):
+            for k in ("r0", "S0", "E", "G", "H", "p", "q", "r_p", "r_t", "r_c", "r_d"):
                 g.attrs[k] = float(getattr(law, k))
-            for k in ("r_t", "r_c", "r_d"):  # the deck gives these in units of r0
+            for k in ("r_p", "r_t", "r_c", "r_d"):  # the deck gives these in units of r0
                 g.attrs[f"{k}_over_r0"] = float(getattr(law, k)) / law.r0
             g.attrs["tensile_strength"] = float(law.tensile_strength)
-            g.attrs["law"] = "linear" if law.kind == 0 else "lj"
+            g.attrs["law"] = LAWS[law.kind]  # (it said "lj" for the softening law)
             g.attrs["mass"] = float(sim.mass_of_mat[law.index])
         st = sim.store
         k = st.n_owned
