@@ -173,11 +173,16 @@ def run_sweep(args, work: Path) -> dict:
     FIGDIR.mkdir(parents=True, exist_ok=True)
     fig = FIGDIR / "sweep_ranking.png"
     shutil.copyfile(out / "ranking.png", fig)
+    import csv
+
+    with open(out / "summary.csv") as f:
+        metric = [float(r["right_mid_max_displacement"]) for r in csv.DictReader(f)]
     return {
         "table": (out / "summary.md").read_text(),
         "fig": fig,
         "t_end": t_end,
         "wall": time.perf_counter() - t0,
+        "spread": (max(metric) - min(metric)) / min(metric) if metric else 0.0,
     }
 
 
@@ -1527,6 +1532,13 @@ def write_page(args, info, res, figs) -> None:
         )
         w(f"![sweep ranking](results/{sw['fig'].name})\n")
         w(sw["table"])
+        w(
+            f"The six orders span {100 * sw['spread']:.1f} % in the metric. The time step alone "
+            "moved a retrofit wall's probe at 1 ms by up to 4.6 % (the lattice bound's step "
+            'against the body\'s, docs/deck.md "The step from the body"), so orders closer than '
+            "a few per cent are not told apart by this sweep: one run each, at one resolution "
+            "and one step.\n"
+        )
     w("## Where pmpar agrees with the paper, where it does not, and why\n")
     w("Agrees (qualitatively):\n")
     held_mid = all(res[nm]["escaped_end"] < 0.1 * max(h["escaped_end"], 1) for nm in WALLS[1:])
