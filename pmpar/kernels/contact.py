@@ -131,7 +131,6 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
         k = cell[i]
         head[k + 1] -= 1
         order[head[k + 1]] = i
-    cell = None  # (freed before the lists grow)
     head = head[1:]  # cell k: head[k]..head[k+1]-1
     head[ncell] = n
     # positions in cell order: a cell's members are contiguous in memory
@@ -160,8 +159,10 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     L2 = per[2] if three else 0.0
     H0, H1, H2 = _half(L0), _half(L1), _half(L2)
     for i in range(n_owned):
-        for c in range(d):
-            idx[c] = _cell_index(x, i, c, lo, icw, nc, per, iper)
+        k = np.int64(cell[i])  # the row's cell as binned, back into axes (_cell_of order)
+        for c in range(d - 1, -1, -1):
+            idx[c] = k % nc[c]
+            k //= nc[c]
         xi0 = x[i, 0]
         xi1 = x[i, 1]
         xi2 = x[i, 2] if three else 0.0
