@@ -24,25 +24,20 @@ from .state import _bonded
 
 
 @njit(cache=True, inline="always")
-def _cell_index(x, i, c, lo, icw, nc, per, iper):
-    """Cell of row ``i`` along axis ``c`` (periodic axes: modulo the period).
+def _cell_index(u, nc, per, iper, icw):
+    """Cell along an axis of a coordinate ``u`` from the grid's low corner [m] (periodic
+    axes, ``per > 0``: modulo the period ``per``).
 
-    ``icw`` and ``iper`` are the reciprocal cell widths and periods: products,
+    ``icw`` and ``iper`` are the reciprocal cell width and period: products,
     not divides (any binning that every row and search uses alike finds the
-    same pairs; the lists are sorted by global id after).
+    same pairs; the lists are sorted by global id after). Scalars only: an
+    inlined helper that is passed arrays increfs and decrefs each of them,
+    atomically, at every call (the binning took 20 ms of 50 on an 82 000-row
+    plate that way).
     """
-    u = x[i, c] - lo[c]
-    if per[c] > 0.0:
-        u -= per[c] * math.floor(u * iper[c])
-    return max(min(int(u * icw[c]), nc[c] - 1), 0)
-
-
-@njit(cache=True, inline="always")
-def _cell_of(x, i, lo, icw, nc, per, iper, d):
-    k = 0
-    for c in range(d):
-        k = k * nc[c] + _cell_index(x, i, c, lo, icw, nc, per, iper)
-    return k
+    if per > 0.0:
+        u -= per * math.floor(u * iper)
+    return max(min(int(u * icw), nc - 1), 0)
 
 
 @njit(cache=True)
@@ -121,7 +116,9 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     head = np.zeros(ncell + 2, dtype=np.int32)
     cell = np.empty(n, dtype=np.int32)
     for i in range(n):
-        k = _cell_of(x, i, lo, icw, nc, per, iper, d)
+        k = 0  # x slowest
+        for c in range(d):
+            k = k * nc[c] + _cell_index(x[i, c] - lo[c], nc[c], per[c], iper[c], icw[c])
         cell[i] = k
         head[k + 1] += 1
     for k in range(ncell):
@@ -159,7 +156,7 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     L2 = per[2] if three else 0.0
     H0, H1, H2 = _half(L0), _half(L1), _half(L2)
     for i in range(n_owned):
-        k = np.int64(cell[i])  # the row's cell as binned, back into axes (_cell_of order)
+        k = np.int64(cell[i])  # the row's cell as binned, back into axes (x slowest)
         for c in range(d - 1, -1, -1):
             idx[c] = k % nc[c]
             k //= nc[c]
@@ -184,7 +181,7 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
         if d == 2:
             r_lo[2, 0], r_hi[2, 0], n_rg[2] = 0, 1, 1
         first = m
-        # the 3^d neighbour cells (cell index: x slowest, as in _cell_of); the
+        # the 3^d neighbour cells (cell index: x slowest, as binned); the
         # cells of one range along the last axis are consecutive cells, so their
         # members are one contiguous range of xs
         last = d - 1
