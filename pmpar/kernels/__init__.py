@@ -29,7 +29,7 @@ module                              what it holds
                                     (:func:`bond_plan`, :func:`rows_pulling_below`,
                                     :func:`hold_rows`) and the order checks
                                     (:func:`check_slot_order`, :func:`unsorted_rows`)
-:mod:`~pmpar.kernels.leapfrog`      :func:`leapfrog` (Eqs. 16-18), ``_advance_row``,
+:mod:`~pmpar.kernels.leapfrog`      :func:`leapfrog` (Eqs. 16-18), ``_advance``,
                                     the rebuild check (:func:`set_reference`,
                                     :func:`max_displacement2`), :func:`gather_rows`
 :mod:`~pmpar.kernels.contact`       Verlet lists (:func:`contact_candidates`),

@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from .laws import _G, _H, _KIND, _P, _Q, _R0, _RC, _RP, _RT, _S0, _fail_energy, _force, _phi
-from .leapfrog import _advance_row, _watched
+from .leapfrog import _advance, _watched
 from .runs import (
     _SCRATCH,
     _TERMS,
@@ -222,7 +222,7 @@ def _make_bond_kernels(D):
                     else:
                         _run_sum2(ff, a, m, offs, order, b, T)
                     if fuse:
-                        # fused leapfrog (Eqs. 17-18) of the run, bitwise _advance_row: written
+                        # fused leapfrog (Eqs. 17-18) of the run, bitwise leapfrog(): written
                         # out here, since an inlined call increfs and decrefs every array it
                         # is passed, atomically, once per run
                         odd = 0  # rows held, with a boundary velocity or another material
@@ -370,10 +370,23 @@ def _make_bond_kernels(D):
                 elif fuse and hold[i] == 0:
                     # f_i is complete and no later row reads x_i: leapfrog (Eqs. 17-18)
                     # now, while the row is in cache; the same arithmetic as leapfrog()
-                    disp2, w = _advance_row(
-                        x, v, f, i, fi0, fi1, fi2, mass_of_mat[mi], dt, bc[i], bc_vel, x_ref,
-                        x_org, d, exact,
-                    )  # fmt: skip
+                    mass = mass_of_mat[mi]
+                    b_i = bc[i]
+                    disp2 = 0.0
+                    w = 0.0
+                    for c in range(d):
+                        fc = fi0 if c == 0 else (fi1 if c == 1 else fi2)
+                        bcv = bc_vel[b_i, c] if b_i >= 0 else 0.0
+                        xn, vn, wc = _advance(x[i, c], v[i, c], fc, mass, dt, b_i >= 0, bcv)
+                        f[i, c] = 0.0  # used up: the next step accumulates into it
+                        v[i, c] = vn
+                        x[i, c] = xn
+                        w += wc
+                        if exact:
+                            dd = (xn - x_org[c]) - x_ref[i, c]
+                            disp2 += dd * dd
+                        else:
+                            disp2 = max(disp2, vn * vn)
                     w_ext += w
                     if disp2 > max_disp2 and _watched(state, i, everyone, Z):
                         max_disp2 = disp2

@@ -3,9 +3,9 @@
 * :func:`leapfrog`: one step of every owned row not advanced already, with the
   kinetic energy at the whole step, the support work of held particles and
   the rebuild measure;
-* :func:`_advance_row`: the same update of one row, which the fused push
-  (:mod:`pmpar.kernels.bonds`, :mod:`pmpar.kernels.runs`) inlines as soon as
-  a row's force is complete: bitwise :func:`leapfrog`;
+* :func:`_advance`: the same update of one component of a row, which the
+  fused push (:mod:`pmpar.kernels.bonds`, :mod:`pmpar.kernels.runs`) inlines
+  as soon as a row's force is complete: bitwise :func:`leapfrog`;
 * the rebuild check: the reference positions (:func:`set_reference`), the
   displacement since them (:func:`max_displacement2`) and which rows count
   (:func:`_watched`);
@@ -21,33 +21,25 @@ from .state import _bonded
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _advance_row(x, v, f, i, fc0, fc1, fc2, m, dt, b, bc_vel, x_ref, x_org, d, exact):
-    """Leapfrog of row ``i`` under force ``fc`` (Eqs. 17-18), bitwise as :func:`leapfrog`.
+def _advance(xc, vc, fc, m, dt, held, bcv):
+    """Leapfrog (Eqs. 17-18) of one component of a row, bitwise as :func:`leapfrog`.
 
-    Zeroes ``f[i]`` (used up: the next step accumulates into it). Returns the
-    rebuild measure (with ``exact``: the squared displacement since ``x_ref``
-    [m^2]; without: the largest squared velocity component [m^2/s^2], see
-    :func:`leapfrog`) and the work of a held particle's support in this step [J].
+    ``xc`` [m], ``vc = v_{k-1/2}`` [m/s] and the force ``fc`` [N] on mass ``m``
+    [kg]; ``held``: the velocity is prescribed, ``bcv`` [m/s]. Returns
+    ``x_{k+1}``, ``v_{k+1/2}`` and the work of the support in this step [J]
+    (0 where free). The fused push (:mod:`pmpar.kernels.bonds`,
+    :mod:`pmpar.kernels.runs`) calls it for a row as soon as the row's force
+    is complete, and stores the results itself: scalars only, since an
+    inlined helper that is passed arrays increfs and decrefs each of them,
+    atomically, at every call.
     """
-    disp2 = 0.0
-    w_ext = 0.0
-    for c in range(d):
-        f[i, c] = 0.0
-        fc = fc0 if c == 0 else (fc1 if c == 1 else fc2)
-        a = fc / m
-        vn = v[i, c] + dt * a
-        if b >= 0:
-            w_ext += m * (bc_vel[b, c] - vn) * bc_vel[b, c]
-            vn = bc_vel[b, c]
-        v[i, c] = vn
-        xn = x[i, c] + dt * vn
-        x[i, c] = xn
-        if exact:
-            dd = (xn - x_org[c]) - x_ref[i, c]
-            disp2 += dd * dd
-        else:
-            disp2 = max(disp2, vn * vn)
-    return disp2, w_ext
+    a = fc / m
+    vn = vc + dt * a
+    w = 0.0
+    if held:
+        w = m * (bcv - vn) * bcv
+        vn = bcv
+    return xc + dt * vn, vn, w
 
 
 @njit(cache=True, inline="always")

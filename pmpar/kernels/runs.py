@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from .laws import _KIND, _P, _Q, IPOW_MAX, _ipow
-from .leapfrog import _advance_row, _watched
+from .leapfrog import _advance, _watched
 from .state import INTACT, NO_BOND
 
 #: rows per run of the vectorised push at most (its term buffer, ZH x D x
@@ -188,7 +188,7 @@ def _make_run_kernels(D):
     ):  # fmt: skip
         """Fused leapfrog of the rows ``a..e-1`` that are not held, row by row.
 
-        Bitwise :func:`_advance_row`, which it calls.
+        Bitwise :func:`pmpar.kernels.leapfrog.leapfrog`, through :func:`_advance`.
 
         Returns the updated ``max_disp2`` and ``w_ext``.
         """
@@ -196,11 +196,22 @@ def _make_run_kernels(D):
         for i in range(a, e):
             if hold[i] != 0:
                 continue
-            fc2 = f[i, 2] if d == 3 else 0.0
-            disp2, w = _advance_row(
-                x, v, f, i, f[i, 0], f[i, 1], fc2, mass_of_mat[mat[i]], dt, bc[i], bc_vel,
-                x_ref, x_org, d, exact,
-            )  # fmt: skip
+            mass = mass_of_mat[mat[i]]
+            b_i = bc[i]
+            disp2 = 0.0
+            w = 0.0
+            for c in range(d):
+                bcv = bc_vel[b_i, c] if b_i >= 0 else 0.0
+                xn, vn, wc = _advance(x[i, c], v[i, c], f[i, c], mass, dt, b_i >= 0, bcv)
+                f[i, c] = 0.0  # used up: the next step accumulates into it
+                v[i, c] = vn
+                x[i, c] = xn
+                w += wc
+                if exact:
+                    dd = (xn - x_org[c]) - x_ref[i, c]
+                    disp2 += dd * dd
+                else:
+                    disp2 = max(disp2, vn * vn)
             w_ext += w
             if disp2 > max_disp2 and _watched(state, i, everyone, Z):
                 max_disp2 = disp2
