@@ -65,8 +65,13 @@ def line_spacing(lattice, axis: int) -> float:
 
 
 @njit(cache=True, inline="always")
-def _line_of(x, i, axis, origin, unit, imax, period):
-    """Dense index of the lattice line along ``axis`` nearest row ``i`` (-1: outside).
+def _line_of(p0, p1, p2, d, axis, origin, unit, imax, period):
+    """Dense index of the lattice line along ``axis`` nearest the point ``p`` (-1: outside).
+
+    ``p = (p0, p1, p2)`` [m] (``p2`` unused in 2D, ``d = 2``); ``origin``,
+    ``unit``, ``imax`` and ``period`` are 3-tuples (:func:`_grid`): values, not
+    arrays, since an inlined helper that is passed arrays increfs and decrefs
+    each of them, atomically, at every call (here once per row and step).
 
     Along a periodic axis (``period[a] > 0`` sites) the coordinate is taken
     modulo the period (positions are never wrapped; pmpar.lattice).
@@ -78,15 +83,15 @@ def _line_of(x, i, axis, origin, unit, imax, period):
     ``(X, Z)``, along z ``X`` must have the parity of its row. Index ``T`` (2D)
     or ``T1 (imax[a2] + 1) + T2`` (3D, ``a1 < a2`` the transverse axes).
     """
-    if x.shape[1] == 2:
+    if d == 2:
         t = 1 - axis
-        T = int(np.rint((x[i, t] - origin[t]) / unit[t]))
+        T = int(np.rint(((p1 if t == 1 else p0) - origin[t]) / unit[t]))
         if period[t] > 0:
             T %= period[t]
         return T if 0 <= T <= imax[t] else -1
-    u0 = (x[i, 0] - origin[0]) / unit[0]
-    u1 = (x[i, 1] - origin[1]) / unit[1]
-    u2 = (x[i, 2] - origin[2]) / unit[2]
+    u0 = (p0 - origin[0]) / unit[0]
+    u1 = (p1 - origin[1]) / unit[1]
+    u2 = (p2 - origin[2]) / unit[2]
     if axis == 0:
         a1, a2 = 1, 2
         T2 = int(np.rint(u2))
@@ -113,11 +118,25 @@ def _line_of(x, i, axis, origin, unit, imax, period):
     return -1
 
 
+@njit(cache=True, inline="always")
+def _grid(origin, unit, imax, period):
+    """The lattice's origin, unit, imax and period arrays as 3-tuples (2D: padded)."""
+    d = origin.shape[0]
+    return (
+        (origin[0], origin[1], origin[2] if d == 3 else 0.0),
+        (unit[0], unit[1], unit[2] if d == 3 else 1.0),
+        (imax[0], imax[1], imax[2] if d == 3 else 0),
+        (period[0], period[1], period[2] if d == 3 else 0),
+    )
+
+
 @njit(cache=True)
 def line_index(x, n, axis, origin, unit, imax, period, out):
     """:func:`_line_of` for rows ``0..n-1`` into ``out``."""
+    o, u, im, per = _grid(origin, unit, imax, period)
+    d = x.shape[1]
     for i in range(n):
-        out[i] = _line_of(x, i, axis, origin, unit, imax, period)
+        out[i] = _line_of(x[i, 0], x[i, 1], x[i, 2] if d == 3 else 0.0, d, axis, o, u, im, per)
 
 
 @njit(cache=True)
@@ -131,8 +150,10 @@ def local_fronts(
     best[:] = np.inf
     best_gid[:] = np.iinfo(np.int64).max
     best_row[:] = -1
+    o, u, im, per = _grid(origin, unit, imax, period)
+    d = x.shape[1]
     for i in range(n):
-        k = _line_of(x, i, axis, origin, unit, imax, period)
+        k = _line_of(x[i, 0], x[i, 1], x[i, 2] if d == 3 else 0.0, d, axis, o, u, im, per)
         if k < 0 or not loaded[k]:
             continue
         v = sign * x[i, axis]
@@ -153,8 +174,10 @@ def depth_rows(
     """
     counts[:, :] = 0
     m = 0
+    o, u, im, per = _grid(origin, unit, imax, period)
+    d = x.shape[1]
     for i in range(n):
-        k = _line_of(x, i, axis, origin, unit, imax, period)
+        k = _line_of(x[i, 0], x[i, 1], x[i, 2] if d == 3 else 0.0, d, axis, o, u, im, per)
         if k < 0 or not np.isfinite(front[k]):
             continue
         if sign * x[i, axis] <= front[k] + depth:
