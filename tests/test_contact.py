@@ -241,3 +241,63 @@ def test_nearest_image_skips_the_divide_only_where_it_gives_d_itself():
         nz = want != 0.0
         assert got[nz].tobytes() == want[nz].tobytes()
         assert np.array_equal(wrap_all(a, 0.0), a)  # not periodic: d itself
+
+
+def _reference_candidates(x, gid, n_owned, reach, nbr, state, per):
+    """Every owned row's unbonded partners closer than ``reach``, sorted by gid, brute force."""
+    from pmpar.kernels import INTACT, WRAP
+
+    n, d = x.shape
+    lists = {}
+    for i in range(n_owned):
+        sep = x[i] - x  # the nearest image where periodic (the formula _wrap gives)
+        for c in range(d):
+            if per[c] > 0.0:
+                sep[:, c] -= per[c] * np.rint(sep[:, c] / per[c])
+        r2 = np.zeros(n)
+        for c in range(d):  # in axis order, as the kernel sums
+            r2 = r2 + sep[:, c] * sep[:, c]
+        bonded = {int(nbr[i, s]) for s in range(nbr.shape[1]) if state[i, s] in (INTACT, WRAP)}
+        js = [j for j in np.flatnonzero(r2 < reach * reach) if j != i and j not in bonded]
+        if js:
+            lists[i] = sorted(js, key=lambda j: gid[j])
+    return lists
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_candidate_lists_are_the_brute_force_ones(d):
+    # owned rows and ghosts, bonds intact, broken and across a period, a periodic axis
+    # with only 3-4 cells, rows on cell edges and at the same place: the Verlet lists
+    # (rows, CSR offsets, partners) are those of an all-pairs search
+    from pmpar.kernels import BROKEN, INTACT, NO_BOND, WRAP, contact_candidates
+
+    rng = np.random.default_rng(11 + d)
+    reach = 1.3e-3
+    box = np.array([9e-3, 4.5e-3, 3.2e-3][:d])
+    n, n_owned = 700, 520
+    # periodic along no axis, along one of 6 cells, of 3 cells, of 2 (each cell once)
+    for per_axis in (None, 0, 1) + ((2,) if d == 3 else ()):
+        per = np.zeros(d)
+        if per_axis is not None:
+            per[per_axis] = box[per_axis]
+        x = rng.uniform(0.0, 1.0, (n, d)) * box
+        x[10] = x[11]  # two rows at the same place
+        x[20, 0] = x[21, 0] + reach  # cell edges, one reach apart
+        x[30:40, 0] = np.round(x[30:40, 0] / reach) * reach
+        gid = rng.permutation(10 * n)[:n].astype(np.int64)
+        z = 6 if d == 2 else 12
+        nbr = np.full((n_owned, z), -1, dtype=np.int32)
+        state = np.full((n_owned, z), NO_BOND, dtype=np.int8)
+        for i in range(n_owned):  # partners among the nearest rows, in every state
+            near = np.argsort(np.sum((x - x[i]) ** 2, axis=1))[1 : z + 1]
+            nbr[i] = near
+            state[i] = rng.choice([NO_BOND, INTACT, INTACT, BROKEN, WRAP], size=z)
+        for scratch in (np.zeros((0, d)), np.full((n + 5, d), np.nan)):
+            rows, start, cand = contact_candidates(
+                x, gid, n_owned, reach, nbr, state, scratch, per
+            )
+            got = {int(r): list(cand[start[k] : start[k + 1]]) for k, r in enumerate(rows)}
+            want = _reference_candidates(x, gid, n_owned, reach, nbr, state, per)
+            assert got == want, per_axis
+            assert list(rows) == sorted(want) and start[0] == 0 and start[-1] == len(cand)
+        assert sum(len(v) for v in want.values()) > 2 * n_owned  # the test sees pairs
