@@ -293,9 +293,7 @@ def test_candidate_lists_are_the_brute_force_ones(d):
             nbr[i] = near
             state[i] = rng.choice([NO_BOND, INTACT, INTACT, BROKEN, WRAP], size=z)
         for scratch in (np.zeros((0, d)), np.full((n + 5, d), np.nan)):
-            rows, start, cand = contact_candidates(
-                x, gid, n_owned, reach, nbr, state, scratch, per
-            )
+            rows, start, cand = contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per)
             got = {int(r): list(cand[start[k] : start[k + 1]]) for k, r in enumerate(rows)}
             want = _reference_candidates(x, gid, n_owned, reach, nbr, state, per)
             assert got == want, per_axis
