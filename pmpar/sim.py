@@ -784,8 +784,11 @@ class Simulation:
 
     #: steps between the checks of the body's stiffness (dt = "auto", dt_from = "body")
     DT_CHECK_EVERY = 20
-    #: the cheap bound may move this much (relative) before dt is estimated anew
-    DT_BAND = (0.8, 1.1)
+    #: the cheap bound may rise this much (relative to its value at the last estimate)
+    #: before dt is estimated anew
+    DT_RISE = 1.1
+    #: the step grows only by this factor or more (see _adapt_dt)
+    DT_GROW = 1.1
 
     def _body_dt_at_start(self, unsafe_dt: bool) -> None:
         """``run.dt_from = "body"``: the step from the body's limit at t = 0 (collective)."""
@@ -815,24 +818,39 @@ class Simulation:
     def _adapt_dt(self) -> None:
         """Follow the body's limit (between steps, every DT_CHECK_EVERY steps; collective).
 
-        The rigorous per-particle bound (:func:`pmpar.stability.local_bound`, one
-        pass) is compared with its value at the last estimate; when it has left
-        DT_BAND of it (bonds stiffened in compression, contacts formed, or
-        softened by breaking), the limit is estimated anew (Lanczos) and the step
-        becomes ``dt_safety`` of it (growing at most twofold at a time). At fixed
+        The rigorous per-particle bound ``lambda_loc`` (:func:`pmpar.stability.local_bound`,
+        one pass) decides whether the limit is estimated anew (Lanczos):
+
+        * when it has risen above DT_RISE times its value at the last estimate
+          (bonds stiffened in compression, contacts formed): the step may have
+          to fall;
+        * when it proves that the step can grow by DT_GROW: ``lambda_max <=
+          lambda_loc``, so the step from the bound alone, ``dt_safety * 2 /
+          sqrt(lambda_loc)``, is one the estimate can only raise. (A bound that
+          merely fell, while the estimate stays where it was, is no reason:
+          on the cracked 3D retrofit wall it runs 20-60 % above lambda_max and
+          fell by 20 % twice in 2 000 steps with the step unchanged.)
+
+        The step then becomes ``dt_safety`` of the limit if that is shorter, or
+        DT_GROW or more longer (growing at most twofold at a time). At fixed
         steps, not at rebuilds, so that a restart continues bitwise.
         """
         from . import stability
 
         lam = stability.local_bound(self)
-        lo, hi = self.DT_BAND
-        if lo * self._lam_ref <= lam <= hi * self._lam_ref:
+        if lam == 0.0:  # nothing free (or no stiffness): no limit to follow
+            return
+        safety = self.deck.run.dt_safety
+        rise = lam > self.DT_RISE * self._lam_ref
+        # (not finite: neither comparison holds, and the estimate says why)
+        grow = safety * min(2.0 / math.sqrt(lam), self.dt_limit_friction) > self.DT_GROW * self.dt
+        if not (rise or grow) and math.isfinite(lam):
             return
         spec = stability.estimate(self)
         self.dt_limit_body = min(spec.dt_limit, self.dt_limit_friction)
         self._lam_ref = spec.local
-        target = self.deck.run.dt_safety * self.dt_limit_body
-        if target < self.dt or target > 1.1 * self.dt:
+        target = safety * self.dt_limit_body
+        if target < self.dt or target > self.DT_GROW * self.dt:
             self._change_dt(min(target, 2.0 * self.dt))
 
     def _change_dt(self, dt: float) -> None:
