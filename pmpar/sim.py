@@ -400,6 +400,10 @@ class Simulation:
                 st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
                 self._f_buf, self.period,
             )  # fmt: skip
+            # each pair of two rows without a ghost partner computed once (pushed)
+            self.c_fwd, self.c_pull = kernels.contact_push_plan(
+                st.gid, n, self.c_rows, self.c_start, self.c_cand
+            )
             # pairs whose bond breaks before the next build join the contact lists
             self.c_ex_row = np.zeros(0, dtype=np.int64)
             self.c_ex_j = np.zeros(0, dtype=np.int64)
@@ -582,7 +586,8 @@ class Simulation:
             self.pe_contact_local = kernels.contact_forces(
                 st.x, st.gid, st.mat, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
                 self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
-                self.contact.stiffness, self.f, want_energy, self.period,
+                self.contact.stiffness, self.f, want_energy, self.period, self.c_fwd,
+                self.c_pull,
             )  # fmt: skip
             pe += self.pe_contact_local
         if self.friction:
@@ -658,6 +663,7 @@ class Simulation:
         gid = self.store.gid
         r = np.asarray(rows, dtype=np.int64)
         j = np.asarray(partners, dtype=np.int64)
+        self.c_pull[r[j >= self.store.n_owned]] = 1  # a ghost partner: the row pulls
         o = np.lexsort((gid[j], r))  # this step's pairs, then merged into the sorted lists
         self.c_ex_row, self.c_ex_j = kernels.merge_pairs(
             gid, self.c_ex_row, self.c_ex_j, r[o], j[o]

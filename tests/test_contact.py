@@ -299,3 +299,59 @@ def test_candidate_lists_are_the_brute_force_ones(d):
             assert got == want, per_axis
             assert list(rows) == sorted(want) and start[0] == 0 and start[-1] == len(cand)
         assert sum(len(v) for v in want.values()) > 2 * n_owned  # the test sees pairs
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_pushed_contact_pairs_give_the_pulled_sums_bitwise(d):
+    # each pair between rows without a ghost partner computed once, minus its term added
+    # to the partner: the same forces and energy, bit for bit, as every row computing
+    # every pair; with ghosts, pairs broken since the build (some to ghosts: those rows
+    # pull from then on), a periodic axis, and rows at one place
+    from pmpar.kernels import contact_candidates, contact_forces, contact_push_plan, merge_pairs
+    from pmpar.kernels.laws import _S0
+
+    rng = np.random.default_rng(3 + d)
+    n, n_owned, reach, distance = 900, 700, 1.3e-3, 1.0e-3
+    box = np.array([9e-3, 6e-3, 4e-3][:d])
+    laws = np.zeros((2, 20))
+    laws[:, _S0] = (3.0e5, 7.0e5)
+    pair_law = np.array([[0, 1], [1, 0]], dtype=np.int64)
+    for per_axis in (None, 1):
+        per = np.zeros(d)
+        if per_axis is not None:
+            per[per_axis] = box[per_axis]
+        x = rng.uniform(0.0, 1.0, (n, d)) * box
+        x = x[np.argsort(x[:, 0])]  # the ghosts beyond the owned rows along x, as a slab's
+        x[5] = x[6]
+        gid = np.sort(rng.permutation(10 * n)[:n]).astype(np.int64)  # owned rows in id order
+        gid[n_owned:] = rng.permutation(gid[n_owned:])
+        mat = rng.integers(0, 2, size=n).astype(np.int32)
+        z = 6 if d == 2 else 12
+        nbr = np.full((n_owned, z), -1, dtype=np.int32)
+        state = np.zeros((n_owned, z), dtype=np.int8)
+        rows, start, cand = contact_candidates(
+            x, gid, n_owned, reach, nbr, state, np.zeros((0, d)), per
+        )
+        fwd, pull = contact_push_plan(gid, n_owned, rows, start, cand)
+        assert 0 < np.count_nonzero(pull) < len(rows)  # rows of both kinds
+        # pairs broken since the build: both ends where both are owned, one end to a ghost
+        pairs = set()
+        for i, j in rng.integers(0, n, size=(80, 2)):
+            if i != j and i < n_owned:
+                pairs.add((int(i), int(j)))
+                if j < n_owned:
+                    pairs.add((int(j), int(i)))
+        have = {(int(i), int(j)) for t, i in enumerate(rows) for j in cand[start[t] : start[t + 1]]}
+        pairs = sorted(pairs - have, key=lambda p: (p[0], gid[p[1]]))
+        ex_row = np.array([p[0] for p in pairs], dtype=np.int64)
+        ex_j = np.array([p[1] for p in pairs], dtype=np.int64)
+        ex_row, ex_j = merge_pairs(gid, np.zeros(0, np.int64), np.zeros(0, np.int64), ex_row, ex_j)
+        pull[ex_row[ex_j >= n_owned]] = 1  # as Simulation._add_contact_pairs
+        f0 = rng.normal(size=(n_owned, d))
+        pushed, pulled = f0.copy(), f0.copy()
+        args = (x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, 2.0)
+        pe_push = contact_forces(*args, pushed, True, per, fwd, pull)
+        pe_pull = contact_forces(*args, pulled, True, per)
+        assert pulled.tobytes() == pushed.tobytes(), per_axis
+        assert pe_push == pe_pull > 0.0
+        assert not np.array_equal(pushed, f0)

@@ -66,7 +66,13 @@ from .bonds import (
     wrap_bond_forces,
     wrap_rows,
 )
-from .contact import contact_candidates, contact_forces, merge_pairs, merged_contact_lists
+from .contact import (
+    contact_candidates,
+    contact_forces,
+    contact_push_plan,
+    merge_pairs,
+    merged_contact_lists,
+)
 from .graph import local_components, min_label_per_root
 from .laws import (
     _EBC,
@@ -125,6 +131,7 @@ __all__ = [
     # contact
     "contact_candidates",
     "contact_forces",
+    "contact_push_plan",
     "merge_pairs",
     "merged_contact_lists",
     # fragments

@@ -344,10 +344,12 @@ def _make_contact_forces(D):
 
     @njit(cache=True, error_model="numpy")
     def kernel(x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor,
-               f, want_energy, per):  # fmt: skip
+               f, want_energy, per, fwd, pull):  # fmt: skip
         three = D == 3
         xf = x.reshape(-1)  # flat, at the compile-time stride D
+        ff = f.reshape(-1)
         dd = np.uint64(D)
+        n_owned = f.shape[0]
         L0 = per[0]
         L1 = per[1]
         L2 = per[2] if three else 0.0
@@ -363,9 +365,12 @@ def _make_contact_forces(D):
             ra = rows[a] if a < n_rows else big
             rq = ex_row[q] if q < n_ex else big
             i = min(ra, rq)
+            pushing = pull[i] == 0  # its backward pairs were pushed into f[i] already
             p, p_end = 0, 0
             if ra == i:
                 p, p_end = start[a], start[a + 1]
+                if pushing and rq != i:
+                    p = fwd[a]  # the list alone: its forward partners start there
                 a += 1
             gi = gid[i]
             mi = mat[i]
@@ -394,13 +399,21 @@ def _make_contact_forces(D):
                     r = math.sqrt(r2)
                     k = factor * laws[pair_law[mi, mat[j]], _S0]
                     over = distance - r
+                    forward = gi < gid[j]
                     if r > 0.0:
                         c0 = k * over / r
                         f0 += c0 * d0
                         f1 += c0 * d1
                         if three:
                             f2 += c0 * d2
-                    if want_energy and gi < gid[j]:
+                        # Newton's third law into a forward partner that adds no
+                        # backward pair itself: -c0 d exactly its own term
+                        if forward and j < n_owned and pull[j] == 0:
+                            ff[pj] -= c0 * d0
+                            ff[pj + np.uint64(1)] -= c0 * d1
+                            if three:
+                                ff[pj + np.uint64(2)] -= c0 * d2
+                    if want_energy and forward:
                         pe += 0.5 * k * over * over
             else:
                 while p < p_end or (q < n_ex and ex_row[q] == i):
@@ -414,6 +427,9 @@ def _make_contact_forces(D):
                     else:
                         j = cand[p]
                         p += 1
+                    forward = gi < gid[j]
+                    if pushing and not forward:
+                        continue  # (pushed into f[i] by j)
                     pj = np.uint64(j) * dd
                     d0 = _wrap(xi0 - xf[pj], L0, H0)
                     d1 = _wrap(xi1 - xf[pj + np.uint64(1)], L1, H1)
@@ -432,7 +448,12 @@ def _make_contact_forces(D):
                         f1 += c0 * d1
                         if three:
                             f2 += c0 * d2
-                    if want_energy and gi < gid[j]:
+                        if forward and j < n_owned and pull[j] == 0:
+                            ff[pj] -= c0 * d0
+                            ff[pj + np.uint64(1)] -= c0 * d1
+                            if three:
+                                ff[pj + np.uint64(2)] -= c0 * d2
+                    if want_energy and forward:
                         pe += 0.5 * k * over * over
             f[i, 0] = f0
             f[i, 1] = f1
@@ -443,12 +464,42 @@ def _make_contact_forces(D):
     return kernel
 
 
+@njit(cache=True)
+def contact_push_plan(gid, n_owned, rows, start, cand):
+    """Which rows push their contact pairs, and where each list's forward partners start.
+
+    A row pushes (``pull[i] == 0``) when none of its candidates is a ghost
+    (a row ``>= n_owned``): its pairs with larger-id partners are computed once
+    and their terms added to both rows, the partner's added into ``f`` at
+    once (Newton's third law). Rows with a ghost partner pull: they compute
+    every pair themselves. ``fwd[t]`` is the first entry of row ``rows[t]``'s
+    list (sorted by global id) whose partner has a larger id.
+
+    Returns ``fwd`` (int64, per entry of ``rows``) and ``pull`` (uint8, per owned row).
+    """
+    pull = np.zeros(n_owned, dtype=np.uint8)
+    fwd = np.empty(rows.shape[0], dtype=np.int64)
+    for t in range(rows.shape[0]):
+        i = rows[t]
+        g = gid[i]
+        fwd[t] = start[t + 1]
+        found = False
+        for p in range(start[t], start[t + 1]):
+            j = cand[p]
+            if j >= n_owned:
+                pull[i] = 1
+            if not found and gid[j] > g:
+                fwd[t] = p
+                found = True
+    return fwd, pull
+
+
 _CONTACT_FORCES = {D: _make_contact_forces(D) for D in (2, 3)}
 
 
 def contact_forces(
     x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
-    want_energy, per,
+    want_energy, per, fwd=None, pull=None,
 ):  # fmt: skip
     """Repulsion between unbonded particles closer than ``distance``, added to ``f``.
 
@@ -465,12 +516,27 @@ def contact_forces(
     ``f[i]`` and adding each pair's term in partner order: the same additions
     in the same order as adding to ``f[i]`` pair by pair, so bitwise the same,
     without a store and reload of ``f[i]`` per pair (5x faster on rubble).
+
+    With ``fwd`` and ``pull`` (:func:`contact_push_plan`, the lists' pairs
+    broken since the build counted in ``pull`` too), each pair of two rows
+    that push is computed once, at its smaller-id end, which adds minus its
+    term to the partner's ``f`` (the partner's own term bitwise: the
+    separation is the negated one). Rows are walked in increasing id, so a
+    row has received its backward pairs' terms in increasing partner id
+    before it adds its forward ones: the same additions in the same order as
+    without, bitwise, in half the pair terms. Without them, every row computes
+    every pair (``pull`` all ones).
     """
     if not x.flags.c_contiguous:
         raise ValueError("contact_forces: x must be C-contiguous (it is read flat)")
+    if not f.flags.c_contiguous:
+        raise ValueError("contact_forces: f must be C-contiguous (it is written flat)")
+    if pull is None:
+        fwd = np.zeros(len(rows), dtype=np.int64)
+        pull = np.ones(f.shape[0], dtype=np.uint8)
     return _CONTACT_FORCES[x.shape[1]](
         x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
-        want_energy, per,
+        want_energy, per, fwd, pull,
     )  # fmt: skip
 
 
