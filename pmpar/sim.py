@@ -400,7 +400,11 @@ class Simulation:
                 st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
                 self._f_buf, self.period,
             )  # fmt: skip
-            # each pair of two rows without a ghost partner computed once (pushed)
+            # each pair of two rows without a ghost partner computed once (pushed): the
+            # lists are symmetric (both ends of a bond agree on its state) and so must
+            # be the pairs' laws
+            if not np.array_equal(self.pair_law, self.pair_law.T):
+                raise RunError("internal: the pair-law table is not symmetric")
             self.c_fwd, self.c_pull = kernels.contact_push_plan(
                 st.gid, n, self.c_rows, self.c_start, self.c_cand
             )

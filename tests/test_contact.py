@@ -307,7 +307,7 @@ def test_pushed_contact_pairs_give_the_pulled_sums_bitwise(d):
     # to the partner: the same forces and energy, bit for bit, as every row computing
     # every pair; with ghosts, pairs broken since the build (some to ghosts: those rows
     # pull from then on), a periodic axis, and rows at one place
-    from pmpar.kernels import contact_candidates, contact_forces, contact_push_plan, merge_pairs
+    from pmpar.kernels import INTACT, contact_candidates, contact_forces, contact_push_plan
     from pmpar.kernels.laws import _S0
 
     rng = np.random.default_rng(3 + d)
@@ -323,30 +323,47 @@ def test_pushed_contact_pairs_give_the_pulled_sums_bitwise(d):
         x = rng.uniform(0.0, 1.0, (n, d)) * box
         x = x[np.argsort(x[:, 0])]  # the ghosts beyond the owned rows along x, as a slab's
         x[5] = x[6]
-        gid = np.sort(rng.permutation(10 * n)[:n]).astype(np.int64)  # owned rows in id order
-        gid[n_owned:] = rng.permutation(gid[n_owned:])
+        # and a few ghosts next to rows far from the others, bonded to them at the build:
+        # when the bond breaks, the row gains a ghost partner and must pull from then on
+        lone = np.array([40, 200, 360])  # (2 mm apart along x: beyond reach of each other)
+        x[n_owned : n_owned + len(lone)] = x[lone] + 0.05 * distance / np.sqrt(d)
+        # owned rows in id order; the ghosts' ids below and above theirs (two neighbours)
+        ids = np.sort(rng.permutation(10 * n)[:n]).astype(np.int64)
+        gid = np.concatenate(
+            [ids[100 : 100 + n_owned], rng.permutation(np.r_[ids[:100], ids[100 + n_owned :]])]
+        )
         mat = rng.integers(0, 2, size=n).astype(np.int32)
+        # pairs bonded at the build that broke since (the merged lists): close pairs,
+        # both ends where both are owned, one end where the partner is a ghost
         z = 6 if d == 2 else 12
         nbr = np.full((n_owned, z), -1, dtype=np.int32)
         state = np.zeros((n_owned, z), dtype=np.int8)
+        used = np.zeros(n_owned, dtype=np.int64)
+        broke = []
+        for i in np.concatenate([lone, rng.permutation(n_owned)[:150]]):
+            r = np.sqrt(np.sum((x - x[i]) ** 2, axis=1))
+            close = np.flatnonzero((r < 0.9 * distance) & (np.arange(n) != i))
+            for j in close[np.argsort(r[close])][:2]:  # the nearest two
+                if used[i] == z or (j < n_owned and used[j] == z) or (i, j) in broke:
+                    continue
+                for a, b in ((i, j), (j, i)) if j < n_owned else ((i, j),):
+                    nbr[a, used[a]], state[a, used[a]] = b, INTACT
+                    used[a] += 1
+                    broke.append((int(a), int(b)))
         rows, start, cand = contact_candidates(
             x, gid, n_owned, reach, nbr, state, np.zeros((0, d)), per
         )
+        lists = {int(i): set(cand[start[t] : start[t + 1]]) for t, i in enumerate(rows)}
+        for i, js in lists.items():  # symmetric between owned rows, as the push needs
+            assert all(i in lists[j] for j in js if j < n_owned)
         fwd, pull = contact_push_plan(gid, n_owned, rows, start, cand)
         assert 0 < np.count_nonzero(pull) < len(rows)  # rows of both kinds
-        # pairs broken since the build: both ends where both are owned, one end to a ghost
-        pairs = set()
-        for i, j in rng.integers(0, n, size=(80, 2)):
-            if i != j and i < n_owned:
-                pairs.add((int(i), int(j)))
-                if j < n_owned:
-                    pairs.add((int(j), int(i)))
-        have = {(int(i), int(j)) for t, i in enumerate(rows) for j in cand[start[t] : start[t + 1]]}
-        pairs = sorted(pairs - have, key=lambda p: (p[0], gid[p[1]]))
-        ex_row = np.array([p[0] for p in pairs], dtype=np.int64)
-        ex_j = np.array([p[1] for p in pairs], dtype=np.int64)
-        ex_row, ex_j = merge_pairs(gid, np.zeros(0, np.int64), np.zeros(0, np.int64), ex_row, ex_j)
-        pull[ex_row[ex_j >= n_owned]] = 1  # as Simulation._add_contact_pairs
+        broke.sort(key=lambda p: (p[0], gid[p[1]]))
+        ex_row = np.array([p[0] for p in broke], dtype=np.int64)
+        ex_j = np.array([p[1] for p in broke], dtype=np.int64)
+        to_ghost = ex_row[ex_j >= n_owned]
+        assert np.any(pull[to_ghost] == 0) and len(ex_row) > 100  # rows that now pull
+        pull[to_ghost] = 1  # as Simulation._add_contact_pairs
         f0 = rng.normal(size=(n_owned, d))
         pushed, pulled = f0.copy(), f0.copy()
         args = (x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, 2.0)

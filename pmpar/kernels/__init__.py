@@ -33,7 +33,8 @@ module                              what it holds
                                     the rebuild check (:func:`set_reference`,
                                     :func:`max_displacement2`), :func:`gather_rows`
 :mod:`~pmpar.kernels.contact`       Verlet lists (:func:`contact_candidates`),
-                                    :func:`contact_forces`,
+                                    :func:`contact_forces` (each pair once where
+                                    :func:`contact_push_plan` allows),
                                     :func:`merged_contact_lists`
 :mod:`~pmpar.kernels.graph`         fragments: :func:`local_components` (union-find),
                                     :func:`min_label_per_root`
@@ -49,6 +50,16 @@ arithmetic, so both endpoints of a bond compute the bitwise-same length and
 take the same breaking decision — on whichever rank each of them lives.
 Reductions (energies, counts) count a bond once, at its endpoint with the
 smaller global id.
+
+Contact forces follow the same order: each row's partners in increasing
+global id, a pair computed once at its smaller-id end where neither end has
+a ghost partner, and at each end otherwise (:func:`contact_forces`).
+
+Helpers called inside a loop take scalars or tuples, never arrays: numba
+increfs and decrefs every array a (inlined or not) helper is passed,
+atomically, at every call, and that cost more than the arithmetic
+(binning the candidate search 20 of 54 ms; the blast's line index 40 % of
+its step; the fused leapfrog of the scalar rows).
 
 numba resolves a compiled function's globals in the module that defines it,
 so each module imports what its kernels call (inlined helpers included).

@@ -251,6 +251,8 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
                                         e_row[m] = j
                                         e_par[m] = i
                                         m += 1
+    if m == 0:  # an unbroken solid: no per-row temporaries
+        return np.zeros(0, dtype=np.int32), np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32)
     # per owned row (counting sort by row), then each list by global id
     cnt = np.zeros(n_owned + 1, dtype=np.int64)
     for e in range(m):
@@ -534,6 +536,8 @@ def contact_forces(
     if pull is None:
         fwd = np.zeros(len(rows), dtype=np.int64)
         pull = np.ones(f.shape[0], dtype=np.uint8)
+    if len(pull) != f.shape[0] or len(fwd) != len(rows):  # (the kernel reads them unchecked)
+        raise ValueError("contact_forces: pull needs a flag per row of f, fwd an entry per row")
     return _CONTACT_FORCES[x.shape[1]](
         x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
         want_energy, per, fwd, pull,
