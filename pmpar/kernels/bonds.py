@@ -32,7 +32,11 @@ from .runs import (
     _run_sum2,
     _run_sum3,
     _run_terms2,
+    _run_terms2_lj,
+    _run_terms2_soft,
     _run_terms3,
+    _run_terms3_lj,
+    _run_terms3_soft,
     bond_runs,
 )
 from .separation import _sep_into
@@ -210,9 +214,22 @@ def _make_bond_kernels(D):
                 softb, rpb = laws[lw, _KIND] == 2.0, laws[lw, _RP]
                 Gb, Hb = laws[lw, _G], laws[lw, _H]
                 ipb, iqb = int(laws[lw, _P]), int(laws[lw, _Q])
-                if D == 3:  # a constant: numba prunes the other branch
+                # (D a constant: numba prunes the other dimension; one loop per law)
+                if D == 3 and ljb:
+                    whole = _run_terms3_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
+                                           rcb, ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                elif D == 3 and softb:
+                    whole = _run_terms3_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
+                                             rcb, ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                elif D == 3:
                     whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
                                         ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                elif ljb:
+                    whole = _run_terms2_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
+                                           rcb, ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                elif softb:
+                    whole = _run_terms2_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
+                                             rcb, ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
                 else:
                     whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
                                         ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip

@@ -44,8 +44,14 @@ RUN_MIN = 8
 # pmpar.kernels.bonds.)
 
 
-def _make_run_kernels(D):
+def _make_run_kernels(D, KIND=0):
     """Compile the vectorised run loops of the push kernel for dimension ``D``.
+
+    ``run_terms`` is compiled for one law kind ``KIND`` (0 Eq. 15, 1 Eq. 1, 2
+    the softening law; its ``lj`` and ``soft`` arguments must match): with the
+    kind a runtime flag, LLVM if-converted the loop and every linear bond
+    paid Eq. 1's and the softening branch's divides too (the pristine FCC
+    block 13 % slower from 0f9b025 on, measured interleaved).
 
     Module-level functions (not closures of the push kernel): a compiled
     function referenced from a closure cell would change numba's cache key in
@@ -57,6 +63,8 @@ def _make_run_kernels(D):
     """
     Z = 6 if D == 2 else 12
     ZH = Z // 2
+    LJ = KIND == 1
+    SOFT = KIND == 2
 
     @njit(cache=True, error_model="numpy", inline="always")
     def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, lj, G, H, ip, iq, soft, rp,
@@ -106,10 +114,10 @@ def _make_run_kernels(D):
                         d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
                         r2 += d2 * d2
                     r = math.sqrt(r2)
-                    if lj:  # Eq. 1, Eq. 5 (lj is the same for the whole loop: hoisted)
+                    if LJ:  # Eq. 1, Eq. 5 (a compile-time constant: the others pruned)
                         ir = 1.0 / r
                         c = (-G * _ipow(ir, ip) + H * _ipow(ir, iq)) / r
-                    elif soft and r > rp:  # the softening branch, as _force writes it
+                    elif SOFT and r > rp:  # the softening branch, as _force writes it
                         c = -S0 * (rp - r0) * (rt - r) / (rt - rp) / r
                     else:
                         c = -S0 * (r - r0) / r  # Eq. 15, Eq. 5, as in the scalar rows
@@ -139,10 +147,10 @@ def _make_run_kernels(D):
                     d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
                     r2 += d2 * d2
                 r = math.sqrt(r2)
-                if lj:
+                if LJ:
                     ir = 1.0 / r
                     c = (-G * _ipow(ir, ip) + H * _ipow(ir, iq)) / r
-                elif soft and r > rp:
+                elif SOFT and r > rp:
                     c = -S0 * (rp - r0) * (rt - r) / (rt - rp) / r
                 else:
                     c = -S0 * (r - r0) / r
@@ -222,6 +230,9 @@ def _make_run_kernels(D):
 
 _run_terms2, _run_sum2, _advance_rows2 = _make_run_kernels(2)
 _run_terms3, _run_sum3, _advance_rows3 = _make_run_kernels(3)
+#: run_terms for Eq. 1 and the softening law (run_sum and advance_rows do not depend on it)
+_run_terms2_lj, _run_terms2_soft = _make_run_kernels(2, 1)[0], _make_run_kernels(2, 2)[0]
+_run_terms3_lj, _run_terms3_soft = _make_run_kernels(3, 1)[0], _make_run_kernels(3, 2)[0]
 
 
 #: term buffer of the vectorised push, one per dimension (pmpar runs one thread per rank)
