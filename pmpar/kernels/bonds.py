@@ -214,25 +214,25 @@ def _make_bond_kernels(D):
                 softb, rpb = laws[lw, _KIND] == 2.0, laws[lw, _RP]
                 Gb, Hb = laws[lw, _G], laws[lw, _H]
                 ipb, iqb = int(laws[lw, _P]), int(laws[lw, _Q])
-                # (D a constant: numba prunes the other dimension; one loop per law)
+                # (D and the kind compile-time constants: numba prunes the other loops)
                 if D == 3 and ljb:
                     whole = _run_terms3_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                           rcb, ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                                           rcb, Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
                 elif D == 3 and softb:
                     whole = _run_terms3_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                             rcb, ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                                             rcb, Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
                 elif D == 3:
                     whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
-                                        ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                                        Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
                 elif ljb:
                     whole = _run_terms2_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                           rcb, ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                                           rcb, Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
                 elif softb:
                     whole = _run_terms2_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                             rcb, ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                                             rcb, Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
                 else:
                     whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
-                                        ljb, Gb, Hb, ipb, iqb, softb, rpb, T)  # fmt: skip
+                                        Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
                 if whole:
                     if D == 3:
                         _run_sum3(ff, a, m, offs, order, b, T)

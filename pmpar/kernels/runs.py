@@ -48,7 +48,7 @@ def _make_run_kernels(D, KIND=0):
     """Compile the vectorised run loops of the push kernel for dimension ``D``.
 
     ``run_terms`` is compiled for one law kind ``KIND`` (0 Eq. 15, 1 Eq. 1, 2
-    the softening law; its ``lj`` and ``soft`` arguments must match): with the
+    the softening law; the caller picks the one of the run's law): with the
     kind a runtime flag, LLVM if-converted the loop and every linear bond
     paid Eq. 1's and the softening branch's divides too (the pristine FCC
     block 13 % slower from 0f9b025 on, measured interleaved).
@@ -67,12 +67,11 @@ def _make_run_kernels(D, KIND=0):
     SOFT = KIND == 2
 
     @njit(cache=True, error_model="numpy", inline="always")
-    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, lj, G, H, ip, iq, soft, rp,
-                  T):  # fmt: skip
+    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, G, H, ip, iq, rp, T):
         """Terms of the forward bonds of rows ``a..a+m-1`` (one run, one law), into ``T``.
 
-        The law is Eq. 15 (``S0``, ``r0``), with ``lj`` Eq. 1 with integer
-        exponents ``ip, iq <= IPOW_MAX`` (``G``, ``H``), or with ``soft`` the
+        The law is the compiled kind's: Eq. 15 (``S0``, ``r0``), Eq. 1 with
+        integer exponents ``ip, iq <= IPOW_MAX`` (``G``, ``H``), or the
         softening law (Eq. 15 to the peak at ``rp``, then linear to zero at
         ``rt``), as the scalar rows compute them (:func:`_force`, :func:`_ipow`):
         bitwise the same terms.
