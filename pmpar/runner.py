@@ -115,7 +115,8 @@ def _touch() -> None:
         st = sim.store
         d = st.x.shape[1]
         rows, fv = np.empty(st.n_owned, dtype=np.int64), np.empty((st.n_owned, d))
-        rigid_contacts(st.x, st.n_owned, np.zeros(d), 0.5, 1.0, np.ones(d, dtype=np.bool_),
-                       np.zeros(d), np.zeros_like(st.x), rows, fv)  # fmt: skip
+        every = np.arange(st.n_owned, dtype=np.int64)
+        rigid_contacts(st.x, every, st.n_owned, np.zeros(d), 0.5, 1.0, np.ones(d, dtype=np.bool_),
+                       np.zeros(d), np.zeros_like(st.x), rows, fv, True)  # fmt: skip
         none = np.zeros(0, dtype=np.int64)
         kernels.merge_pairs(st.gid, none, none, none, none)

@@ -343,8 +343,62 @@ def test_rigid_contacts_are_the_numpy_expression():
         f_want[want] += fv_want
         f = f0.copy()
         rows, fv = np.empty(4000, dtype=np.int64), np.empty((4000, d))
-        m = rigid_contacts(x, n, X, R, K, mask, per, f, rows, fv)
+        m = rigid_contacts(x, np.arange(n), n, X, R, K, mask, per, f, rows, fv, True)
         assert m == len(want) > 50
         assert np.array_equal(rows[:m], want), (d, mask, per)
         assert np.array_equal(fv[:m], fv_want), (d, mask, per, np.sum(fv[:m] != fv_want))
         assert np.array_equal(f, f_want), (d, mask, per)
+        # candidates: any increasing superset of the rows inside gives the same
+        sub = np.union1d(want, rng.choice(n, size=n // 3, replace=False))
+        f2, rows2, fv2 = f0.copy(), np.empty(4000, dtype=np.int64), np.empty((4000, d))
+        m2 = rigid_contacts(x, sub, len(sub), X, R, K, mask, per, f2, rows2, fv2, True)
+        assert m2 == m and np.array_equal(rows2[:m], want)
+        assert np.array_equal(fv2[:m], fv_want) and np.array_equal(f2, f_want)
+        # without push: the rows within R listed, nothing written
+        f3, fv3 = f0.copy(), np.full((4000, d), 7.0)
+        m3 = rigid_contacts(x, np.arange(n), n, X, R, K, mask, per, f3, rows2, fv3, False)
+        assert m3 == m and np.array_equal(rows2[:m], want)
+        assert np.array_equal(f3, f0) and np.all(fv3 == 7.0)
+
+
+def test_rigid_candidates_give_the_pass_over_all_rows_bitwise(monkeypatch):
+    # the indenter pass over its candidate rows (remade at rebuilds and when the
+    # body has moved a skin) against the pass over every row: the same run, bit
+    # for bit, through contacts, broken bonds and the indenter's slowing down
+    from ledger_cases import deck_text
+
+    from pmpar.loads.rigid import Rigid
+
+    # the tup starts 6 mm higher and faster: it moves skins before it touches
+    text = deck_text("indenter", 0.5).replace("[0.15, 0.0649]", "[0.15, 0.0709]")
+    text = text.replace("[0.0, -10.0]", "[0.0, -30.0]")
+    made = {"rebuild": 0, "moved": 0, "fewer": 0}
+    orig = Rigid._candidates
+
+    def counted(self, sim):
+        key = self._cand_key
+        cand, nc = orig(self, sim)
+        if self._cand_key is not key:  # a list was made
+            made["rebuild" if self._cand_key != key else "moved"] += 1
+            made["fewer"] += nc < sim.store.n_owned // 4
+        return cand, nc
+
+    def everyone(self, sim):
+        n = sim.store.n_owned
+        return np.arange(n, dtype=np.int64), n
+
+    runs = []
+    for how in (counted, everyone):
+        monkeypatch.setattr(Rigid, "_candidates", how)
+        sim = make_sim(text)
+        for _ in range(1500):
+            sim.step()
+        tup = sim.loads[0]
+        runs.append((sim.store.x[: sim.store.n_owned].copy(), tup.X.copy(), tup.V.copy(),
+                     sim.broken_local, sim.n_rebuilds))  # fmt: skip
+    (xa, Xa, Va, ba, na), (xb, Xb, Vb, bb, nb) = runs
+    assert na == nb > 3 and ba == bb > 0
+    assert np.array_equal(xa, xb) and np.array_equal(Xa, Xb) and np.array_equal(Va, Vb)
+    # both kinds of list were made, and they were short
+    assert made["moved"] >= 2 and made["rebuild"] >= 3, made
+    assert made["fewer"] == made["moved"] + made["rebuild"], made

@@ -34,21 +34,27 @@ from .blast import work_half
 
 
 @njit(cache=True)
-def rigid_contacts(x, n, X, R, K, mask, per, f, rows, fv):
-    """Rows of ``0..n-1`` inside the rigid body, and its push on them, added to ``f``.
+def rigid_contacts(x, cand, nc, X, R, K, mask, per, f, rows, fv, push):
+    """Rows of ``cand[:nc]`` inside the rigid body, and its push on them, added to ``f``.
 
     ``delta = R - r`` (``r`` the distance to ``X`` over the axes of ``mask``,
     the nearest image along axes with ``per[c] > 0``), ``F = K delta^2`` along
-    ``x_i - X``. Writes the rows and their forces into ``rows`` and ``fv``
-    (at least ``n`` long) and returns how many. The squared distance is summed
-    in axis order; otherwise scalar for scalar the numpy expression it
-    replaced (2D runs bitwise the same; in 3D numpy's einsum added axes 0 and
-    2 first, so 3D runs with a rigid body moved in the last bits).
+    ``x_i - X`` (with ``push``). Writes the rows and their forces into ``rows`` and ``fv``
+    (at least ``nc`` long) and returns how many; the rows come in the order
+    of ``cand`` (increasing: the sum into ``f`` and the gathered reaction do
+    not depend on which rows outside ``R`` the candidates hold). Without
+    ``push`` only the rows within ``R`` are listed (``K``, ``f`` and
+    ``fv`` are not used: :meth:`Rigid.apply`'s candidate search). The squared
+    distance is summed in axis order; otherwise scalar for scalar the numpy
+    expression it replaced (2D runs bitwise the same; in 3D numpy's einsum
+    added axes 0 and 2 first, so 3D runs with a rigid body moved in the last
+    bits).
     """
     d = x.shape[1]
     a = np.zeros(3)
     m = 0
-    for i in range(n):
+    for k in range(nc):
+        i = cand[k]
         r2 = 0.0
         for c in range(d):
             v = 0.0
@@ -60,14 +66,16 @@ def rigid_contacts(x, n, X, R, K, mask, per, f, rows, fv):
             r2 += v * v
         if not r2 < R * R:
             continue
+        rows[m] = i
+        m += 1
+        if not push:
+            continue
         r = math.sqrt(r2)
         delta = R - r
         coef = K * delta * delta / (r if r > 0.0 else 1.0)
-        rows[m] = i
         for c in range(d):
-            fv[m, c] = coef * a[c]
-            f[i, c] += fv[m, c]
-        m += 1
+            fv[m - 1, c] = coef * a[c]
+            f[i, c] += fv[m - 1, c]
     return m
 
 
@@ -100,6 +108,11 @@ class Rigid:
         self.fv = np.zeros((0, d))
         self._rows_buf = np.empty(0, dtype=np.int64)
         self._f_buf = np.empty((0, d))
+        #: rows that can be inside the body until the list is made again (_candidates)
+        self._cand = np.zeros(0, dtype=np.int64)
+        self._cand_key = None  # (sim.n_rebuilds, owned rows) when the list was made
+        self._cand_X = self.X.copy()  # the body's centre then
+        self._all = np.zeros(0, dtype=np.int64)  # 0..n_owned-1
         self._count = np.zeros(1, dtype=np.int64)  # this rank's contacts, for the Allgather
         self._counts = np.zeros(sim.comm.Get_size(), dtype=np.int64)
         self.work_local = 0.0  # this rank's work of the contact forces on the body
@@ -116,38 +129,74 @@ class Rigid:
             ] + work
         return [(f"{self.name}_force", (len(self.X),), "N")] + work
 
+    #: the candidates' reach beyond R, in skins (2: see _candidates; the rest rounding)
+    REACH_SKINS = 2.02
+
+    def _candidates(self, sim):
+        """The owned rows that can be inside the body at this step, in increasing order.
+
+        Between two rebuilds of the body no particle moves more than skin/2
+        from where it was at the rebuild (the rebuild check; with contact on it
+        watches every particle). The list holds the rows within ``R + 2 skin``
+        of the centre ``X_c`` when it was made, after a rebuild or once the
+        centre has moved more than one skin from ``X_c``. A particle then has
+        moved less than a skin since the list was made and the centre at most
+        one, so a row outside the list is farther than ``R`` from the centre:
+        the contacts, their order and their sums are those of a pass over all
+        rows. Without contact the check does not watch rows without a bond,
+        and every row is a candidate.
+        """
+        n = sim.store.n_owned
+        if len(self._all) != n:
+            self._all = np.arange(n, dtype=np.int64)
+        if not sim.contact.enabled:
+            return self._all, n
+        moved = (self.X - self._cand_X)[self.mask]
+        key = (sim.n_rebuilds, n)
+        if key != self._cand_key or float(moved @ moved) > sim.skin * sim.skin:
+            reach = self.R + self.REACH_SKINS * sim.skin
+            m = rigid_contacts(sim.store.x, self._all, n, self.X, reach, 0.0, self.mask,
+                               self._per, sim.f, self._rows_buf, self._f_buf, False)  # fmt: skip
+            self._cand = self._rows_buf[:m].copy()
+            self._cand_key = key
+            self._cand_X = self.X.copy()
+        return self._cand, len(self._cand)
+
     def apply(self, sim) -> None:
         st = sim.store
         n = st.n_owned
         if len(self._rows_buf) < n:  # (grown with the rank's rows: rebalancing)
             self._rows_buf = np.empty(n, dtype=np.int64)
             self._f_buf = np.empty((n, len(self.X)))
-        m = rigid_contacts(st.x, n, self.X, self.R, self.K, self.mask, self._per, sim.f,
-                           self._rows_buf, self._f_buf)  # fmt: skip
+        cand, nc = self._candidates(sim)
+        m = rigid_contacts(st.x, cand, nc, self.X, self.R, self.K, self.mask, self._per, sim.f,
+                           self._rows_buf, self._f_buf, True)  # fmt: skip
         rows, fv = self._rows_buf[:m].copy(), self._f_buf[:m].copy()
         self.rows, self.fv = rows, fv
         self.work_pending = work_half(sim, fv, st.v[rows]) if len(rows) else 0.0
         # the reaction on the rigid body: an ordered sum over all ranks' contacts
         comm = sim.comm
-        gid = st.gid[rows]
         self._count[0] = len(rows)
         counts = self._counts
         comm.Allgather(self._count, counts)
         tot = int(counts.sum())
         self.n_contacts = tot
+        dd = fv.shape[1]
         if tot == 0:  # no contact anywhere: no force, nothing to gather
-            self.F = np.zeros(fv.shape[1])
+            self.F = np.zeros(dd)
             if self.moving:
                 self.Vk = self.V.copy()
             return
-        g_all = np.empty(tot, dtype=np.int64)
-        f_all = np.empty((tot, fv.shape[1]))
+        # one gather of (gid, force) rows: the ids as doubles (exact below 2^53)
+        mine = np.empty((len(rows), 1 + dd))
+        mine[:, 0] = st.gid[rows]
+        mine[:, 1:] = fv
+        every = np.empty((tot, 1 + dd))
         displ = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        comm.Allgatherv(gid, [g_all, (counts, displ), MPI.INT64_T])
-        dd = fv.shape[1]
-        comm.Allgatherv(np.ascontiguousarray(fv), [f_all, (counts * dd, displ * dd), MPI.DOUBLE])
-        order = np.argsort(g_all, kind="stable")
-        self.F = -np.sum(f_all[order], axis=0)
+        w = 1 + dd
+        comm.Allgatherv(mine, [every, (counts * w, displ * w), MPI.DOUBLE])
+        order = np.argsort(every[:, 0], kind="stable")
+        self.F = -np.sum(every[order, 1:], axis=0)
         if self.moving:
             if sim.step_index == 0:
                 self.Vk = self.V.copy()
@@ -182,3 +231,4 @@ class Rigid:
         d = len(self.X)
         self.X = np.array(a[:d], dtype=np.float64)
         self.V = np.array(a[d:], dtype=np.float64)
+        self._cand_key = None  # the candidates were found around the old centre
