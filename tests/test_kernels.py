@@ -444,3 +444,22 @@ def test_map_partners_finds_every_site(kind):
                 want[i, s] = where.get(int(st.key[i] + dk), -1)
     assert np.array_equal(st.nbr[:n], want)
     assert np.count_nonzero(want >= 0) > 5 * n  # most slots have a partner
+
+
+def test_take_broken_now_finds_every_mark_in_row_and_slot_order():
+    # against numpy, on sizes that are not whole words, marks in the tail
+    # bytes, in every byte of a word, next to other states, and none
+    from pmpar.kernels import BROKEN, BROKEN_NOW, take_broken_now
+
+    rng = np.random.default_rng(7)
+    for rows, z, k in ((1, 6, 6), (7, 6, 5), (333, 12, 40), (1001, 12, 2000), (50, 12, 0)):
+        st = rng.choice(np.array([0, 1, 2, 4], dtype=np.uint8), size=(rows, z))
+        flat = st.reshape(-1)
+        flat[rng.choice(flat.size, size=min(k, flat.size), replace=False)] = BROKEN_NOW
+        if k:
+            flat[-1] = BROKEN_NOW  # the last byte, past the whole words
+        want_rows, want_slots = np.nonzero(st == BROKEN_NOW)
+        after = np.where(st == BROKEN_NOW, BROKEN, st)
+        got_rows, got_slots = take_broken_now(st)
+        assert np.array_equal(got_rows, want_rows) and np.array_equal(got_slots, want_slots)
+        assert np.array_equal(st, after)

@@ -37,22 +37,43 @@ def _bonded(st):
     return st == INTACT or st == WRAP
 
 
+#: a byte BROKEN_NOW in every byte of a word, and the bytes' low and high bits
+_MARKS = np.uint64(0x0101010101010101 * BROKEN_NOW)
+_LOW = np.uint64(0x0101010101010101)
+_HIGH = np.uint64(0x8080808080808080)
+
+
 @njit(cache=True)
 def take_broken_now(state):
-    """Rows and slots of the bonds marked BROKEN_NOW, which become BROKEN (in place)."""
+    """Rows and slots of the bonds marked BROKEN_NOW, which become BROKEN (in place).
+
+    In row order, and slot order within a row. Few bonds break in a step, so
+    the scan counts the marks of the flat state (a loop the compiler
+    vectorises), then reads it eight bytes at a time and looks into a word
+    only if one of its bytes is a mark (``haszero(w ^ marks)``, exact).
+    """
+    z = state.shape[1]
+    sf = state.reshape(-1)
+    n = sf.shape[0]
     m = 0
-    for i in range(state.shape[0]):
-        for s in range(state.shape[1]):
-            if state[i, s] == BROKEN_NOW:
-                m += 1
+    for k in range(n):
+        m += sf[k] == BROKEN_NOW
     rows = np.empty(m, dtype=np.int64)
     slots = np.empty(m, dtype=np.int64)
+    if m == 0:
+        return rows, slots
+    n8 = n // 8
+    words = sf[: 8 * n8].view(np.uint64)
     m = 0
-    for i in range(state.shape[0]):
-        for s in range(state.shape[1]):
-            if state[i, s] == BROKEN_NOW:
-                state[i, s] = BROKEN
-                rows[m] = i
-                slots[m] = s
+    for q in range(n8 + 1):
+        if q < n8:
+            v = words[q] ^ _MARKS
+            if ((v - _LOW) & ~v & _HIGH) == 0:  # no byte of the word is a mark
+                continue
+        for k in range(8 * q, min(8 * q + 8, n)):
+            if sf[k] == BROKEN_NOW:
+                sf[k] = BROKEN
+                rows[m] = k // z
+                slots[m] = k % z
                 m += 1
     return rows, slots
