@@ -354,6 +354,18 @@ def contact_tangent(pi, pj, sep, coef, u, out):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _sym_spread(a00, a01, a02, a11, a12, a22):
+    """Mean ``qq``, squared spread ``p2`` (six times the variance of the eigenvalues),
+    norm ``scale`` and the shifted diagonal of a symmetric 3x3 block (Smith 1961)."""
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    qq = (a00 + a11 + a22) / 3.0
+    scale = abs(a00) + abs(a11) + abs(a22) + 2.0 * (abs(a01) + abs(a02) + abs(a12))
+    b00, b11, b22 = a00 - qq, a11 - qq, a22 - qq
+    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+    return qq, p2, scale, b00, b11, b22
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _sym_top(three, a00, a01, a02, a11, a12, a22):
     """Largest eigenvalue of a symmetric 2x2 (``a00, a01, a11``) or 3x3 block, closed form.
 
@@ -366,11 +378,7 @@ def _sym_top(three, a00, a01, a02, a11, a12, a22):
         lam = h + math.sqrt(0.25 * (a00 - a11) * (a00 - a11) + a01 * a01)
         scale = abs(a00) + abs(a11) + 2.0 * abs(a01)
         return lam + 1e-12 * scale
-    p1 = a01 * a01 + a02 * a02 + a12 * a12
-    qq = (a00 + a11 + a22) / 3.0
-    scale = abs(a00) + abs(a11) + abs(a22) + 2.0 * (abs(a01) + abs(a02) + abs(a12))
-    b00, b11, b22 = a00 - qq, a11 - qq, a22 - qq
-    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+    qq, p2, scale, b00, b11, b22 = _sym_spread(a00, a01, a02, a11, a12, a22)
     if p2 <= 0.0:
         lam = qq
     else:
@@ -383,6 +391,23 @@ def _sym_top(three, a00, a01, a02, a11, a12, a22):
         rr = det / (2.0 * pp * pp * pp)
         rr = min(max(rr, -1.0), 1.0)
         lam = qq + 2.0 * pp * math.cos(math.acos(rr) / 3.0)
+    return lam + 1e-12 * scale
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _sym_top_above(three, a00, a01, a02, a11, a12, a22):
+    """Never below what :func:`_sym_top` returns, in floating point too; no acos, no cos.
+
+    3x3: ``qq + 2 pp``, :func:`_sym_top`'s value with the cosine taken as 1
+    (the same ``qq`` and ``pp``; ``(2 pp) c <= 2 pp`` for ``c <= 1``, and a
+    sum is monotone in its terms, so the bound holds after rounding). On
+    a block near isotropic, as in the bulk of a lattice, it is close to the
+    top eigenvalue. NaN where :func:`_sym_top` is.
+    """
+    if not three:
+        return _sym_top(three, a00, a01, a02, a11, a12, a22)
+    qq, p2, scale, _, _, _ = _sym_spread(a00, a01, a02, a11, a12, a22)
+    lam = qq if p2 <= 0.0 else qq + 2.0 * math.sqrt(p2 / 6.0)
     return lam + 1e-12 * scale
 
 
@@ -502,7 +527,13 @@ def local_bound_rows(
                 e12 += rig_plus[g_r, 1, 2]
                 e22 += rig_plus[g_r, 2, 2]
             g_r += 1
-        lam = _sym_top(three, e00, e01, e02, e11, e12, e22) / mass_of_mat[mi]
+        mass = mass_of_mat[mi]
+        # a row whose bound cannot pass the largest value so far needs no eigenvalue
+        # (the maximum and the count of non-finite values are unchanged: a non-finite
+        # block has a non-finite bound, and a comparison with NaN is false)
+        if _sym_top_above(three, e00, e01, e02, e11, e12, e22) / mass <= best:
+            continue
+        lam = _sym_top(three, e00, e01, e02, e11, e12, e22) / mass
         if not math.isfinite(lam):
             bad += 1
         elif lam > best:

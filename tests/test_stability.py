@@ -535,3 +535,35 @@ def test_a_body_that_blew_up_is_an_error():
     sim.store.x[3, 0] = np.nan
     with pytest.raises(RunError, match="not finite at step 0"):
         stability.estimate(sim)
+
+
+def test_the_cheap_block_bound_is_never_below_the_closed_form():
+    # local_bound_rows skips the eigenvalue of a row whose _sym_top_above cannot pass
+    # the maximum so far: it must never be below _sym_top, bit for bit, on blocks
+    # isotropic, near it, of rank one, indefinite, and with NaN
+    from pmpar.stability import _sym_top, _sym_top_above
+
+    rng = np.random.default_rng(5)
+    blocks = []
+    for _ in range(4000):
+        q, _r = np.linalg.qr(rng.normal(size=(3, 3)))
+        kind = rng.integers(4)
+        if kind == 0:  # isotropic, up to a rounding-sized spread
+            lam = rng.uniform(1.0, 2.0) * (1.0 + 1e-15 * rng.normal(size=3))
+        elif kind == 1:  # rank one
+            lam = np.array([rng.uniform(0.1, 10.0), 0.0, 0.0])
+        elif kind == 2:  # positive semi-definite
+            lam = rng.uniform(0.0, 10.0, size=3)
+        else:  # indefinite
+            lam = rng.normal(size=3)
+        a = (q * lam) @ q.T * 10.0 ** rng.integers(-6, 12)
+        blocks.append((a[0, 0], a[0, 1], a[0, 2], a[1, 1], a[1, 2], a[2, 2]))
+    blocks.append((2.0, 0.0, 0.0, 2.0, 0.0, 2.0))  # exactly isotropic
+    for b in blocks:
+        for three in (True, False):
+            assert _sym_top_above(three, *b) >= _sym_top(three, *b), (three, b)
+    nan = (np.nan, 0.0, 0.0, 1.0, 0.0, 1.0)
+    assert np.isnan(_sym_top_above(True, *nan)) and np.isnan(_sym_top(True, *nan))
+    # near isotropic (the bulk of a lattice) the bound is tight
+    iso = (3.0, 1e-3, 0.0, 3.0, 0.0, 3.0 + 1e-3)
+    assert _sym_top_above(True, *iso) < 1.001 * _sym_top(True, *iso)
