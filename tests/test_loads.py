@@ -402,3 +402,27 @@ def test_rigid_candidates_give_the_pass_over_all_rows_bitwise(monkeypatch):
     # both kinds of list were made, and they were short
     assert made["moved"] >= 2 and made["rebuild"] >= 3, made
     assert made["fewer"] == made["moved"] + made["rebuild"], made
+
+
+def test_a_supports_reaction_is_summed_when_measured():
+    # supports gather their reaction only in measure() (no collective per step): it is
+    # the sum of this step's contact forces in global-id order, and the indenter's,
+    # summed every step, is the same sum of its own contacts
+    from ledger_cases import deck_text
+
+    sim = make_sim(deck_text("indenter", 0.5))
+    touched = set()
+    for _ in range(1200):
+        sim.compute_forces()
+        got = {ld.name: ld.measure(sim) for ld in sim.loads}
+        for ld in sim.loads:
+            if len(ld.rows):
+                touched.add(ld.name)
+            order = np.argsort(sim.store.gid[ld.rows], kind="stable")
+            want = np.sum(ld.fv[order], axis=0)
+            if ld.moving:
+                assert np.array_equal(ld.F, -want)
+            else:
+                assert np.array_equal(got[ld.name][f"{ld.name}_force"], want)
+        sim.integrate()
+    assert {"tup", "left", "right"} <= touched, touched

@@ -16,7 +16,10 @@ represents.
 
 The force on the rigid body is the sum over contacts in global-id order
 (``Allgatherv`` of the few contact forces, then a sorted sum), so its motion
-is bitwise the same on any number of ranks. Recorded for an indenter, along
+is bitwise the same on any number of ranks: every step for an indenter, which
+moves with it; for a support, whose force is only recorded, at the steps it
+is measured. Each body tests only the rows that can reach it (within two
+skins at the last rebuild: :meth:`Rigid._candidates`). Recorded for an indenter, along
 its initial direction of motion ``e``: contact load ``-F . e`` [N],
 displacement ``(X - X0) . e`` [m], speed ``V . e`` [m/s] and energy absorbed
 ``M (|V0|^2 - |V|^2) / 2`` [J] — the four curves of the paper's Fig. 5.
@@ -115,6 +118,8 @@ class Rigid:
         self._all = np.zeros(0, dtype=np.int64)  # 0..n_owned-1
         self._count = np.zeros(1, dtype=np.int64)  # this rank's contacts, for the Allgather
         self._counts = np.zeros(sim.comm.Get_size(), dtype=np.int64)
+        self._reaction_due = False  # a support's F not summed yet for this step
+        self.n_contacts = 0  # contacts on all ranks at the last summed step
         self.work_local = 0.0  # this rank's work of the contact forces on the body
         self.work_pending = 0.0
 
@@ -174,8 +179,20 @@ class Rigid:
         rows, fv = self._rows_buf[:m].copy(), self._f_buf[:m].copy()
         self.rows, self.fv = rows, fv
         self.work_pending = work_half(sim, fv, st.v[rows]) if len(rows) else 0.0
-        # the reaction on the rigid body: an ordered sum over all ranks' contacts
+        if not self.moving:  # a support's reaction is read by measure() only: summed there
+            self._reaction_due = True
+            return
+        self.F = self._reaction(sim)
+        if sim.step_index == 0 or self.n_contacts == 0:  # (no contact: no kick, exactly V)
+            self.Vk = self.V.copy()
+        else:
+            self.Vk = self.V + (0.5 * sim.dt_prev / self.M) * self.F
+
+    def _reaction(self, sim) -> np.ndarray:
+        """The particles' force on the body at this step [N]: the contacts of all ranks
+        summed in global-id order (collective). Sets ``n_contacts``."""
         comm = sim.comm
+        rows, fv = self.rows, self.fv
         self._count[0] = len(rows)
         counts = self._counts
         comm.Allgather(self._count, counts)
@@ -183,25 +200,17 @@ class Rigid:
         self.n_contacts = tot
         dd = fv.shape[1]
         if tot == 0:  # no contact anywhere: no force, nothing to gather
-            self.F = np.zeros(dd)
-            if self.moving:
-                self.Vk = self.V.copy()
-            return
+            return np.zeros(dd)
         # one gather of (gid, force) rows: the ids as doubles (exact below 2^53)
         mine = np.empty((len(rows), 1 + dd))
-        mine[:, 0] = st.gid[rows]
+        mine[:, 0] = sim.store.gid[rows]
         mine[:, 1:] = fv
         every = np.empty((tot, 1 + dd))
         displ = np.concatenate([[0], np.cumsum(counts)[:-1]])
         w = 1 + dd
         comm.Allgatherv(mine, [every, (counts * w, displ * w), MPI.DOUBLE])
         order = np.argsort(every[:, 0], kind="stable")
-        self.F = -np.sum(every[order, 1:], axis=0)
-        if self.moving:
-            if sim.step_index == 0:
-                self.Vk = self.V.copy()
-            else:
-                self.Vk = self.V + (0.5 * sim.dt_prev / self.M) * self.F
+        return -np.sum(every[order, 1:], axis=0)
 
     def after_integrate(self, sim) -> None:
         if len(self.rows):  # (no contact on this rank: no work)
@@ -216,6 +225,9 @@ class Rigid:
 
     def measure(self, sim) -> dict:
         if not self.moving:
+            if self._reaction_due:  # (measure runs at the same steps on every rank)
+                self.F = self._reaction(sim)
+                self._reaction_due = False
             return {f"{self.name}_force": -self.F}
         return {
             f"{self.name}_load": float(-self.F @ self.e),
