@@ -313,11 +313,12 @@ def write_page(info, runs, res, names, cases, curves, plates) -> None:
     for name, r in res.items():
         w(f"| {name} | {r['n']} | {float(runs[name].spacing) * 1e3:.3f} | {r['dt']:.3g} | "
           f"{r['steps']} | {info[name]['wall_s']:.0f} |")  # fmt: skip
+    rates = [r["n"] * r["steps"] / info[name]["wall_s"] for name, r in res.items()]
     w(
-        "\nWall time is that of the whole `mpirun`. Other jobs shared the two cores during "
-        "some of these runs, so the times are upper bounds: on the idle machine the decks "
-        "run at 1.2-1.7e7 particle-steps/s (the default nylon-6,6 deck, 38 800 steps of "
-        "82 000 particles, in about 4 min).\n"
+        "\nWall time is that of the whole `mpirun`: start-up, thermo every "
+        f"{THERMO} steps and output included, and in the first run the compiling of the "
+        "kernels if the numba cache is empty. Over the whole runs that is "
+        f"{min(rates):.2g}-{max(rates):.2g} particle-steps/s.\n"
     )
     w("\n## Fig. 5: load, deflection, speed and absorbed energy\n")
     w(f"![curves](results/{curves.name})\n")
