@@ -363,7 +363,7 @@ class Simulation:
         self.n_migrated += migrate(self.comm, self.decomp, st)
         self.halo.build(st)
         missing = map_partners(st)
-        _release_freed_memory()  # its sort temporaries, before the contact search makes its own
+        _release_freed_memory(st.x.shape[0])  # its sort temporaries, before the contact search
         bad = kernels.check_slot_order(st.gid, st.nbr, self.forward, st.state)
         # the push kernel and the fused step need the owned rows in increasing id
         unsorted = kernels.unsorted_rows(st.gid, st.n_owned)
@@ -436,7 +436,7 @@ class Simulation:
         self._need_rebuild = False
         self._drift = 0.0
         self._exact = not self.drift_bound
-        _release_freed_memory()
+        _release_freed_memory(st.x.shape[0])
 
     def _set_reference(self, x: np.ndarray) -> None:
         """Remember the positions of this build for the rebuild check (float32, 12 B/particle).
@@ -1171,9 +1171,16 @@ def _libc_trim():
 _MALLOC_TRIM = _libc_trim()
 
 
-def _release_freed_memory() -> None:
-    """Give the rebuild's freed temporaries back to the OS (glibc keeps them otherwise)."""
-    if _MALLOC_TRIM is not None:
+#: rows of a rank from which a rebuild gives its freed temporaries back to the OS
+#: (each malloc_trim walks the heap, 0.7 ms at 40 000 rows, and the next rebuild
+#: faults the pages in again; below this a rank's temporaries are a few MB)
+TRIM_ROWS = 250_000
+
+
+def _release_freed_memory(rows: int) -> None:
+    """Give the rebuild's freed temporaries back to the OS (glibc keeps them otherwise),
+    on ranks with at least ``TRIM_ROWS`` rows (owned and ghost)."""
+    if _MALLOC_TRIM is not None and rows >= TRIM_ROWS:
         _MALLOC_TRIM(0)
 
 
