@@ -402,7 +402,8 @@ def _sym_top_above(three, a00, a01, a02, a11, a12, a22):
     (the same ``qq`` and ``pp``; ``(2 pp) c <= 2 pp`` for ``c <= 1``, and a
     sum is monotone in its terms, so the bound holds after rounding). On
     a block near isotropic, as in the bulk of a lattice, it is close to the
-    top eigenvalue. NaN where :func:`_sym_top` is.
+    top eigenvalue. Not finite where the block holds a NaN or an infinity
+    (then :func:`local_bound_rows` computes the closed form and counts it).
     """
     if not three:
         return _sym_top(three, a00, a01, a02, a11, a12, a22)
