@@ -424,7 +424,7 @@ class Simulation:
         self.runs = None  # free the old runs first
         self.runs = kernels.bond_runs(
             st.nbr, st.state, self.forward_slots, self.plan[0], self.plan[1], st.mat,
-            self.pair_law, self.law_table,
+            self.pair_law, self.law_table, n_own=n,
         )  # fmt: skip
         if self.hold.shape[0] != n:
             self.hold = np.zeros(n, dtype=np.uint8)

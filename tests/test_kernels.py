@@ -71,10 +71,12 @@ def _sim(kind, law, extra=""):
     return make_sim(DECK.format(kind=kind, law=law, lo0=[0.0] * len(c["size"]), **c))
 
 
-def _forces(sim, x, split, f_ext=None, want_energy=True):
+def _forces(sim, x, split, f_ext=None, want_energy=True, n_own=None):
     """Forces, states and counts with rows split as pull [0, lo), push [lo, hi), pull [hi, n).
 
     The kernels add the bond forces to ``f_ext`` (external forces; zero if None).
+    With ``n_own`` the runs vectorise rows bonded to the pull rows ``hi..n_own-1``
+    (as a Simulation's do).
     """
     st = sim.store
     n = st.n_owned
@@ -86,9 +88,22 @@ def _forces(sim, x, split, f_ext=None, want_energy=True):
         return f, state, out
     lo, hi = split
     rows = kernels.rows_pulling_below(st.nbr, state, lo, hi, sim.backward)
+    runs = None
+    if n_own is not None:
+        runs = kernels.bond_runs(st.nbr, state, sim.forward_slots, lo, hi, st.mat,
+                                 sim.pair_law, sim.law_table, n_own=n_own)  # fmt: skip
     tot = np.array(
         kernels.bond_forces_push(
-            x, st.mat, lo, hi, *common, rows, sim.backward, sim.forward_slots, sim.opposite
+            x,
+            st.mat,
+            lo,
+            hi,
+            *common,
+            rows,
+            sim.backward,
+            sim.forward_slots,
+            sim.opposite,
+            runs=runs,
         ),
         dtype=float,
     )
@@ -134,11 +149,18 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
         assert np.all(span[vec, :, 0] >= 0), split  # lattice lines: the intact rows are one range
         broke = np.add.reduceat(breaks[split[0] : split[1]], starts[:-1] - split[0]) > 0
         assert 0 < broke[vec].sum() < vec.sum(), split
-        f, s2, c = _forces(sim, x, split, f_ext, want_energy=False)
-        assert np.array_equal(f.view(np.int64), ref[0].view(np.int64)), split  # sign of 0 too
-        assert np.array_equal(s2, ref[1]), split
-        assert (c[1], c[3]) == (ref[2][1], ref[2][3]), split
-        assert c[2] == pytest.approx(ref[2][2], rel=1e-12), split
+        # rows bonded to the pull rows above hi: scalar, or vectorised without pushing
+        # to those partners (n_own, as a Simulation builds them)
+        pulled = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, *split, st.mat,
+                                   sim.pair_law, sim.law_table, n_own=n)[2]  # fmt: skip
+        if split[1] < n:
+            assert (pulled == -1).any(), split
+        for own in (None, n):
+            f, s2, c = _forces(sim, x, split, f_ext, want_energy=False, n_own=own)
+            assert np.array_equal(f.view(np.int64), ref[0].view(np.int64)), (split, own)
+            assert np.array_equal(s2, ref[1]), (split, own)
+            assert (c[1], c[3]) == (ref[2][1], ref[2][3]), (split, own)
+            assert c[2] == pytest.approx(ref[2][2], rel=1e-12), (split, own)
 
 
 @pytest.mark.parametrize("want_energy", [False, True])
@@ -376,8 +398,8 @@ def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, law, monkeypatch):
         if not vectorised:
             real = kernels.bond_runs
 
-            def scalar_runs(*a, real=real):
-                starts, offs, order, vec, span, law = real(*a)
+            def scalar_runs(*a, real=real, **kw):
+                starts, offs, order, vec, span, law = real(*a, **kw)
                 return starts, offs, order, np.zeros_like(vec), span, law
 
             monkeypatch.setattr(kernels, "bond_runs", scalar_runs)

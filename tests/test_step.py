@@ -221,6 +221,8 @@ def test_friction_halo_wait_is_halo_not_force():
     import time as _time
 
     text = BLASTED.format(v=0.0) + "[contact]\nfriction = 0.5\n"
+    # a first run compiles the kernels (a cold numba cache would time compiling as contact)
+    Simulation(deckmod.loads(text), MPI.COMM_SELF, log=None).run()
     sim = Simulation(deckmod.loads(text), MPI.COMM_SELF, log=None)
     assert sim.friction
     update = sim.halo.update

@@ -178,6 +178,8 @@ def _make_run_kernels(D, KIND=0):
         n = d * m
         for u in range(ZH):
             t = order[b, u]
+            if t < 0:  # partners are pull rows: they sum their own bonds
+                continue
             base = d * (a + offs[b, t])
             for q in range(n):
                 ff[np.uint64(base + q)] -= T[t, np.uint64(q)]
@@ -243,10 +245,11 @@ _SCRATCH = {d: (np.zeros(d * RUN_MAX), np.zeros(d * RUN_MAX + 1)) for d in (2, 3
 
 
 @njit(cache=True)
-def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
+def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pulled, fill):
     """Cut ``lo..hi-1`` into runs (see :func:`bond_runs`); count them, or also fill the arrays."""
     zh = fwd.shape[0]
     cur = np.full(zh, -1, np.int64)  # partner offset per slot in the open run (-1: none yet)
+    side = np.zeros(zh, np.bool_)  # per slot in the open run: its partners are rows >= hi
     # per slot in the open run: first and last+1 intact row, how many, and whether
     # a NO_BOND row came after the last intact one
     first = np.zeros(zh, np.int64)
@@ -263,7 +266,7 @@ def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
         ok_row = i < hi
         for t in range(zh if i < hi else 0):
             s = fwd[t]
-            if state[i, s] == INTACT and not i < nbr[i, s] < hi:
+            if state[i, s] == INTACT and not i < nbr[i, s] < n_own:
                 ok_row = False
             elif state[i, s] == INTACT and mat[nbr[i, s]] != mat[i]:
                 ok_row = False
@@ -278,14 +281,17 @@ def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
                     continue
                 if state[i, s] == INTACT:
                     join = join and nbr[i, s] - i == cur[t]
+                    # the partners of a slot are all push rows or all pull rows (>= hi,
+                    # which sum their own bonds: their terms are not pushed to them)
+                    join = join and (nbr[i, s] >= hi) == side[t]
                     # a lattice line ends where a slot had no bond at all (NO_BOND rows
                     # since its last intact row): the run ends there too, so that the
                     # intact rows of a pristine line are one range; broken bonds in
                     # between do not cut it (damaged material keeps long runs, with
                     # the states read)
                     join = join and not (last[t] < i and nobond[t])
-                else:  # the zero term still loads and stores row i + cur[t]
-                    join = join and i + cur[t] < hi
+                else:  # the zero term still loads (and, if pushed, stores) row i + cur[t]
+                    join = join and i + cur[t] < (n_own if side[t] else hi)
         if not join:
             if i > a:  # close [a, i)
                 if fill:
@@ -298,6 +304,7 @@ def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
                         k1 = last[t] - a if count[t] > 0 else 0
                         span[nr, t, 0] = k0 if count[t] == k1 - k0 else -1
                         span[nr, t, 1] = k1
+                        pulled[nr, t] = cur[t] >= 0 and side[t]
                 nr += 1
             a = i
             regular = ok_row
@@ -308,6 +315,7 @@ def _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, fill):
             for t in range(zh):
                 if cur[t] < 0 and state[i, fwd[t]] == INTACT:
                     cur[t] = nbr[i, fwd[t]] - i
+                    side[t] = nbr[i, fwd[t]] >= hi
                 if state[i, fwd[t]] == INTACT:
                     if count[t] == 0:
                         first[t] = i
@@ -361,7 +369,7 @@ def _decreasing(offs):
     return order
 
 
-def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws):
+def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None):
     """Cut the push rows ``lo..hi-1`` into runs for the vectorised bond kernel.
 
     In a run ``b`` of consecutive rows, the partner in forward slot ``fwd[t]``
@@ -372,7 +380,11 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws):
     pristine line the intact rows of each slot are one range, which the kernel
     knows without reading the states, and where the material changes. Rows
     with an intact bond to a row ``>= hi`` form scalar runs. Bonds only ever
-    break, so the runs stay valid until the next rebuild.
+    break, so the runs stay valid until the next rebuild. With ``n_own`` (the
+    owned rows; default ``hi``), rows with intact bonds to the pull rows
+    ``hi..n_own-1`` are vectorised too: a slot's partners in a run are then
+    all push rows or all pull rows, and the terms of the latter are not pushed
+    (a pull row sums its own bonds; ``order`` leaves those slots out).
 
     Returns
     -------
@@ -381,7 +393,8 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws):
     offs : (n_runs, z_f) int64
         Row offset of the partner per forward slot.
     order : (n_runs, z_f) int64
-        Forward slots by decreasing offset (the order partners receive terms).
+        Forward slots by decreasing offset (the order partners receive terms);
+        -1 for a slot whose partners are pull rows (they receive nothing).
     vec : (n_runs,) bool
         The run is computed vectorised (regular and at least RUN_MIN rows).
     span : (n_runs, z_f, 2) int64
@@ -396,16 +409,20 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws):
         material's law if linear (Eq. 15; the vectorised loops take its
         constants); -1 otherwise (the scalar rows, which take every law).
     """
+    n_own = hi if n_own is None else n_own
     e = np.zeros(0, np.int64)
     e2 = e.reshape(0, 0)
-    nr = _scan_runs(nbr, state, fwd, lo, hi, mat, e, e2, np.zeros(0, np.bool_),
-                    e.reshape(0, 0, 2), False)  # fmt: skip
+    nr = _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, e, e2, np.zeros(0, np.bool_),
+                    e.reshape(0, 0, 2), np.zeros((0, 0), np.bool_), False)  # fmt: skip
     starts = np.empty(nr + 1, np.int64)
     offs = np.empty((nr, len(fwd)), np.int64)
     vec = np.empty(nr, np.bool_)
     span = np.empty((nr, len(fwd), 2), np.int64)
-    _scan_runs(nbr, state, fwd, lo, hi, mat, starts, offs, vec, span, True)
+    pulled = np.zeros((nr, len(fwd)), np.bool_)
+    _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pulled, True)
     if nr == 0:
         starts[0] = hi
     law = _run_laws(starts, vec, mat, pair_law, laws)
-    return starts, offs, _decreasing(offs), vec, span, law
+    order = _decreasing(offs)
+    order[np.take_along_axis(pulled, order, axis=1)] = -1
+    return starts, offs, order, vec, span, law
