@@ -505,7 +505,9 @@ def bond_forces_push(
     opposite : (z,) int64
         Slot in which the partner sees the same bond.
     runs : tuple or None
-        :func:`bond_runs` of these rows (built here if None). With one linear
+        :func:`bond_runs` of these rows (built here if None, without
+        ``n_own``: rows bonded to rows ``>= hi`` then take the scalar rows; a
+        Simulation passes its own, which vectorise them too). With one linear
         law and no energy wanted, the regular runs are computed by vectorised
         loops, bitwise what the scalar rows give. Valid between rebuilds: the
         kernel updates their ``span`` when a bond breaks (in place); any other

@@ -379,7 +379,7 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None):
     where a lattice line does (a slot with no bond at all), so that in a
     pristine line the intact rows of each slot are one range, which the kernel
     knows without reading the states, and where the material changes. Rows
-    with an intact bond to a row ``>= hi`` form scalar runs. Bonds only ever
+    with an intact bond to a row ``>= n_own`` form scalar runs. Bonds only ever
     break, so the runs stay valid until the next rebuild. With ``n_own`` (the
     owned rows; default ``hi``), rows with intact bonds to the pull rows
     ``hi..n_own-1`` are vectorised too: a slot's partners in a run are then
