@@ -90,3 +90,70 @@ def test_a_series_name_that_collides_is_refused():
         make_sim(text + '[[probe]]\nname = "blast_work"\npoint = [0.1, 0.05]\n')
     with pytest.raises(DeckError, match=r"load\[0\]\.name: 'external' is the name"):
         make_sim(text.replace('name = "blast"', 'name = "external"'))
+
+
+def _crumbling(kind: str) -> str:
+    """The two-material plate of CASES, with bonds that the pulse breaks at once."""
+    text = PLATE.format(**CASES[kind]).replace("r_t = 1.5", "r_t = 1.002\nr_c = 0.995")
+    return text.replace("P0 = 1.0e6", "P0 = 3.0e7").replace("steps = 3", "steps = 1")
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_fronts_searched_within_a_limit_are_those_over_every_row(case, monkeypatch):
+    """The blast's front search looks at the rows no deeper than a limit, and
+    searches every row again where a line has no row within it: whatever the
+    limit, the fronts, their ids and rows, and so the run, are bit for bit those
+    of a search over every row, while the crumbling face's rubble leaves lines and
+    deep rows come to the front. Both searches must happen in the run."""
+    import math
+
+    from pmpar.loads.blast import Blast
+
+    limits = []
+    search = Blast._search
+
+    def spy(self, sim, x, n, limit):
+        limits.append(limit)
+        return search(self, sim, x, n, limit)
+
+    monkeypatch.setattr(Blast, "_search", spy)
+    fast = make_sim(_crumbling(case))
+    every = make_sim(_crumbling(case))
+    every.loads[0]._margin = math.inf  # its limit is always inf: every row is searched
+    blast, st = fast.loads[0], fast.store
+    steps = 0
+    ax, sign, depth = blast.axis, blast.sign, blast.depth
+    while fast.time < 2.0e-4:
+        x = st.x[: st.n_owned].copy()
+        fast.step()
+        every.step()
+        steps += 1
+        # the rows that carried the force: within depth behind their line's front
+        lines = blast._lines(x, len(x))
+        c = sign * x[:, ax]
+        on = (lines >= 0) & blast.loaded[np.maximum(lines, 0)]
+        front = np.full(blast.n_lines, np.inf)
+        np.minimum.at(front, lines[on], c[on])
+        want = np.flatnonzero(on & (c <= front[np.maximum(lines, 0)] + depth))
+        np.testing.assert_array_equal(np.sort(blast.rows_now), want)
+        if steps % 10 == 0:  # any limit gives the same fronts as a search of every row
+            want = [a.copy() for a in blast._fronts(fast, st.x, st.n_owned)[:2]]
+            want.append(blast._fronts(fast, st.x, st.n_owned)[2])
+            deepest = blast._deepest
+            for lim in (-math.inf, deepest - fast.lattice.r0, deepest, deepest + 1e-3, math.inf):
+                blast._limit = lim
+                got = blast._fronts(fast, st.x, st.n_owned)
+                for g, w in zip(got, want, strict=True):
+                    np.testing.assert_array_equal(g, w)
+    row = fast.totals(*fast.step(want_energy=True))
+    every.step(want_energy=True)
+    n = st.n_owned
+    assert np.array_equal(st.x[:n], every.store.x[:n])
+    assert np.array_equal(st.v[:n], every.store.v[:n])
+    assert row["broken_bonds"] > 50  # the face crumbled
+    finite = [lim for lim in limits if lim != math.inf]
+    assert len(finite) > steps // 2  # the search within the limit did the work ...
+    # ... and where a line had no row within it, every row was searched again
+    pairs = zip(limits[:-1], limits[1:], strict=True)
+    redone = sum(a != math.inf and b == math.inf for a, b in pairs)
+    assert redone > 0

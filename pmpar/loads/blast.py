@@ -141,11 +141,15 @@ def line_index(x, n, axis, origin, unit, imax, period, out):
 
 @njit(cache=True)
 def local_fronts(
-    x, gid, n, axis, sign, origin, unit, imax, period, loaded, best, best_gid, best_row
+    x, gid, n, axis, sign, origin, unit, imax, period, loaded, limit, best, best_gid, best_row
 ):  # fmt: skip
     """This rank's front of every loaded line: smallest ``sign * x[axis]``, then smallest id.
 
-    ``best``, ``best_gid``, ``best_row`` (one entry per line) are reset here.
+    Only rows with ``sign * x[axis] <= limit`` [m] are looked at (``inf``:
+    every row): where a line's front found so is finite it is the line's
+    front over all rows, since every row left out lies behind it (see
+    :meth:`Blast._fronts`). ``best``, ``best_gid``, ``best_row`` (one entry
+    per line) are reset here.
     """
     best[:] = np.inf
     best_gid[:] = np.iinfo(np.int64).max
@@ -153,6 +157,8 @@ def local_fronts(
     o, u, im, per = _grid(origin, unit, imax, period)
     d = x.shape[1]
     for i in range(n):
+        if sign * x[i, axis] > limit:  # (a NaN coordinate goes on, as before)
+            continue
         k = _line_of(x[i, 0], x[i, 1], x[i, 2] if d == 3 else 0.0, d, axis, o, u, im, per)
         if k < 0 or not loaded[k]:
             continue
@@ -165,18 +171,22 @@ def local_fronts(
 
 @njit(cache=True)
 def depth_rows(
-    x, mat, n, axis, sign, origin, unit, imax, period, front, depth, counts, rows, lines
+    x, mat, n, axis, sign, origin, unit, imax, period, front, depth, limit, counts, rows, lines
 ):  # fmt: skip
     """Rows within ``depth`` behind their line's front; counts per (line, material).
 
-    Returns how many rows were written to ``rows`` and ``lines``; ``counts`` is
-    reset here.
+    Rows with ``sign * x[axis] > limit`` [m] are skipped: with ``limit`` at
+    least the largest finite front plus ``depth`` none of them is within
+    ``depth`` of a front. Returns how many rows were written to ``rows`` and
+    ``lines``; ``counts`` is reset here.
     """
     counts[:, :] = 0
     m = 0
     o, u, im, per = _grid(origin, unit, imax, period)
     d = x.shape[1]
     for i in range(n):
+        if sign * x[i, axis] > limit:
+            continue
         k = _line_of(x[i, 0], x[i, 1], x[i, 2] if d == 3 else 0.0, d, axis, o, u, im, per)
         if k < 0 or not np.isfinite(front[k]):
             continue
@@ -214,6 +224,10 @@ class Blast:
             "row": np.empty(nl, dtype=np.int64),
         }  # fmt: skip
         self.loaded = np.ones(nl, dtype=np.bool_)
+        #: the fronts are searched among the rows no deeper than this [m] (_fronts)
+        self._limit = math.inf
+        self._margin = 2.0 * line_spacing(lat, self.axis)
+        self._deepest = -math.inf  # the deepest finite front of the last search [m]
         _, _, rows = self._fronts(sim, x0, n)
         rows = rows[deck.shape.contains(x0[rows])]
         inside = np.zeros(nl, dtype=np.int8)
@@ -242,16 +256,38 @@ class Blast:
 
         Returns ``front`` (``inf`` where a line is empty), ``fgid`` (``_BIG``
         there) and the owned rows that are the front of their line.
+
+        The search looks only at rows no deeper than ``_limit``: the deepest
+        front of the step before plus two sites of a line. A front found so is
+        every row's (the rows left out lie behind it). If a loaded line has none
+        within the limit (its front row left it, or it is empty), the search is
+        made again over every row: the decision is taken on the reduced
+        fronts, the same on every rank. The fronts, ids and rows are the same
+        as those of a search over every row, bit for bit.
         """
+        front = self._search(sim, x, n, self._limit)
+        on = front[self.loaded]
+        whole = bool(np.all(np.isfinite(on)))
+        if not whole and self._limit != math.inf:
+            front = self._search(sim, x, n, math.inf)
+            on = front[self.loaded]
+            whole = bool(np.all(np.isfinite(on)))
+        self._deepest = float(np.max(on, initial=-math.inf, where=np.isfinite(on)))
+        self._limit = self._deepest + self._margin if whole else math.inf
+        b = self._buf
+        mine = (b["gid"] == b["fgid"]) & (b["fgid"] != _BIG)
+        return front, b["fgid"], np.sort(b["row"][mine])
+
+    def _search(self, sim, x, n, limit):
+        """The reduced fronts of the loaded lines over the rows no deeper than ``limit``."""
         b = self._buf
         local_fronts(x, sim.store.gid, n, self.axis, self.sign, self._origin, self._unit,
-                     self._imax, self._period, self.loaded, b["best"], b["gid"],
+                     self._imax, self._period, self.loaded, limit, b["best"], b["gid"],
                      b["row"])  # fmt: skip
         sim.comm.Allreduce(b["best"], b["front"], op=MPI.MIN)
         np.copyto(b["cand"], np.where(b["best"] == b["front"], b["gid"], _BIG))
         sim.comm.Allreduce(b["cand"], b["fgid"], op=MPI.MIN)
-        mine = (b["gid"] == b["fgid"]) & (b["fgid"] != _BIG)
-        return b["front"], b["fgid"], np.sort(b["row"][mine])
+        return b["front"]
 
     def observables(self):
         return [
@@ -285,8 +321,8 @@ class Blast:
             rows = np.empty(n, dtype=np.int64)
             lines = np.empty(n, dtype=np.int64)
             m = depth_rows(st.x, st.mat, n, self.axis, self.sign, self._origin, self._unit,
-                           self._imax, self._period, front, self.depth, counts, rows,
-                           lines)  # fmt: skip
+                           self._imax, self._period, front, self.depth,
+                           self._deepest + self.depth, counts, rows, lines)  # fmt: skip
             sim.comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
             line_mass = np.zeros(self.n_lines)
             for k in range(nmat):  # a fixed order over materials: the same on every rank
