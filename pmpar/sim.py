@@ -322,6 +322,11 @@ class Simulation:
         self._ledger = Ledger(self)
         self.n_rebuilds = 0
         self.n_dt_changes = 0
+        #: body-dt checks (one local bound each) and full estimates (Lanczos) after t = 0
+        self.n_dt_checks = 0
+        self.n_dt_estimates = 0
+        self.dt_estimate_seconds = 0.0  # of the timers' "dt", the estimates'
+        self.n_dt_products = 0  # products K u of those estimates
         self.n_rebalances = 0
         self.n_migrated = 0
         self._need_rebuild = True
@@ -847,6 +852,7 @@ class Simulation:
         """
         from . import stability
 
+        self.n_dt_checks += 1
         lam = stability.local_bound(self)
         if lam == 0.0:  # nothing free (or no stiffness): no limit to follow
             return
@@ -856,7 +862,10 @@ class Simulation:
         grow = safety * min(2.0 / math.sqrt(lam), self.dt_limit_friction) > self.DT_GROW * self.dt
         if not (rise or grow) and math.isfinite(lam):
             return
-        spec = stability.estimate(self)
+        spec = stability.estimate(self, local=lam)  # (the positions of the bound above)
+        self.n_dt_estimates += 1
+        self.dt_estimate_seconds += spec.seconds
+        self.n_dt_products += spec.products
         self.dt_limit_body = min(spec.dt_limit, self.dt_limit_friction)
         self._lam_ref = spec.local
         target = safety * self.dt_limit_body
@@ -1125,6 +1134,13 @@ class Simulation:
             f"{'other':<10} {'':>9} {rest:>9.3f} {'':>9} {100 * rest / wall:>6.1f}"
             f"   (outside force, contact, integrate: {100 * (1 - kern / wall):.1f} %)"
         )
+        if self.n_dt_checks:
+            self.log(
+                f"dt from the body: {self.n_dt_checks} checks of the bound, "
+                f"{self.n_dt_estimates} estimates ({self.n_dt_products} products K u, "
+                f"{self.dt_estimate_seconds:.3f} s of rank 0's dt time), "
+                f"{self.n_dt_changes} step changes"
+            )
 
     # ------------------------------------------------------------------
     def gather(self) -> dict:

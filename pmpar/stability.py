@@ -551,6 +551,13 @@ def _max_abs_product(a, b):
     return top
 
 
+@njit(cache=True, inline="always")
+def _fixed_point_term(t, hi, lo):
+    """One term of :func:`_fixed_point_dot`: ``hi + floor(t)``, ``lo + floor(frac(t) 2^32)``."""
+    h = np.floor(t)  # (a float: 1.5x faster than math.floor's integer, the same sums)
+    return hi + np.int64(h), lo + np.int64(np.floor((t - h) * 4294967296.0))
+
+
 @njit(cache=True)
 def _fixed_point_dot(a, b, e, out, k):
     """Add the fixed-point sum of the products ``a_m b_m`` scaled by ``2^e`` to ``out[2k:2k+2]``.
@@ -563,15 +570,48 @@ def _fixed_point_dot(a, b, e, out, k):
     """
     hi = 0
     lo = 0
-    scale = math.ldexp(1.0, e) if -1000 < e < 1000 else 0.0
-    for m in range(a.shape[0]):
-        p = a[m] * b[m]
-        t = p * scale if scale != 0.0 else math.ldexp(p, e)  # exact: a power of two
-        h = math.floor(t)
-        lo += np.int64(math.floor((t - h) * 4294967296.0))
-        hi += np.int64(h)
+    if -1000 < e < 1000:  # the product with 2^e is exact (a power of two in range)
+        scale = math.ldexp(1.0, e)
+        for m in range(a.shape[0]):
+            hi, lo = _fixed_point_term(a[m] * b[m] * scale, hi, lo)
+    else:
+        for m in range(a.shape[0]):
+            hi, lo = _fixed_point_term(math.ldexp(a[m] * b[m], e), hi, lo)
     out[2 * k] += hi
     out[2 * k + 1] += lo
+
+
+@njit(cache=True)
+def _lanczos_scale(w, s, v):
+    """``w *= s`` (row scale) in place; returns ``max |w_m v_m|`` (Lanczos: ``w = S K S v``)."""
+    top = 0.0
+    for i in range(w.shape[0]):
+        for c in range(w.shape[1]):
+            a = w[i, c] * s[i, 0]
+            w[i, c] = a
+            top = max(top, abs(a * v[i, c]))
+    return top
+
+
+@njit(cache=True)
+def _lanczos_subtract(w, a, v, b, v_old, square):
+    """``w = (w - a v) - b v_old`` in place (Gram-Schmidt against the last two vectors).
+
+    Returns ``max |w_m v_m|`` and ``max |w_m v_old_m|``, or (``square``) ``max w_m^2``
+    and 0: the scales of the dot products that follow (:func:`_dots`).
+    """
+    t1 = 0.0
+    t2 = 0.0
+    for i in range(w.shape[0]):
+        for c in range(w.shape[1]):
+            x = (w[i, c] - a * v[i, c]) - b * v_old[i, c]
+            w[i, c] = x
+            if square:
+                t1 = max(t1, abs(x * x))
+            else:
+                t1 = max(t1, abs(x * v[i, c]))
+                t2 = max(t2, abs(x * v_old[i, c]))
+    return t1, t2
 
 
 @njit(cache=True, error_model="numpy")
@@ -667,7 +707,12 @@ def _dots(comm, pairs, n_terms: int) -> np.ndarray:
     all-reduces for all the pairs.
     """
     flat = [(a.reshape(-1), b.reshape(-1)) for a, b in pairs]
-    top = np.array([_max_abs_product(a, b) for a, b in flat])
+    return _scaled_dots(comm, flat, [_max_abs_product(a, b) for a, b in flat], n_terms)
+
+
+def _scaled_dots(comm, flat, tops, n_terms: int) -> np.ndarray:
+    """:func:`_dots` of flattened pairs whose local ``max |a_m b_m|`` are ``tops``."""
+    top = np.array(tops, dtype=np.float64)
     comm.Allreduce(MPI.IN_PLACE, top, op=MPI.MAX)
     sums = np.zeros(2 * len(flat), dtype=np.int64)
     exps = []
@@ -717,6 +762,8 @@ class Tangent:
         self.x = st.x.copy()
         sim.halo.update(self.x)
         self._u = np.zeros_like(self.x)
+        #: the owned rows of the vector :meth:`apply_owned` multiplies (a view)
+        self.u_owned = self._u[:n]
         self.per = np.ascontiguousarray(sim.period, dtype=np.float64)
         self.order = np.ascontiguousarray(sim.sum_order, dtype=np.int64)
         #: per bond slot: g and (k_n - g)/r^2 (n_owned z 16 B while the estimate lives)
@@ -774,11 +821,15 @@ class Tangent:
 
         Ghost values of ``u`` are exchanged on an internal copy (collective).
         """
+        self.u_owned[:] = u
+        self.apply_owned(out)
+
+    def apply_owned(self, out: np.ndarray) -> None:
+        """``out = K u`` [N] for the ``u`` written into :attr:`u_owned` [m] (collective)."""
         if self.coef is None:
             raise RuntimeError("Tangent(sim, products=False) has no products: local_bound only")
         sim, st, n = self.sim, self.sim.store, self.n
         w = self._u
-        w[:n] = u
         sim.halo.update(w)
         bond_tangent(self.x, n, st.nbr, st.state, self.order, self.per, self.coef, w, out)
         if len(self.pi):
@@ -869,6 +920,7 @@ def estimate(
     min_steps: int = 10,
     seed: int = 0,
     extra: float = 1.0,
+    local: float | None = None,
 ) -> Spectrum:
     """Largest eigenvalue of ``M^-1 K`` of the free particles, from above (collective).
 
@@ -893,6 +945,9 @@ def estimate(
         Key of the start vector.
     extra : float
         Steps after the first convergence, as a share of the steps it took.
+    local : float, optional
+        :func:`local_bound` of the body as it is now, if the caller has it (the
+        same value; not computed again) [1/s^2].
 
     Returns
     -------
@@ -906,7 +961,8 @@ def estimate(
     free = st.bc[:n] < 0
     s = np.where(free, 1.0 / np.sqrt(sim.mass_of_mat[st.mat[:n]]), 0.0)[:, None]
     n_terms = comm.allreduce(n * d)
-    local = op.local_bound(free)
+    if local is None:
+        local = op.local_bound(free)
     if not math.isfinite(local):
         raise RunError(
             f"stability: the body's stiffness is not finite at step {sim.step_index} "
@@ -923,22 +979,25 @@ def estimate(
     v /= nrm
     v_old = np.zeros_like(v)
     w = np.empty_like(v)
+    # flat views for the dot products (the three buffers rotate, their views with them)
+    flat_w, flat_v, flat_old = w.reshape(-1), v.reshape(-1), v_old.reshape(-1)
     alphas, betas = [], []
     beta = 0.0
     ritz = resid = 0.0
     converged = False
     stop_at = None
     for k in range(max_steps):
-        op.apply(s * v, w)
-        w *= s
-        alpha = _dots(comm, [(w, v)], n_terms)[0]
-        w -= alpha * v
-        w -= beta * v_old
-        h1, h2 = _dots(comm, [(w, v), (w, v_old)], n_terms)
-        w -= h1 * v
-        w -= h2 * v_old
+        np.multiply(s, v, out=op.u_owned)
+        op.apply_owned(w)
+        # w = S K S v (the elementwise work of each line below and its dot
+        # products' scales in one pass: the same operations as NumPy's)
+        top = _lanczos_scale(w, s, v)
+        alpha = _scaled_dots(comm, [(flat_w, flat_v)], [top], n_terms)[0]
+        t1, t2 = _lanczos_subtract(w, alpha, v, beta, v_old, False)
+        h1, h2 = _scaled_dots(comm, [(flat_w, flat_v), (flat_w, flat_old)], [t1, t2], n_terms)
+        t1, _ = _lanczos_subtract(w, h1, v, h2, v_old, True)
         alpha += h1
-        beta_next = math.sqrt(max(_dots(comm, [(w, w)], n_terms)[0], 0.0))
+        beta_next = math.sqrt(max(_scaled_dots(comm, [(flat_w, flat_w)], [t1], n_terms)[0], 0.0))
         alphas.append(alpha)
         theta, z_last = tridiagonal_top(np.array(alphas), np.array(betas))
         # one decision for all ranks (compiled code need not be bitwise across nodes)
@@ -953,8 +1012,9 @@ def estimate(
             converged = True
             break
         betas.append(beta_next)
-        v_old, v = v, w / beta_next
-        w = np.empty_like(v)
+        np.divide(w, beta_next, out=w)
+        v_old, v, w = v, w, v_old  # (the old v_old's memory becomes the next w)
+        flat_old, flat_v, flat_w = flat_v, flat_w, flat_old
         beta = beta_next
     lam = min(ritz + resid, local)
     return Spectrum(lam, ritz, resid, local, op.products, time.perf_counter() - t0, converged)
