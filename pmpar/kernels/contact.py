@@ -86,12 +86,15 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     for c in range(d):
         if per[c] > 0.0:  # one period, from wherever: positions are binned modulo it
             hi[c] = lo[c] + per[c]
-    # cells at least `reach` wide, and no more cells than about half the rows
-    # (debris flying far apart would otherwise ask for an enormous grid)
+    # cells at least `reach` wide, and no more cells than about twice the rows
+    # (debris flying far apart would otherwise ask for an enormous grid; with half
+    # the rows, the cracked 3D dart plate's cells were 1.33x the reach, and its
+    # search took 20 ms instead of 13-15 ms for 42 000 rows; the cell heads, int32,
+    # take 8 B per row instead of 2)
     nc = np.empty(d, dtype=np.int64)
     cw = np.empty(d)  # cell width per axis
     cs = reach
-    cap = n // 2 + 64
+    cap = 2 * n + 64
     while True:
         fcell = 1.0  # the product in floating point: no integer overflow
         for c in range(d):
