@@ -136,8 +136,16 @@ def _stiffness(law, r, laws):
 
 
 @njit(cache=True, error_model="numpy")
-def bond_coefficients(x, mat, n_owned, nbr, state, pair_law, laws, per, coef):
-    """Coefficients of every intact bond's block: ``g = -F/r`` and ``(k_n - g) / r^2``.
+def bond_list(x, mat, n_owned, nbr, state, order, pair_law, laws, per):
+    """The intact bonds of the owned rows with their blocks' coefficients, as CSR.
+
+    Row ``i``'s bonds (INTACT and WRAP, in the slot order ``order``) are
+    entries ``start[i]..start[i+1]-1``: the partner row ``part[e]`` (``-1 - j``
+    for a WRAP bond to row ``j``: the nearest image ``d_c - per_c rint(d_c /
+    per_c)``) and ``coef[e] = (g, (k_n - g) / r^2)``, ``g = -F/r`` [N/m],
+    [N/m^3]. The products then walk only the intact bonds (on the cracked 3D
+    wall most slots are broken; walking them cost a branch each), 20 B per
+    bond and end while the estimate lives.
 
     Parameters
     ----------
@@ -146,23 +154,37 @@ def bond_coefficients(x, mat, n_owned, nbr, state, pair_law, laws, per, coef):
     mat : (n,) int32
         Material index.
     n_owned : int
-        Rows to compute.
+        Rows to list.
     nbr, state : (n_owned, z)
-        Partner rows and bond states (INTACT and WRAP count; WRAP with the
-        nearest-image separation ``d_c - per_c rint(d_c / per_c)``).
+        Partner rows and bond states.
+    order : (z,) int64
+        The slots in the order a row sums its bonds.
     pair_law, laws
         Pair-law and law tables (:func:`pmpar.materials.build`).
     per : (d,) float64
         Period along each axis [m], 0 where not periodic.
-    coef : (n_owned, z, 2) float64
-        Overwritten: ``g`` [N/m] and ``(k_n - g) / r^2`` [N/m^3] per slot (0 if no bond).
+
+    Returns
+    -------
+    start : (n_owned + 1,) int64
+    part : (m,) int32
+    coef : (m, 2) float64
     """
     d = x.shape[1]
     z = state.shape[1]
+    m = 0
     for i in range(n_owned):
         for s in range(z):
-            coef[i, s, 0] = 0.0
-            coef[i, s, 1] = 0.0
+            st = state[i, s]
+            m += st == INTACT or st == WRAP
+    start = np.empty(n_owned + 1, dtype=np.int64)
+    part = np.empty(m, dtype=np.int32)
+    coef = np.empty((m, 2))
+    e = 0
+    for i in range(n_owned):
+        start[i] = e
+        for t in range(z):
+            s = order[t]
             st = state[i, s]
             if st != INTACT and st != WRAP:
                 continue
@@ -174,17 +196,21 @@ def bond_coefficients(x, mat, n_owned, nbr, state, pair_law, laws, per, coef):
             r = math.sqrt(r2)
             law = pair_law[mat[i], mat[j]]
             g = -_force(law, r, laws) / r
-            coef[i, s, 0] = g
-            coef[i, s, 1] = (_stiffness(law, r, laws) - g) / r2
+            coef[e, 0] = g
+            coef[e, 1] = (_stiffness(law, r, laws) - g) / r2
+            part[e] = j if st == INTACT else -1 - j
+            e += 1
+    start[n_owned] = e
+    return start, part, coef
 
 
 @njit(cache=True, error_model="numpy")
-def bond_tangent(x, n_owned, nbr, state, order, per, coef, u, out):
+def bond_tangent(x, n_owned, start, part, coef, per, u, out):
     """``out[i] = sum_b K_b (u_i - u_j)`` over the intact bonds of owned rows ``i``.
 
     ``K_b (u_i - u_j) = g du + ((k_n - g) / r^2) (d . du) d`` with ``du = u_i - u_j``,
-    ``d = x_i - x_j`` (nearest image for WRAP) and the coefficients of
-    :func:`bond_coefficients`; summed in the slot order ``order``.
+    ``d = x_i - x_j`` (nearest image for WRAP) and the list of :func:`bond_list`,
+    summed in its order.
 
     Parameters
     ----------
@@ -194,14 +220,12 @@ def bond_tangent(x, n_owned, nbr, state, order, per, coef, u, out):
         Overwritten with the bond part of ``K u`` [N].
     """
     three = x.shape[1] == 3
-    z = state.shape[1]
     L0 = per[0]
     L1 = per[1]
     L2 = per[2] if three else 0.0
     H0, H1, H2 = _half(L0), _half(L1), _half(L2)
     for i in range(n_owned):
-        # in registers: the row's sum, its position and u (the same operations in the
-        # same order as summing into out[i] slot by slot)
+        # in registers: the row's sum, its position and u
         o0 = 0.0
         o1 = 0.0
         o2 = 0.0
@@ -211,16 +235,15 @@ def bond_tangent(x, n_owned, nbr, state, order, per, coef, u, out):
         ui0 = u[i, 0]
         ui1 = u[i, 1]
         ui2 = u[i, 2] if three else 0.0
-        for t in range(z):
-            s = order[t]
-            st = state[i, s]
-            if st != INTACT and st != WRAP:
-                continue
-            j = nbr[i, s]
+        for e in range(start[i], start[i + 1]):
+            j = part[e]
+            wrap = j < 0
+            if wrap:
+                j = -1 - j
             d0 = xi0 - x[j, 0]
             d1 = xi1 - x[j, 1]
             d2 = xi2 - x[j, 2] if three else 0.0
-            if st == WRAP:  # the nearest image (_sep)
+            if wrap:  # the nearest image (_sep)
                 d0 = _wrap(d0, L0, H0)
                 d1 = _wrap(d1, L1, H1)
                 d2 = _wrap(d2, L2, H2) if three else 0.0
@@ -230,8 +253,8 @@ def bond_tangent(x, n_owned, nbr, state, order, per, coef, u, out):
             nd = 0.0 + d0 * du0 + d1 * du1
             if three:
                 nd += d2 * du2
-            g = coef[i, s, 0]
-            kg = coef[i, s, 1] * nd
+            g = coef[e, 0]
+            kg = coef[e, 1] * nd
             o0 += g * du0 + kg * d0
             o1 += g * du1 + kg * d1
             if three:
@@ -766,13 +789,13 @@ class Tangent:
         self.u_owned = self._u[:n]
         self.per = np.ascontiguousarray(sim.period, dtype=np.float64)
         self.order = np.ascontiguousarray(sim.sum_order, dtype=np.int64)
-        #: per bond slot: g and (k_n - g)/r^2 (n_owned z 16 B while the estimate lives)
-        self.coef = None  # (products=False: the local bound only, which does not need them)
+        #: the intact bonds with g and (k_n - g)/r^2 (:func:`bond_list`; 20 B per bond
+        #: and end while the estimate lives)
+        self.bonds = None  # (products=False: the local bound only, which does not need them)
         if products:
-            self.coef = np.empty(st.state.shape + (2,))
-            bond_coefficients(
-                self.x, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per,
-                self.coef,
+            self.bonds = bond_list(
+                self.x, st.mat, n, st.nbr, st.state, self.order, sim.pair_law, sim.law_table,
+                self.per,
             )  # fmt: skip
         if sim.contact.enabled and products:  # (the local bound walks the lists itself)
             self.pi, self.pj = active_contacts(
@@ -826,12 +849,12 @@ class Tangent:
 
     def apply_owned(self, out: np.ndarray) -> None:
         """``out = K u`` [N] for the ``u`` written into :attr:`u_owned` [m] (collective)."""
-        if self.coef is None:
+        if self.bonds is None:
             raise RuntimeError("Tangent(sim, products=False) has no products: local_bound only")
-        sim, st, n = self.sim, self.sim.store, self.n
+        sim, n = self.sim, self.n
         w = self._u
         sim.halo.update(w)
-        bond_tangent(self.x, n, st.nbr, st.state, self.order, self.per, self.coef, w, out)
+        bond_tangent(self.x, n, *self.bonds, self.per, w, out)
         if len(self.pi):
             contact_tangent(self.pi, self.pj, self.c_sep, self.c_coef, w, out)
         if len(self.r_rows):
