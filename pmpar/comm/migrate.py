@@ -32,28 +32,43 @@ def migrate(comm, decomp, store) -> int:
         # without copying (views into the arrays the halo build will extend)
         store.set_owned(owned)
         return 0
-    if total:
-        order = np.nonzero(leaving)[0]
-        order = order[np.argsort(dest[order], kind="stable")]
-        send_counts = np.bincount(dest[order], minlength=size).astype(np.int64)
-        recv_counts = np.empty(size, dtype=np.int64)
-        comm.Alltoall(send_counts, recv_counts)
-        keep = ~leaving
-        new = {}
-        for k, a in owned.items():
-            rows = np.ascontiguousarray(a[order])
-            rowbytes = rows.itemsize * (int(np.prod(a.shape[1:])) if a.ndim > 1 else 1)
-            recv = np.empty((int(recv_counts.sum()),) + a.shape[1:], dtype=a.dtype)
-            sc = send_counts * rowbytes
-            rc = recv_counts * rowbytes
-            sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
-            rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
-            comm.Alltoallv(
-                [rows.view(np.uint8).reshape(-1), (sc, sd), MPI.BYTE],
-                [recv.view(np.uint8).reshape(-1), (rc, rd), MPI.BYTE],
-            )
-            new[k] = np.concatenate([a[keep], recv])
-        owned = new
-    srt = np.argsort(owned["gid"], kind="stable")
-    store.set_owned({k: np.ascontiguousarray(a[srt]) for k, a in owned.items()})
+    order = np.nonzero(leaving)[0]
+    order = order[np.argsort(dest[order], kind="stable")]
+    send_counts = np.bincount(dest[order], minlength=size).astype(np.int64)
+    recv_counts = np.empty(size, dtype=np.int64)
+    comm.Alltoall(send_counts, recv_counts)
+    keep = np.flatnonzero(~leaving)
+    new = {}
+    for k, a in owned.items():
+        rows = np.ascontiguousarray(a[order])
+        rowbytes = rows.itemsize * (int(np.prod(a.shape[1:])) if a.ndim > 1 else 1)
+        recv = np.empty((int(recv_counts.sum()),) + a.shape[1:], dtype=a.dtype)
+        sc = send_counts * rowbytes
+        rc = recv_counts * rowbytes
+        sd = np.concatenate([[0], np.cumsum(sc)[:-1]])
+        rd = np.concatenate([[0], np.cumsum(rc)[:-1]])
+        comm.Alltoallv(
+            [rows.view(np.uint8).reshape(-1), (sc, sd), MPI.BYTE],
+            [recv.view(np.uint8).reshape(-1), (rc, rd), MPI.BYTE],
+        )
+        new[k] = recv
+    # the rows that stay are in increasing id already (a build leaves them so):
+    # merge the arrivals in, one copy of each array instead of a sort of all
+    stay = owned["gid"][keep]
+    if len(stay) > 1 and not np.all(stay[1:] > stay[:-1]):  # (not as a build leaves them)
+        every = {k: np.concatenate([a[keep], new[k]]) for k, a in owned.items()}
+        srt = np.argsort(every["gid"], kind="stable")
+        store.set_owned({k: a[srt] for k, a in every.items()})
+        return n_out
+    arrive = np.argsort(new["gid"], kind="stable")
+    at = np.searchsorted(stay, new["gid"][arrive]) + np.arange(len(arrive))
+    put = np.ones(len(keep) + len(arrive), dtype=bool)
+    put[at] = False
+    merged = {}
+    for k, a in owned.items():
+        out = np.empty((len(put),) + a.shape[1:], dtype=a.dtype)
+        out[put] = a[keep]
+        out[at] = new[k][arrive]
+        merged[k] = out
+    store.set_owned(merged)
     return n_out
