@@ -29,10 +29,10 @@ from __future__ import annotations
 
 import argparse
 import glob
+import hashlib
 import importlib
 import json
 import re
-import shutil
 import sys
 import tempfile
 import time
@@ -45,17 +45,38 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _copy_as_base(base: Path, comm) -> Path:
-    """``base/pmpar`` copied as ``pmpar_base`` into a scratch directory (rank 0 writes)."""
-    tmp = Path(comm.bcast(tempfile.mkdtemp(prefix="pmpar-ab-") if comm.rank == 0 else None))
+    """``base/pmpar`` copied as ``pmpar_base`` into a scratch directory (rank 0 writes).
+
+    The directory is the same for the same ``base`` on every run, and a file
+    is written only where its text changed: numba's cache keys a kernel by
+    its source file's path and modification time, so the base's kernels
+    compiled in one pass are loaded in the next. (Until session 15 the copy
+    went to a new directory each run: the base compiled the kernels it first
+    needs late in a deck, contact after the first break, the body's dt
+    estimate, inside timed blocks on every pass, which flattered HEAD.)
+    """
+    key = hashlib.sha256(str(base.resolve()).encode()).hexdigest()[:12]
+    tmp = Path(tempfile.gettempdir()) / f"pmpar-ab-{key}"
     if comm.rank == 0:
+        src_root = base / "pmpar"
         dest = tmp / "pmpar_base"
-        shutil.copytree(base / "pmpar", dest, ignore=shutil.ignore_patterns("__pycache__"))
-        for f in dest.rglob("*.py"):
+        dest.mkdir(parents=True, exist_ok=True)
+        wanted = set()
+        for f in src_root.rglob("*.py"):
+            if "__pycache__" in f.parts:
+                continue
+            rel = f.relative_to(src_root)
+            wanted.add(rel)
             text = f.read_text()
             new = re.sub(r"\b(from|import) pmpar\.", r"\1 pmpar_base.", text)
             new = re.sub(r"\bfrom pmpar import", "from pmpar_base import", new)
-            if new != text:
-                f.write_text(new)
+            out = dest / rel
+            if not out.exists() or out.read_text() != new:
+                out.parent.mkdir(parents=True, exist_ok=True)
+                out.write_text(new)
+        for f in dest.rglob("*.py"):  # files the base no longer has
+            if "__pycache__" not in f.parts and f.relative_to(dest) not in wanted:
+                f.unlink()
     comm.Barrier()
     return tmp
 
@@ -115,18 +136,13 @@ def main() -> None:
     sys.path.insert(0, str(tmp))
     decks = a.decks or sorted(d for d in glob.glob(str(ROOT / "jobs" / "*.toml"))
                               if "sweep" not in Path(d).name)  # fmt: skip
-    try:
-        for d in decks:
-            rec = run_pair(d, a.block, a.steps, comm)
-            if comm.rank == 0:
-                print(json.dumps(rec), flush=True)
-                if a.json:
-                    with open(a.json, "a") as f:
-                        f.write(json.dumps(rec) + "\n")
-    finally:
-        comm.Barrier()
+    for d in decks:  # (the copy is kept for the next pass: its compiled kernels with it)
+        rec = run_pair(d, a.block, a.steps, comm)
         if comm.rank == 0:
-            shutil.rmtree(tmp, ignore_errors=True)
+            print(json.dumps(rec), flush=True)
+            if a.json:
+                with open(a.json, "a") as f:
+                    f.write(json.dumps(rec) + "\n")
 
 
 if __name__ == "__main__":
