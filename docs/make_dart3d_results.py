@@ -308,6 +308,18 @@ def write_page(info, runs, res, names, cases, curves, plates) -> None:
         "(sources in the decks and in `jobs/make_dart3d.py`). **No constant was chosen "
         "from the measured curves.**\n"
     )
+    w(
+        "**Where this stands.** The first crack, the model's onset of failure, comes within "
+        "10 % of the measured peak in time and deflection for both plates, and in absorbed "
+        "energy for nylon-6,6; vinyl ester's absorbed energy up to it is 73 % high, and the "
+        "total absorbed energy of both plates is 4-5 times the measured, because the cracked "
+        "lattice plates keep carrying the tup (below). Closing that gap takes what these bond "
+        "laws do not have: a bond that yields and tears (nylon-6,6), and for vinyl ester a "
+        "lattice fine enough to carry its handbook crack energy at its strength (r0 below "
+        "about 0.05 mm: some 2e8 particles and 13 times the steps, a cluster run). So the "
+        "validation of the total absorbed energy is not met, and nothing was changed to meet "
+        "it.\n"
+    )
     w("| run | particles | r0 [mm] | dt [s] | steps | wall time [s] |")
     w("|---|---|---|---|---|---|")
     for name, r in res.items():
