@@ -49,8 +49,10 @@ The estimate
 ------------
 :func:`estimate` runs Lanczos on ``A = M^-1/2 K M^-1/2`` restricted to the
 free rows (matrix-free: one :meth:`Tangent.apply` per step, 0.5-1 force
-evaluation's worth of work; the per-step vector work and reductions about as
-much again) from a counter-based random start vector (the
+evaluation's worth of work, over a compact list of the intact bonds and the
+active contacts; the per-step vector work, two fused passes and three
+exact dot products with their reductions, takes about half as long again
+on the cracked 3D retrofit wall) from a counter-based random start vector (the
 same on any number of ranks, :func:`pmpar.kernels.uniform`). Its largest
 Ritz value ``theta`` is never above ``lambda_max``; the returned value is
 
