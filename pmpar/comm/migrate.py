@@ -52,14 +52,10 @@ def migrate(comm, decomp, store) -> int:
             [recv.view(np.uint8).reshape(-1), (rc, rd), MPI.BYTE],
         )
         new[k] = recv
-    # the rows that stay are in increasing id already (a build leaves them so):
-    # merge the arrivals in, one copy of each array instead of a sort of all
+    # the rows that stay are in increasing id already (every build leaves them so,
+    # and the rebuild checks it after): merge the arrivals in, one copy of each
+    # array instead of a sort of all
     stay = owned["gid"][keep]
-    if len(stay) > 1 and not np.all(stay[1:] > stay[:-1]):  # (not as a build leaves them)
-        every = {k: np.concatenate([a[keep], new[k]]) for k, a in owned.items()}
-        srt = np.argsort(every["gid"], kind="stable")
-        store.set_owned({k: a[srt] for k, a in every.items()})
-        return n_out
     arrive = np.argsort(new["gid"], kind="stable")
     at = np.searchsorted(stay, new["gid"][arrive]) + np.arange(len(arrive))
     put = np.ones(len(keep) + len(arrive), dtype=bool)
