@@ -3,8 +3,10 @@
 One step ``k`` (time ``t_k``; ``t_k = k dt`` while the step does not change):
 
 1. rebuild if any particle moved more than ``skin/2`` since the last build:
-   migration to the owning slab, new ghost lists, partner rows;
-   otherwise the halo exchange of ghost positions;
+   migration to the owning slab, new ghost lists, partner rows (or, when only
+   a few rows far from the slab faces moved far, refresh those rows' contact
+   pairs instead: :meth:`Simulation._refresh`); otherwise the halo exchange of
+   ghost positions;
 2. bond forces at ``x_k`` with breaking: the rows that need no ghost while
    the ghost positions travel (``pmpar.kernels.bond_forces_push``), then the
    rows next to the slab faces (``bond_forces_pull``);
@@ -321,6 +323,11 @@ class Simulation:
         self.e0: float | None = None
         self._ledger = Ledger(self)
         self.n_rebuilds = 0
+        #: list updates that refreshed the few fast rows only (Simulation._refresh)
+        self.n_refreshes = 0
+        self.n_refreshed_rows = 0
+        #: False: every rebuild request rebuilds all lists (the same results, slower)
+        self.refresh_lists = True
         self.n_dt_changes = 0
         #: body-dt checks (one local bound each) and full estimates (Lanczos) after t = 0
         self.n_dt_checks = 0
@@ -330,6 +337,8 @@ class Simulation:
         self.n_rebalances = 0
         self.n_migrated = 0
         self._need_rebuild = True
+        #: the pending rebuild was asked for by the rebuild check (a refresh may meet it)
+        self._refresh_ok = False
         self._f_buf = np.zeros((0, lat.dim))
         self.f = self._f_buf
         self._f_zero = True  # every row of f is zero (the leapfrog zeroes what it uses)
@@ -438,10 +447,106 @@ class Simulation:
         #: rows with a bond across a periodic boundary (their force: wrap_bond_forces)
         self.wrap_rows = kernels.wrap_rows(st.state, n) if self.lattice.periodic else None
         self.n_rebuilds += 1
-        self._need_rebuild = False
+        self._need_rebuild = self._refresh_ok = False
         self._drift = 0.0
         self._exact = not self.drift_bound
         _release_freed_memory(st.x.shape[0])
+
+    #: a refresh takes the rows displaced more than this many skins since their reference
+    REFRESH_SKINS = 0.25
+    #: at most this many rows per rank (each is measured against every row: 60 us per
+    #: query row at 45 000 rows, against 45 ms for a rebuild of the dart plate's lists)
+    REFRESH_MAX_ROWS = 64
+
+    def _refresh(self) -> bool:
+        """Refresh the few rows that moved far instead of rebuilding every list (collective).
+
+        A rebuild request means some particle has moved ``skin/2`` since its
+        reference. When only a few rows have moved more than ``s = skin/4``
+        (fast debris), and each lies farther than the halo width plus a skin
+        from the faces to the neighbouring slabs, those rows alone get new
+        contact pairs (every unbonded row within the lists' reach, at the
+        current positions: :func:`pmpar.kernels.refresh_pairs`, added to the
+        pairs broken since the build) and a new reference position. The
+        other rows keep theirs and have moved at most ``s``.
+
+        Why no contact is missed: a pair that no list holds was farther than
+        ``distance + skin`` when the later of its two ends was last searched
+        (the build, or that end's refresh), when the other end was at most
+        ``s`` from its own reference. With every row within ``D`` of its
+        reference, the pair has since closed by at most ``2 D + s``; so the
+        limit of the rebuild check becomes ``D = (skin - s)/2`` after a
+        refresh (``skin/2`` before any: ``s = 0``), less the float32 rounding
+        of the references as at a build. A refreshed row stays owned by its
+        rank and never needs to be a ghost of a neighbour (it moves less than
+        ``skin/2`` before the next update, and its neighbours' rows at most
+        ``skin/2`` across the face), and has no ghost within reach, so
+        neither the ghost lists nor another rank's lists change. A row moves
+        at most ``(skin + s)/2`` from where it was at an update of the lists
+        (the rigid bodies' candidate lists, :mod:`pmpar.loads.rigid`, allow a
+        skin).
+
+        The contact forces do not depend on when the lists were made (each
+        row's pairs are summed in global-id order and pairs out of reach add
+        nothing), so a run gives bitwise the same results with and without
+        refreshes (``refresh_lists``; tests/test_refresh.py). Returns False
+        (on every rank alike) when a rebuild is needed.
+        """
+        if not (self.refresh_lists and self._refresh_ok and self._exact and self.n_rebuilds):
+            return False  # (a rebuild asked for by anything but the check: rows may have moved)
+        st = self.store
+        n = st.n_owned
+        d = self.lattice.dim
+        s_sel = self.REFRESH_SKINS * self.skin
+        fast = kernels.displaced_rows(
+            st.x, self.x_org, self.x_ref, st.state, self.contact.enabled, n, s_sel * s_sel
+        )
+        ok = len(fast) <= self.REFRESH_MAX_ROWS
+        if ok and len(fast):  # away from the faces to the neighbouring slabs
+            h = self.halo
+            u = st.x[fast, self.axis]
+            margin = self.halo_width + self.skin
+            if h.left >= 0:
+                ok = bool(np.all(u >= h.lo + margin))
+            if ok and h.right >= 0:
+                ok = bool(np.all(u < h.hi - margin))
+        err = kernels.reset_reference(st.x, self.x_org, self.x_ref, fast) if ok else 0.0
+        # (a rebuild below sets every reference again)
+        flags = np.array([0.0 if ok else 1.0, max(err, self._ref_err)])
+        self.comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)
+        if flags[0] > 0.0:
+            return False
+        m = math.sqrt(d) * 2.0 * flags[1]  # the references' rounding, as at a build
+        slack = 0.5 * (self.skin - s_sel - m) - m
+        if not slack > 0.1 * self.skin:
+            return False
+        if self.contact.enabled and len(fast):
+            rows, js, n_ghost = kernels.refresh_pairs(
+                st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
+                self.period, fast, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
+                self.c_ex_j,
+            )  # fmt: skip
+            if n_ghost:
+                raise RunError(f"internal: a refreshed row has {n_ghost} ghosts within reach")
+            if len(rows):
+                self._add_contact_pairs(rows, js)
+        self._ref_err = float(flags[1])
+        self._limit2 = slack * slack
+        self.n_refreshes += 1
+        self.n_refreshed_rows += len(fast)
+        self._need_rebuild = self._refresh_ok = False
+        return True
+
+    def update_lists(self) -> bool:
+        """Meet a pending rebuild: refresh the fast rows if that suffices, else rebuild.
+
+        Returns True after a rebuild (the ghosts' positions are current), False
+        after a refresh (they are those of the last exchange).
+        """
+        if self._refresh():
+            return False
+        self.rebuild()
+        return True
 
     def _set_reference(self, x: np.ndarray) -> None:
         """Remember the positions of this build for the rebuild check (float32, 12 B/particle).
@@ -516,11 +621,13 @@ class Simulation:
         pending = None
         # damping is added once every other force of a row is summed: no fused leapfrog
         fuse = fuse and not self.damping
+        rebuilt = False
         if self._need_rebuild:
-            self.rebuild()
+            rebuilt = self.update_lists()
             t2 = time.perf_counter()
             tm["rebuild"] += t2 - t
-        else:
+            t = t2
+        if not rebuilt:  # (a rebuild sent the ghosts' positions; a refresh did not)
             pending = self.halo.start(st.x)
             t2 = time.perf_counter()
             tm["halo"] += t2 - t
@@ -733,7 +840,7 @@ class Simulation:
             md2 = 0.0
         self.timers["integrate"] += time.perf_counter() - t3
         if advance:
-            self._need_rebuild = self._rebuild_check(md2)
+            self._need_rebuild = self._refresh_ok = self._rebuild_check(md2)
             self._rebuild_run = self._rebuild_run + 1 if self._need_rebuild else 0
             if self._rebuild_run == 20:
                 self.warn(
@@ -1122,6 +1229,11 @@ class Simulation:
             f"({self.n_total * self.n_steps / wall:.3g} particle-steps/s), "
             f"{self.n_rebuilds} rebuilds, start-up {self.startup_seconds:.2f} s"
         )
+        if self.n_refreshes:
+            self.log(
+                f"lists: {self.n_refreshes} rebuild requests met by refreshing the fast rows "
+                f"alone (rank 0: {self.n_refreshed_rows} rows), {self.n_rebuilds} rebuilds"
+            )
         self.log(f"{'section':<10} {'min[s]':>9} {'avg[s]':>9} {'max[s]':>9} {'%':>6}")
         for i, p in enumerate(PHASES):
             self.log(

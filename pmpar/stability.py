@@ -779,7 +779,7 @@ class Tangent:
 
     def __init__(self, sim, products: bool = True):
         if sim._need_rebuild:
-            sim.rebuild()
+            sim.update_lists()
         self.sim = sim
         st = sim.store
         self.n = n = st.n_owned

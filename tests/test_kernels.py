@@ -329,7 +329,8 @@ def test_fused_step_is_bitwise_the_plain_step(kind, law):
             else:
                 sim.compute_forces(False, fuse=False)
                 sim.integrate(True)
-        assert sim.n_rebuilds > 2 and len(sim.c_cand) > 0  # rebuilds and contacts on the way
+        assert sim.n_rebuilds + sim.n_refreshes > 2  # list updates on the way
+        assert len(sim.c_cand) + len(sim.c_ex_row) > 0  # and contacts
         assert law != "one" or sim.runs[3].any()  # vectorised runs
         runs.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), sim.broken_local))
     (x0, v0, s0, b0), (x1, v1, s1, b1) = runs

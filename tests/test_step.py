@@ -39,12 +39,12 @@ def _run(v):
 def test_warns_when_every_step_rebuilds():
     # 2 us * 400 m/s = 0.8 mm per step > skin/2 = 0.5 mm
     sim, lines = _run(400.0)
-    assert sim.n_rebuilds > 35
+    assert sim.n_rebuilds + sim.n_refreshes > 35  # (60 rows: most requests refresh them all)
     warn = [ln for ln in lines if ln.startswith("warning: rebuilds")]
     assert len(warn) == 1 and "decomposition.skin" in warn[0]
     # slow: no warning
     sim, lines = _run(10.0)
-    assert sim.n_rebuilds < 5
+    assert sim.n_rebuilds + sim.n_refreshes < 5
     assert not [ln for ln in lines if ln.startswith("warning")]
 
 
@@ -84,10 +84,10 @@ def _drift_run(bound: bool):
     rebuilt_at = []
     exact_steps = 0
     for _ in range(300):
-        n = sim.n_rebuilds
+        n = sim.n_rebuilds + sim.n_refreshes  # list updates
         sim.step(want_energy=sim.step_index % 50 == 0)
         exact_steps += sim._exact
-        if sim.n_rebuilds > n:
+        if sim.n_rebuilds + sim.n_refreshes > n:
             rebuilt_at.append(sim.step_index)
     st = sim.store
     order = np.argsort(st.gid[: st.n_owned])
@@ -145,9 +145,9 @@ def test_drift_bound_diagonal_translation_at_the_limit():
         sim.drift_bound = bound
         at[bound] = []
         for _ in range(400):
-            n = sim.n_rebuilds
+            n = sim.n_rebuilds + sim.n_refreshes  # list updates
             sim.step()
-            if sim.n_rebuilds > n:
+            if sim.n_rebuilds + sim.n_refreshes > n:
                 at[bound].append(sim.step_index)
     assert len(at[False]) > 3
     assert at[True] == at[False]
@@ -173,11 +173,11 @@ def test_drift_bound_sees_one_fast_particle_inside_a_vectorised_run():
         at[bound] = []
         fast = 0
         for _ in range(300):
-            n = sim.n_rebuilds
+            n = sim.n_rebuilds + sim.n_refreshes  # list updates
             kernels._SCRATCH[2][1][:] = np.nan  # written only by the vectorised update
             sim.step()
             fast += np.isfinite(kernels._SCRATCH[2][1]).any()
-            if sim.n_rebuilds > n:
+            if sim.n_rebuilds + sim.n_refreshes > n:
                 at[bound].append(sim.step_index)
         moving = np.flatnonzero(np.abs(sim.store.v[: sim.store.n_owned]).max(axis=1) > 0)
         assert fast > 200 and 0 < len(moving)

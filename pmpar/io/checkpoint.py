@@ -169,6 +169,7 @@ def read(sim, path: Path) -> dict:
     sim.e0 = None if np.isnan(e0) else e0
     sim._ledger.peak_work = float(a["peak_work"])
     sim._need_rebuild = True
+    sim._refresh_ok = False  # new rows: a rebuild, not a refresh of the old ones
     return {
         "frames": int(a["output_frames"]),
         "observations": int(a["output_observations"]),

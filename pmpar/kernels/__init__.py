@@ -31,11 +31,14 @@ module                              what it holds
                                     (:func:`check_slot_order`, :func:`unsorted_rows`)
 :mod:`~pmpar.kernels.leapfrog`      :func:`leapfrog` (Eqs. 16-18), ``_advance``,
                                     the rebuild check (:func:`set_reference`,
-                                    :func:`max_displacement2`), :func:`gather_rows`
+                                    :func:`max_displacement2`; a refresh's
+                                    :func:`displaced_rows`, :func:`reset_reference`),
+                                    :func:`gather_rows`
 :mod:`~pmpar.kernels.contact`       Verlet lists (:func:`contact_candidates`),
                                     :func:`contact_forces` (each pair once where
                                     :func:`contact_push_plan` allows),
-                                    :func:`merged_contact_lists`
+                                    :func:`merged_contact_lists`, a refresh's
+                                    :func:`refresh_pairs`
 :mod:`~pmpar.kernels.graph`         fragments: :func:`local_components` (union-find),
                                     :func:`min_label_per_root`
 :mod:`~pmpar.kernels.rng`           counter-based random numbers (:func:`uniform`)
@@ -83,6 +86,7 @@ from .contact import (
     contact_push_plan,
     merge_pairs,
     merged_contact_lists,
+    refresh_pairs,
 )
 from .graph import local_components, min_label_per_root
 from .laws import (
@@ -106,7 +110,14 @@ from .laws import (
     _phi,
     _pow_neg,
 )
-from .leapfrog import gather_rows, leapfrog, max_displacement2, set_reference
+from .leapfrog import (
+    displaced_rows,
+    gather_rows,
+    leapfrog,
+    max_displacement2,
+    reset_reference,
+    set_reference,
+)
 from .plan import bond_plan, check_slot_order, hold_rows, rows_pulling_below, unsorted_rows
 from .rng import uniform
 from .runs import _SCRATCH, _TERMS, RUN_MAX, RUN_MIN, bond_runs
@@ -138,6 +149,8 @@ __all__ = [
     "leapfrog",
     "set_reference",
     "max_displacement2",
+    "displaced_rows",
+    "reset_reference",
     "gather_rows",
     # contact
     "contact_candidates",
@@ -145,6 +158,7 @@ __all__ = [
     "contact_push_plan",
     "merge_pairs",
     "merged_contact_lists",
+    "refresh_pairs",
     # fragments
     "local_components",
     "min_label_per_root",

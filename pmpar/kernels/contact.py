@@ -8,7 +8,9 @@
 * :func:`merged_contact_lists`: the same merge as CSR, for the walks after the
   forces (friction, the stability estimate);
 * :func:`merge_pairs`: the pairs whose bond broke this step, merged into the
-  sorted lists of those broken since the build.
+  sorted lists of those broken since the build;
+* :func:`refresh_pairs`: between builds, the pairs that a few fast rows
+  (flying debris) have come into reach of and the lists lack.
 """
 
 from __future__ import annotations
@@ -289,6 +291,106 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
                 b -= 1
             cand[b + 1] = v
     return rows, start, cand
+
+
+@njit(cache=True)
+def _listed(gid, i, k, rows, start, cand, ex_row, ex_j):
+    """Is the pair (row ``i``, partner ``k``) in row ``i``'s list or among the pairs added since?
+
+    Both are sorted (``rows``, ``ex_row`` increasing; each row's partners by
+    global id): binary searches for the row, a walk of its short list.
+    """
+    t = np.searchsorted(rows, i)
+    if t < rows.shape[0] and rows[t] == i:
+        for p in range(start[t], start[t + 1]):
+            if cand[p] == k:
+                return True
+            if gid[cand[p]] > gid[k]:
+                break
+    q = np.searchsorted(ex_row, i)
+    while q < ex_row.shape[0] and ex_row[q] == i:
+        if ex_j[q] == k:
+            return True
+        q += 1
+    return False
+
+
+@njit(cache=True)
+def refresh_pairs(x, gid, n_owned, reach, nbr, state, per, query, rows, start, cand, ex_row,
+                  ex_j):  # fmt: skip
+    """The unbonded pairs of the rows ``query`` closer than ``reach`` that the lists lack.
+
+    Between two builds of the lists a few fast rows (debris) may be refreshed
+    instead of rebuilding every list (``Simulation._refresh``): each query row
+    is measured against every row, owned and ghost (``O(len(query) n)``, for a
+    few dozen rows; the nearest image along periodic axes, as the search), and
+    a pair closer than ``reach`` that no intact bond joins and that is in
+    neither the Verlet lists (``rows``, ``start``, ``cand``) nor the pairs
+    added since (``ex_row``, ``ex_j``) is returned as two directed entries,
+    one per end. A pair of two query rows is found once. The caller keeps
+    query rows away from the slab faces, so a partner is always owned;
+    ``n_ghost`` counts those that were not (0 unless that failed).
+
+    Returns ``(new_row, new_j, n_ghost)``: int64 rows and partners, unsorted.
+    """
+    n, d = x.shape
+    three = d == 3
+    L0 = per[0]
+    L1 = per[1]
+    L2 = per[2] if three else 0.0
+    H0, H1, H2 = _half(L0), _half(L1), _half(L2)
+    reach2 = reach * reach
+    is_q = np.zeros(n_owned, dtype=np.uint8)
+    for t in range(query.shape[0]):
+        is_q[query[t]] = 1
+    cap = 16
+    new_row = np.empty(cap, dtype=np.int64)
+    new_j = np.empty(cap, dtype=np.int64)
+    m = 0
+    n_ghost = 0
+    z_slots = nbr.shape[1]
+    for t in range(query.shape[0]):
+        i = query[t]
+        xi0 = x[i, 0]
+        xi1 = x[i, 1]
+        xi2 = x[i, 2] if three else 0.0
+        for k in range(n):
+            if k == i:
+                continue
+            s0 = _wrap(xi0 - x[k, 0], L0, H0)
+            s1 = _wrap(xi1 - x[k, 1], L1, H1)
+            r2 = 0.0 + s0 * s0 + s1 * s1
+            if three:
+                s2 = _wrap(xi2 - x[k, 2], L2, H2)
+                r2 += s2 * s2
+            if not r2 < reach2:
+                continue
+            if k >= n_owned:
+                n_ghost += 1
+                continue
+            if is_q[k] and k < i:
+                continue  # (found from k)
+            bonded = False
+            for s in range(z_slots):
+                if nbr[i, s] == k and _bonded(state[i, s]):
+                    bonded = True
+                    break
+            if bonded or _listed(gid, i, k, rows, start, cand, ex_row, ex_j):
+                continue
+            if m + 2 > cap:
+                cap *= 2
+                grown = np.empty(cap, dtype=np.int64)
+                grown[:m] = new_row[:m]
+                new_row = grown
+                grown = np.empty(cap, dtype=np.int64)
+                grown[:m] = new_j[:m]
+                new_j = grown
+            new_row[m] = i
+            new_j[m] = k
+            new_row[m + 1] = k
+            new_j[m + 1] = i
+            m += 2
+    return new_row[:m], new_j[:m], n_ghost
 
 
 @njit(cache=True)

@@ -8,13 +8,16 @@
   as soon as a row's force is complete: bitwise :func:`leapfrog`;
 * the rebuild check: the reference positions (:func:`set_reference`), the
   displacement since them (:func:`max_displacement2`) and which rows count
-  (:func:`_watched`);
+  (:func:`_watched`); for a refresh of the few rows that moved far
+  (``Simulation._refresh``), those rows (:func:`displaced_rows`) and their
+  new reference (:func:`reset_reference`);
 * :func:`gather_rows`: the copy of selected rows (the ghost positions a rank
   sends, :mod:`pmpar.comm.halo`).
 """
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
 from .state import _bonded
@@ -185,6 +188,48 @@ def max_displacement2(x, x_org, x_ref, state, everyone, n_owned):
         if disp2 > out and _watched(state, i, everyone, z):
             out = disp2
     return out
+
+
+@njit(cache=True)
+def displaced_rows(x, x_org, x_ref, state, everyone, n_owned, limit2):
+    """Owned watched rows displaced more than ``sqrt(limit2)`` [m] since ``x_ref``, increasing.
+
+    The displacement as :func:`max_displacement2` measures it (``x - x_org``
+    against the float32 ``x_ref``), the rows as :func:`_watched` counts them.
+    """
+    d = x.shape[1]
+    z = state.shape[1]
+    out = np.empty(16, dtype=np.int64)
+    m = 0
+    for i in range(n_owned):
+        disp2 = 0.0
+        for c in range(d):
+            dd = (x[i, c] - x_org[c]) - x_ref[i, c]
+            disp2 += dd * dd
+        if disp2 > limit2 and _watched(state, i, everyone, z):
+            if m == out.shape[0]:
+                grown = np.empty(2 * m, dtype=np.int64)
+                grown[:m] = out
+                out = grown
+            out[m] = i
+            m += 1
+    return out[:m]
+
+
+@njit(cache=True)
+def reset_reference(x, x_org, x_ref, rows):
+    """``x_ref[rows] = float32(x[rows] - x_org)``; returns the largest rounding [m].
+
+    :func:`set_reference` for the rows ``rows`` only.
+    """
+    err = 0.0
+    for t in range(rows.shape[0]):
+        i = rows[t]
+        for c in range(x_ref.shape[1]):
+            rel = x[i, c] - x_org[c]
+            x_ref[i, c] = rel
+            err = max(err, abs(rel - x_ref[i, c]))
+    return err
 
 
 @njit(cache=True)

@@ -113,7 +113,7 @@ class Rigid:
         self._f_buf = np.empty((0, d))
         #: rows that can be inside the body until the list is made again (_candidates)
         self._cand = np.zeros(0, dtype=np.int64)
-        self._cand_key = None  # (sim.n_rebuilds, owned rows) when the list was made
+        self._cand_key = None  # (sim.n_rebuilds, sim.n_refreshes, owned rows) at the list
         self._cand_X = self.X.copy()  # the body's centre then
         self._all = np.zeros(0, dtype=np.int64)  # 0..n_owned-1
         self._count = np.zeros(1, dtype=np.int64)  # this rank's contacts, for the Allgather
@@ -140,13 +140,15 @@ class Rigid:
     def _candidates(self, sim):
         """The owned rows that can be inside the body at this step, in increasing order.
 
-        Between two rebuilds of the body no particle moves more than skin/2
-        from where it was at the rebuild (the rebuild check; with contact on it
-        watches every particle). The list holds the rows within ``R + 2 skin``
-        of the centre ``X_c`` when it was made, after a rebuild or once the
-        centre has moved more than one skin from ``X_c``. A particle then has
-        moved less than a skin since the list was made and the centre at most
-        one, so a row outside the list is farther than ``R`` from the centre:
+        Between two updates of the body's lists no particle moves more than
+        skin/2 from where it was at a rebuild, or ``(skin + skin/4)/2`` from
+        where it was at a refresh of the fast rows (the rebuild check, with
+        contact on it watches every particle; ``Simulation._refresh``). The
+        list holds the rows within ``R + 2 skin`` of the centre ``X_c`` when it
+        was made, after a rebuild or a refresh or once the centre has moved
+        more than one skin from ``X_c``. A particle then has moved less than a
+        skin since the list was made and the centre at most one, so a row
+        outside the list is farther than ``R`` from the centre:
         the contacts, their order and their sums are those of a pass over all
         rows. Without contact the check does not watch rows without a bond,
         and every row is a candidate.
@@ -157,7 +159,7 @@ class Rigid:
         if not sim.contact.enabled:
             return self._all, n
         moved = (self.X - self._cand_X)[self.mask]
-        key = (sim.n_rebuilds, n)
+        key = (sim.n_rebuilds, sim.n_refreshes, n)
         if key != self._cand_key or float(moved @ moved) > sim.skin * sim.skin:
             reach = self.R + self.REACH_SKINS * sim.skin
             m = rigid_contacts(sim.store.x, self._all, n, self.X, reach, 0.0, self.mask,
