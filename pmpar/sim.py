@@ -326,6 +326,7 @@ class Simulation:
         #: list updates that refreshed the few fast rows only (Simulation._refresh)
         self.n_refreshes = 0
         self.n_refreshed_rows = 0
+        self.n_refreshed_ghosts = 0  # neighbours' refreshed rows this rank searched as ghosts
         #: False: every rebuild request rebuilds all lists (the same results, slower)
         self.refresh_lists = True
         self.n_dt_changes = 0
@@ -454,8 +455,8 @@ class Simulation:
 
     #: a refresh takes the rows displaced more than this many skins since their reference
     REFRESH_SKINS = 0.25
-    #: at most this many rows per rank (each is measured against every row: 60 us per
-    #: query row at 45 000 rows, against 45 ms for a rebuild of the dart plate's lists)
+    #: at most this many rows per rank (each is measured against every row: about 60 us
+    #: per query row at 45 000 rows, against 45 ms for a rebuild of the dart plate's lists)
     REFRESH_MAX_ROWS = 64
 
     def _refresh(self) -> bool:
@@ -463,12 +464,14 @@ class Simulation:
 
         A rebuild request means some particle has moved ``skin/2`` since its
         reference. When only a few rows have moved more than ``s = skin/4``
-        (fast debris), and each lies farther than the halo width plus a skin
-        from the faces to the neighbouring slabs, those rows alone get new
-        contact pairs (every unbonded row within the lists' reach, at the
-        current positions: :func:`pmpar.kernels.refresh_pairs`, added to the
-        pairs broken since the build) and a new reference position. The
-        other rows keep theirs and have moved at most ``s``.
+        (fast debris), those rows alone get new contact pairs (every unbonded
+        row within the lists' reach at the current positions, ghosts
+        included: :func:`pmpar.kernels.refresh_pairs`, added to the pairs
+        broken since the build) and a new reference position; the other rows
+        keep theirs and have moved at most ``s``. A refreshed row that a
+        neighbouring slab holds as a ghost is named to it
+        (:meth:`pmpar.comm.halo.Halo.ghosts_named`), which adds the pairs of
+        its own rows with that ghost.
 
         Why no contact is missed: a pair that no list holds was farther than
         ``distance + skin`` when the later of its two ends was last searched
@@ -477,20 +480,31 @@ class Simulation:
         reference, the pair has since closed by at most ``2 D + s``; so the
         limit of the rebuild check becomes ``D = (skin - s)/2`` after a
         refresh (``skin/2`` before any: ``s = 0``), less the float32 rounding
-        of the references as at a build. A refreshed row stays owned by its
-        rank and never needs to be a ghost of a neighbour (it moves less than
-        ``skin/2`` before the next update, and its neighbours' rows at most
-        ``skin/2`` across the face), and has no ghost within reach, so
-        neither the ghost lists nor another rank's lists change. A row moves
-        at most ``(skin + s)/2`` from where it was at an update of the lists
-        (the rigid bodies' candidate lists, :mod:`pmpar.loads.rigid`, allow a
-        skin).
+        of the references as at a build.
 
-        The contact forces do not depend on when the lists were made (each
-        row's pairs are summed in global-id order and pairs out of reach add
+        Why the ghosts stay right: for each face to a neighbouring slab, a
+        refreshed row must lie farther than the halo width ``W`` plus a skin
+        from it, or be in the send list of that face and inside this slab.
+        Far from the face, it cannot come within ``W`` of the face before
+        the next update (it moves less than ``skin/2``), so no neighbour
+        needs it; in the send list, the neighbour holds it already, and it
+        stays within ``3 skin/8`` of this slab, so no rank beyond the
+        neighbour (a slab is at least ``W`` thick) can come within reach.
+        A neighbour's row that is not a ghost here was farther than ``W``
+        from the face at the build and has moved at most ``3 skin/8``, so it
+        is out of reach of any refreshed row too. Migration waits for the
+        next rebuild (a row owned across the face is in the send list, as
+        between any two rebuilds). A row moves at most ``(skin + s)/2`` from
+        where it was at an update of the lists (the rigid bodies' candidate
+        lists, :mod:`pmpar.loads.rigid`, allow a skin).
+
+        At most ``REFRESH_MAX_ROWS`` rows per rank, else a rebuild. The
+        contact forces do not depend on when the lists were made (each row's
+        pairs are summed in global-id order and pairs out of reach add
         nothing), so a run gives bitwise the same results with and without
-        refreshes (``refresh_lists``; tests/test_refresh.py). Returns False
-        (on every rank alike) when a rebuild is needed.
+        refreshes (``refresh_lists``; tests/test_refresh.py). On return the
+        ghosts hold the current positions. Returns False (on every rank
+        alike) when a rebuild is needed.
         """
         if not (self.refresh_lists and self._refresh_ok and self._exact and self.n_rebuilds):
             return False  # (a rebuild asked for by anything but the check: rows may have moved)
@@ -502,14 +516,16 @@ class Simulation:
             st.x, self.x_org, self.x_ref, st.state, self.contact.enabled, n, s_sel * s_sel
         )
         ok = len(fast) <= self.REFRESH_MAX_ROWS
-        if ok and len(fast):  # away from the faces to the neighbouring slabs
-            h = self.halo
+        h = self.halo
+        if ok and len(fast):  # far from each face to a neighbour, or its ghost there
             u = st.x[fast, self.axis]
-            margin = self.halo_width + self.skin
+            far = self.halo_width + self.skin
+            inside = (u >= h.lo) & (u < h.hi)
+            in_l, in_r = h.sent(fast)
             if h.left >= 0:
-                ok = bool(np.all(u >= h.lo + margin))
+                ok = bool(np.all((u >= h.lo + far) | (in_l & inside)))
             if ok and h.right >= 0:
-                ok = bool(np.all(u < h.hi - margin))
+                ok = bool(np.all((u < h.hi - far) | (in_r & inside)))
         err = kernels.reset_reference(st.x, self.x_org, self.x_ref, fast) if ok else 0.0
         # (a rebuild below sets every reference again)
         flags = np.array([0.0 if ok else 1.0, max(err, self._ref_err)])
@@ -520,16 +536,18 @@ class Simulation:
         slack = 0.5 * (self.skin - s_sel - m) - m
         if not slack > 0.1 * self.skin:
             return False
-        if self.contact.enabled and len(fast):
-            rows, js, n_ghost = kernels.refresh_pairs(
-                st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
-                self.period, fast, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
-                self.c_ex_j,
-            )  # fmt: skip
-            if n_ghost:
-                raise RunError(f"internal: a refreshed row has {n_ghost} ghosts within reach")
-            if len(rows):
-                self._add_contact_pairs(rows, js)
+        h.update(st.x)  # the ghosts at x_k: the search below reads them
+        if self.contact.enabled:
+            g_fast = h.ghosts_named(fast)
+            self.n_refreshed_ghosts += len(g_fast)
+            if len(fast) or len(g_fast):
+                rows, js = kernels.refresh_pairs(
+                    st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
+                    self.period, fast, g_fast, self.c_rows, self.c_start, self.c_cand,
+                    self.c_ex_row, self.c_ex_j,
+                )  # fmt: skip
+                if len(rows):
+                    self._add_contact_pairs(rows, js)
         self._ref_err = float(flags[1])
         self._limit2 = slack * slack
         self.n_refreshes += 1
@@ -537,16 +555,13 @@ class Simulation:
         self._need_rebuild = self._refresh_ok = False
         return True
 
-    def update_lists(self) -> bool:
+    def update_lists(self) -> None:
         """Meet a pending rebuild: refresh the fast rows if that suffices, else rebuild.
 
-        Returns True after a rebuild (the ghosts' positions are current), False
-        after a refresh (they are those of the last exchange).
+        Either way the ghosts hold the current positions on return (collective).
         """
-        if self._refresh():
-            return False
-        self.rebuild()
-        return True
+        if not self._refresh():
+            self.rebuild()
 
     def _set_reference(self, x: np.ndarray) -> None:
         """Remember the positions of this build for the rebuild check (float32, 12 B/particle).
@@ -621,13 +636,11 @@ class Simulation:
         pending = None
         # damping is added once every other force of a row is summed: no fused leapfrog
         fuse = fuse and not self.damping
-        rebuilt = False
         if self._need_rebuild:
-            rebuilt = self.update_lists()
+            self.update_lists()  # (the ghosts' positions sent too)
             t2 = time.perf_counter()
             tm["rebuild"] += t2 - t
-            t = t2
-        if not rebuilt:  # (a rebuild sent the ghosts' positions; a refresh did not)
+        else:
             pending = self.halo.start(st.x)
             t2 = time.perf_counter()
             tm["halo"] += t2 - t

@@ -59,9 +59,11 @@ thermo_every = 100
 
 def pellets_deck(kind: str = "fcc") -> str:
     if kind == "fcc":
-        boxes = [([0.015, 0.02, 0.045], [0.03, 0.035, 0.06]),
-                 ([0.05, 0.03, 0.045], [0.065, 0.045, 0.06]),
-                 ([0.125, 0.02, 0.045], [0.14, 0.035, 0.06])]  # fmt: skip
+        # wide ones in the slabs, slim ones (one cell) on either side of the cuts of
+        # 2 ranks (x = 0.08 m) and 3 (0.053, 0.107 m): in the send lists of a face
+        xs = [(0.015, 0.03), (0.044, 0.051), (0.071, 0.078), (0.082, 0.089), (0.109, 0.116),
+              (0.125, 0.14)]  # fmt: skip
+        boxes = [([a, 0.02, 0.045], [b, 0.035, 0.06]) for a, b in xs]
         size, plate, fly_min, fly_v = (
             "[0.16, 0.06, 0.06]",
             "[1.0, 1.0, 0.025]",
@@ -92,14 +94,18 @@ def _final(sim) -> tuple:
     return st.gid[:n][o], st.x[:n][o], st.v[:n][o], st.state[:n][o]
 
 
-def _unlisted_contacts(sim) -> int:
-    """Unbonded pairs of owned rows within the contact distance that no list holds."""
+def unlisted_contacts(sim, x=None) -> int:
+    """Unbonded pairs of owned rows within the contact distance that no list holds.
+
+    (The partners among this rank's rows, owned and ghost; brute force. ``x``: the
+    positions with the ghosts' current, st.x by default.)
+    """
     st = sim.store
     n = st.n_owned
-    x = st.x[:n]
-    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
+    x = st.x if x is None else x
+    d2 = ((x[:n, None, :] - x[None, :, :]) ** 2).sum(-1)
     near = d2 < sim.contact_distance**2
-    np.fill_diagonal(near, False)
+    near[np.arange(n), np.arange(n)] = False
     for i in range(n):  # bonded pairs are not contacts
         for s in range(st.nbr.shape[1]):
             j = st.nbr[i, s]
@@ -124,7 +130,7 @@ def test_no_contact_is_missed_between_refreshes(kind):
         sim.step()
         if sim._need_rebuild:
             continue  # (the lists are brought up to date at the next step's start)
-        missed += _unlisted_contacts(sim)
+        missed += unlisted_contacts(sim)
     assert sim.n_refreshes > 20
     assert sim.broken_local > 0 and len(sim.c_cand) + len(sim.c_ex_row) > 0
     assert missed == 0
@@ -164,11 +170,11 @@ def test_refresh_pairs_finds_what_brute_force_finds():
     st.x[query] += rng.uniform(-2, 2, size=(12, 3)) * sim.lattice.r0
     st.x[query[:3], 1] += per[1] * 0.5
     reach = sim.contact_distance + sim.skin
-    rows, js, n_ghost = kernels.refresh_pairs(
-        st.x, st.gid, n, reach, st.nbr, st.state, sim.period, query, sim.c_rows, sim.c_start,
-        sim.c_cand, sim.c_ex_row, sim.c_ex_j,
+    none = np.zeros(0, dtype=np.int64)
+    rows, js = kernels.refresh_pairs(
+        st.x, st.gid, n, reach, st.nbr, st.state, sim.period, query, none, sim.c_rows,
+        sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j,
     )  # fmt: skip
-    assert n_ghost == 0
     found = set(zip(rows.tolist(), js.tolist(), strict=True))
     assert len(found) == len(rows)  # each directed pair once
     # brute force: nearest image, unbonded, not listed
@@ -210,9 +216,13 @@ def _hash_line(stdout: str) -> str:
 
 
 def test_refreshes_on_1_2_3_ranks_bitwise():
-    """The pellets on 1, 2 and 3 ranks, with refreshes and without: one final state.
+    """The pellets on 1, 2 and 3 ranks, with refreshes and without: one final state, and
+    no pair within the contact distance missing from the lists or the rank at any step.
 
-    On 3 ranks the middle pellet straddles a slab cut: every request rebuilds.
+    Slim pellets next to the cuts are refreshed while they are ghosts of the
+    neighbouring slab (tests/mpi_scripts/refresh_ranks.py, which also moves a row to
+    the cut by hand: without telling the neighbour, or refreshing a row that is not
+    its ghost, a pair would be missed).
     """
     lines = []
     for n in (1, 2, 3):
@@ -221,7 +231,11 @@ def test_refreshes_on_1_2_3_ranks_bitwise():
         lines.append(_hash_line(r.stdout))
         counts = [ln for ln in r.stdout.splitlines() if ln.startswith("refreshes ")]
         assert len(counts) == 1, r.stdout
-        assert n == 3 or int(counts[0].split()[1]) > 0, r.stdout
+        assert int(counts[0].split()[1]) > 20, r.stdout
+        assert "missed 0" in r.stdout.splitlines(), r.stdout
+        # a row refreshed next to the cut: named to the neighbour, no pair missed;
+        # one the neighbour does not hold: a rebuild
+        assert "teleport 0 1 1" in r.stdout.splitlines() or n == 1, r.stdout
     assert lines[0] == lines[1] == lines[2], lines
 
 

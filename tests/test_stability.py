@@ -523,7 +523,8 @@ def test_estimate_leaves_the_run_unchanged():
         return sim
 
     a, b = run(()), run((0, 23, 41))
-    assert b.n_rebuilds == a.n_rebuilds > 2
+    assert (b.n_rebuilds, b.n_refreshes) == (a.n_rebuilds, a.n_refreshes)
+    assert a.n_rebuilds + a.n_refreshes > 2  # list updates on the way
     assert np.array_equal(a.store.x[: a.store.n_owned], b.store.x[: b.store.n_owned])
     assert np.array_equal(a.store.v, b.store.v)
 

@@ -104,6 +104,43 @@ class Halo:
             np.ascontiguousarray(a[self.send_r]), self.right, a[self.slice_l], self.left, _TAG_RIGHT
         )
 
+    def sent(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which of the owned ``rows`` (increasing) each neighbour holds as a ghost.
+
+        Returns two boolean masks over ``rows``: in the left and in the right
+        send list of the last :meth:`build`.
+        """
+        out = []
+        for send in (self.send_l, self.send_r):
+            k = np.searchsorted(send, rows)
+            ok = k < len(send)
+            ok[ok] = send[k[ok]] == rows[ok]
+            out.append(ok)
+        return out[0], out[1]
+
+    def ghosts_named(self, rows: np.ndarray) -> np.ndarray:
+        """Tell the neighbours which of their ghosts are the owned ``rows``; hear theirs.
+
+        ``rows``: owned rows, increasing. Each neighbour is sent the places in
+        its ghost block of those of ``rows`` it holds (from the send lists of
+        the last :meth:`build`); returns this rank's ghost rows that the
+        neighbours named, increasing (collective between neighbours: every
+        rank calls it).
+        """
+        in_l, in_r = self.sent(rows)
+        at_l = np.searchsorted(self.send_l, rows[in_l]).astype(np.int64)
+        at_r = np.searchsorted(self.send_r, rows[in_r]).astype(np.int64)
+        cnt_l = np.array([len(at_l)], dtype=np.int64)
+        cnt_r = np.array([len(at_r)], dtype=np.int64)
+        got_l, got_r = self._exchange(
+            cnt_l, cnt_r, 1 if self.left >= 0 else 0, 1 if self.right >= 0 else 0, np.int64, ()
+        )
+        n_l = int(got_l[0]) if len(got_l) else 0
+        n_r = int(got_r[0]) if len(got_r) else 0
+        from_l, from_r = self._exchange(at_l, at_r, n_l, n_r, np.int64, ())
+        # the left neighbour's send_r rows are this rank's first ghost block, in order
+        return np.concatenate([self.slice_l.start + from_l, self.slice_r.start + from_r])
+
     def update(self, x: np.ndarray) -> None:
         """Copy the owners' current positions into the ghost rows of ``x`` (blocking)."""
         self.finish(self.start(x))

@@ -315,23 +315,34 @@ def _listed(gid, i, k, rows, start, cand, ex_row, ex_j):
     return False
 
 
+@njit(cache=True, inline="always")
+def _bonded_to(nbr, state, i, k):
+    """Does an intact bond of row ``i``'s slots join it to row ``k``?"""
+    for s in range(nbr.shape[1]):
+        if nbr[i, s] == k and _bonded(state[i, s]):
+            return True
+    return False
+
+
 @njit(cache=True)
-def refresh_pairs(x, gid, n_owned, reach, nbr, state, per, query, rows, start, cand, ex_row,
-                  ex_j):  # fmt: skip
+def refresh_pairs(x, gid, n_owned, reach, nbr, state, per, query, g_query, rows, start, cand,
+                  ex_row, ex_j):  # fmt: skip
     """The unbonded pairs of the rows ``query`` closer than ``reach`` that the lists lack.
 
     Between two builds of the lists a few fast rows (debris) may be refreshed
-    instead of rebuilding every list (``Simulation._refresh``): each query row
-    is measured against every row, owned and ghost (``O(len(query) n)``, for a
-    few dozen rows; the nearest image along periodic axes, as the search), and
-    a pair closer than ``reach`` that no intact bond joins and that is in
+    instead of rebuilding every list (``Simulation._refresh``). Each owned
+    query row is measured against every row, owned and ghost; each ghost row
+    of ``g_query`` (a row that its owner refreshes) against every owned row
+    that is not a query row itself (``O((len(query) + len(g_query)) n)``, for
+    a few dozen rows; the nearest image along periodic axes, as the search).
+    A pair closer than ``reach`` that no intact bond joins and that is in
     neither the Verlet lists (``rows``, ``start``, ``cand``) nor the pairs
-    added since (``ex_row``, ``ex_j``) is returned as two directed entries,
-    one per end. A pair of two query rows is found once. The caller keeps
-    query rows away from the slab faces, so a partner is always owned;
-    ``n_ghost`` counts those that were not (0 unless that failed).
+    added since (``ex_row``, ``ex_j``) becomes a directed entry for each
+    owned end: both for two owned rows (found once if both are query rows),
+    one for an owned row and a ghost. Each rank so adds the entries of its own
+    rows, and the owner of a ghost query row adds its side.
 
-    Returns ``(new_row, new_j, n_ghost)``: int64 rows and partners, unsorted.
+    Returns ``(new_row, new_j)``: int64 rows and partners, unsorted.
     """
     n, d = x.shape
     three = d == 3
@@ -347,36 +358,37 @@ def refresh_pairs(x, gid, n_owned, reach, nbr, state, per, query, rows, start, c
     new_row = np.empty(cap, dtype=np.int64)
     new_j = np.empty(cap, dtype=np.int64)
     m = 0
-    n_ghost = 0
-    z_slots = nbr.shape[1]
-    for t in range(query.shape[0]):
-        i = query[t]
+    n_q = query.shape[0]
+    for t in range(n_q + g_query.shape[0]):
+        i = query[t] if t < n_q else g_query[t - n_q]
+        ghost_i = t >= n_q
         xi0 = x[i, 0]
         xi1 = x[i, 1]
         xi2 = x[i, 2] if three else 0.0
-        for k in range(n):
-            if k == i:
-                continue
+        for k in range(n_owned if ghost_i else n):
+            # |x_i - x_k|^2 in axis order, the nearest image (scalars: no helper is passed
+            # an array in this loop, see pmpar.kernels)
             s0 = _wrap(xi0 - x[k, 0], L0, H0)
             s1 = _wrap(xi1 - x[k, 1], L1, H1)
             r2 = 0.0 + s0 * s0 + s1 * s1
             if three:
                 s2 = _wrap(xi2 - x[k, 2], L2, H2)
                 r2 += s2 * s2
-            if not r2 < reach2:
+            if k == i or not r2 < reach2:
                 continue
-            if k >= n_owned:
-                n_ghost += 1
-                continue
-            if is_q[k] and k < i:
-                continue  # (found from k)
-            bonded = False
-            for s in range(z_slots):
-                if nbr[i, s] == k and _bonded(state[i, s]):
-                    bonded = True
-                    break
-            if bonded or _listed(gid, i, k, rows, start, cand, ex_row, ex_j):
-                continue
+            if ghost_i:  # the pair (k, i) of owned row k, unless k's own search finds it
+                if is_q[k] or _bonded_to(nbr, state, k, i):
+                    continue
+                if _listed(gid, k, i, rows, start, cand, ex_row, ex_j):
+                    continue
+            else:
+                owned_k = k < n_owned
+                if owned_k and is_q[k] and k < i:
+                    continue  # (found from k)
+                if _bonded_to(nbr, state, i, k):
+                    continue
+                if _listed(gid, i, k, rows, start, cand, ex_row, ex_j):
+                    continue
             if m + 2 > cap:
                 cap *= 2
                 grown = np.empty(cap, dtype=np.int64)
@@ -385,12 +397,19 @@ def refresh_pairs(x, gid, n_owned, reach, nbr, state, per, query, rows, start, c
                 grown = np.empty(cap, dtype=np.int64)
                 grown[:m] = new_j[:m]
                 new_j = grown
-            new_row[m] = i
-            new_j[m] = k
-            new_row[m + 1] = k
-            new_j[m + 1] = i
-            m += 2
-    return new_row[:m], new_j[:m], n_ghost
+            if ghost_i:
+                new_row[m] = k
+                new_j[m] = i
+                m += 1
+            else:
+                new_row[m] = i
+                new_j[m] = k
+                m += 1
+                if k < n_owned:
+                    new_row[m] = k
+                    new_j[m] = i
+                    m += 1
+    return new_row[:m], new_j[:m]
 
 
 @njit(cache=True)
