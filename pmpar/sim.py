@@ -482,17 +482,21 @@ class Simulation:
         refresh (``skin/2`` before any: ``s = 0``), less the float32 rounding
         of the references as at a build.
 
-        Why the ghosts stay right: for each face to a neighbouring slab, a
-        refreshed row must lie farther than the halo width ``W`` plus a skin
-        from it, or be in the send list of that face and inside this slab.
-        Far from the face, it cannot come within ``W`` of the face before
-        the next update (it moves less than ``skin/2``), so no neighbour
-        needs it; in the send list, the neighbour holds it already, and it
-        stays within ``3 skin/8`` of this slab, so no rank beyond the
-        neighbour (a slab is at least ``W`` thick) can come within reach.
-        A neighbour's row that is not a ghost here was farther than ``W``
-        from the face at the build and has moved at most ``3 skin/8``, so it
-        is out of reach of any refreshed row too. Migration waits for the
+        Why the ghosts stay right: after a refresh no row is more than ``3
+        skin/8`` across a face of its slab (a row that is not refreshed has
+        moved at most that since the build; a refreshed one was inside its
+        slab, or far from the face, and has moved at most that since). For
+        each face to a neighbouring slab, a refreshed row must lie at least
+        the halo width ``W = reach + skin`` from it, or be in the send list
+        of that face and inside this slab. Far from the face, it stays more
+        than ``reach + skin/4`` from every row of the neighbour: no neighbour
+        needs it, and it needs none of theirs (a pair with a ghost that its
+        search lists is never closer than that). In the send list, the
+        neighbour holds it already, and no rank beyond the neighbour (a slab
+        is at least ``W`` thick) can come within reach. A neighbour's row
+        that is not a ghost here was farther than ``W`` from the face at the
+        build and has moved at most ``3 skin/8``, so it is out of reach of
+        any refreshed row too. Migration waits for the
         next rebuild (a row owned across the face is in the send list, as
         between any two rebuilds). A row moves at most ``(skin + s)/2`` from
         where it was at an update of the lists (the rigid bodies' candidate
@@ -519,7 +523,7 @@ class Simulation:
         h = self.halo
         if ok and len(fast):  # far from each face to a neighbour, or its ghost there
             u = st.x[fast, self.axis]
-            far = self.halo_width + self.skin
+            far = self.halo_width
             inside = (u >= h.lo) & (u < h.hi)
             in_l, in_r = h.sent(fast)
             if h.left >= 0:
