@@ -43,6 +43,14 @@ def _cell_index(u, nc, per, iper, icw):
 
 
 @njit(cache=True)
+def _grown(a, m, cap):
+    """A copy of ``a[:m]`` in a new array of ``cap`` entries of its dtype (lists that double)."""
+    out = np.empty(cap, dtype=a.dtype)
+    out[:m] = a[:m]
+    return out
+
+
+@njit(cache=True)
 def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     """Verlet lists: for each owned particle, every unbonded particle closer than ``reach``.
 
@@ -242,12 +250,8 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
                                         continue
                                     if m + 2 > cap:
                                         cap *= 2
-                                        grown = np.empty(cap, dtype=np.int32)
-                                        grown[:m] = e_row[:m]
-                                        e_row = grown
-                                        grown = np.empty(cap, dtype=np.int32)
-                                        grown[:m] = e_par[:m]
-                                        e_par = grown
+                                        e_row = _grown(e_row, m, cap)
+                                        e_par = _grown(e_par, m, cap)
                                     if to_i:
                                         e_row[m] = i
                                         e_par[m] = j
@@ -391,12 +395,8 @@ def refresh_pairs(x, gid, n_owned, reach, nbr, state, per, query, g_query, rows,
                     continue
             if m + 2 > cap:
                 cap *= 2
-                grown = np.empty(cap, dtype=np.int64)
-                grown[:m] = new_row[:m]
-                new_row = grown
-                grown = np.empty(cap, dtype=np.int64)
-                grown[:m] = new_j[:m]
-                new_j = grown
+                new_row = _grown(new_row, m, cap)
+                new_j = _grown(new_j, m, cap)
             if ghost_i:
                 new_row[m] = k
                 new_j[m] = i
