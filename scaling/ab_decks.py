@@ -12,7 +12,7 @@ two alternately in blocks of ``--block`` steps to the deck's end (or for
 ``--steps``), timing each block between barriers; the first block of each,
 which compiles or loads the kernels, is not counted. So both versions see the
 same machine at nearly the same moments. It then compares the final
-positions bit for bit (``bitwise``: the change is a pure speed-up).
+positions bit for bit, by global id (``bitwise``: the change is a pure speed-up).
 
 Numba compiles lazily: a kernel first needed late in a run (contact after
 the first break, the body's dt estimate) is compiled inside a timed block if
@@ -81,6 +81,22 @@ def _copy_as_base(base: Path, comm) -> Path:
     return tmp
 
 
+def _by_id(sim, comm) -> bytes | None:
+    """Every rank's owned ``(gid, x)`` on rank 0, sorted by global id, as bytes (elsewhere None).
+
+    Compared by id, not row by row: which rank owns a particle that has just
+    crossed a slab cut depends on when the last rebuild migrated it.
+    """
+    n = sim.store.n_owned
+    parts = comm.gather((sim.store.gid[:n], sim.store.x[:n]), root=0)
+    if comm.rank != 0:
+        return None
+    gid = np.concatenate([p[0] for p in parts])
+    x = np.concatenate([p[1] for p in parts])
+    o = np.argsort(gid)
+    return gid[o].tobytes() + x[o].tobytes()
+
+
 def run_pair(path: str, block: int, steps: int | None, comm) -> dict:
     deck_a = importlib.import_module("pmpar.deck")
     sim_a = importlib.import_module("pmpar.sim")
@@ -105,9 +121,7 @@ def run_pair(path: str, block: int, steps: int | None, comm) -> dict:
             if not first:
                 seconds[key] += time.perf_counter() - t
         first = False
-    n = a.store.n_owned
-    same = a.store.x.shape == b.store.x.shape and np.array_equal(a.store.x[:n], b.store.x[:n])
-    same = bool(comm.allreduce(int(same), op=MPI.MIN))
+    same = _by_id(a, comm) == _by_id(b, comm)
     return {
         "deck": Path(path).stem,
         "steps": a.step_index,
