@@ -473,8 +473,9 @@ class Simulation:
         (:meth:`pmpar.comm.halo.Halo.ghosts_named`), which adds the pairs of
         its own rows with that ghost.
 
-        Why no contact is missed: a pair that no list holds was farther than
-        ``distance + skin`` when the later of its two ends was last searched
+        Why no contact is missed (``s`` is ``REFRESH_SKINS`` skins): a pair
+        that no list holds was farther than ``distance + skin`` when the
+        later of its two ends was last searched
         (the build, or that end's refresh), when the other end was at most
         ``s`` from its own reference. With every row within ``D`` of its
         reference, the pair has since closed by at most ``2 D + s``; so the
@@ -538,7 +539,7 @@ class Simulation:
             return False
         m = math.sqrt(d) * 2.0 * flags[1]  # the references' rounding, as at a build
         slack = 0.5 * (self.skin - s_sel - m) - m
-        if not slack > 0.1 * self.skin:
+        if not slack > s_sel:  # (else a row between the two would ask every step, in vain)
             return False
         h.update(st.x)  # the ghosts at x_k: the search below reads them
         if self.contact.enabled:

@@ -154,12 +154,15 @@ def test_refreshes_leave_the_run_bitwise_unchanged(kind):
 
 def test_refresh_pairs_finds_what_brute_force_finds():
     """Rows moved far (into the plate, across a period) get every unbonded pair within
-    the reach that the lists lack, each once per end, none already listed."""
+    the reach that the lists lack (the Verlet lists and the pairs added since, broken
+    or refreshed), each once per end, none already listed."""
     text = pellets_deck("fcc").replace(
         "size = [0.16, 0.06, 0.06]", 'size = [0.16, 0.0692820323, 0.06]\nperiodic = ["y"]'
     )
     sim = make_sim(text)
-    sim.rebuild()
+    for _ in range(130):  # pellets strike: pairs broken and refreshed since the build
+        sim.step()
+    assert len(sim.c_ex_row) > 0 and sim.n_refreshes > 0
     st = sim.store
     n = st.n_owned
     per = sim.period
@@ -198,6 +201,46 @@ def test_refresh_pairs_finds_what_brute_force_finds():
                 want.add((int(k), int(i)))
     assert len(want) > 20
     assert found == want
+
+
+def test_the_lowered_limit_keeps_the_worst_case_pair():
+    """The case the limit (skin - s)/2 after a refresh is made for, built by hand.
+
+    A plate row k has moved 0.99 s from its reference (not refreshed); a pellet
+    row i is put just beyond the lists' reach from it, on the far side, and
+    refreshed, so
+    the pair is not listed. Then i closes by just under the new limit D and k
+    moves back through its reference to D on the other side: the pair closes
+    by 2 D + 0.99 s and ends just outside the contact distance, with no row
+    past the limit. Had the limit stayed skin/2, it would be inside, unlisted.
+    """
+    sim = make_sim(pellets_deck("fcc"))
+    sim.step()  # the build
+    st = sim.store
+    n = st.n_owned
+    x = st.x[:n]
+    r0 = sim.lattice.r0
+    up = np.array([0.0, 0.0, 1.0])
+    plate = np.flatnonzero((x[:, 2] < 0.03) & (np.abs(x[:, 0] - 0.1) < 0.006) & (x[:, 1] < 0.012))
+    k = plate[np.argmax(x[plate, 2])]
+    i = np.flatnonzero((x[:, 2] > 0.04) & (x[:, 0] < 0.035))[0]
+    s = sim.REFRESH_SKINS * sim.skin
+    reach = sim.contact_distance + sim.skin
+    k_ref = sim.x_org + sim.x_ref[k].astype(np.float64)
+    x[k] = k_ref - 0.99 * s * up  # away from where i will be
+    x[i] = x[k] + (reach + 0.01 * r0) * up
+    sim._need_rebuild = sim._refresh_ok = sim._exact = True
+    sim.update_lists()
+    assert sim.n_refreshes == 1 and sim.n_rebuilds == 1
+    D = 0.99 * np.sqrt(sim._limit2)
+    assert D < 0.5 * sim.skin - 0.1 * s  # lowered
+    x[i] -= D * up
+    x[k] = k_ref + D * up  # towards i: 0.99 s + D since the refresh
+    m2 = kernels.max_displacement2(st.x, sim.x_org, sim.x_ref, st.state, True, n)
+    assert m2 <= sim._limit2  # the check would not ask for a rebuild: the lists must hold
+    gap = np.linalg.norm(x[i] - x[k]) - sim.contact_distance
+    assert 0.0 < gap < 0.05 * sim.skin  # at the edge: the limit is sharp
+    assert unlisted_contacts(sim) == 0
 
 
 def test_refresh_needs_few_rows_away_from_the_faces():

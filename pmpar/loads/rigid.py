@@ -141,9 +141,10 @@ class Rigid:
         """The owned rows that can be inside the body at this step, in increasing order.
 
         Between two updates of the body's lists no particle moves more than
-        skin/2 from where it was at a rebuild, or ``(skin + skin/4)/2`` from
-        where it was at a refresh of the fast rows (the rebuild check, with
-        contact on it watches every particle; ``Simulation._refresh``). The
+        skin/2 from where it was at a rebuild, or ``(skin + s)/2`` from where
+        it was at a refresh of the rows that moved more than ``s``, less than
+        a skin (the rebuild check, with contact on it watches every particle;
+        ``Simulation._refresh``, ``s = REFRESH_SKINS`` skins). The
         list holds the rows within ``R + 2 skin`` of the centre ``X_c`` when it
         was made, after a rebuild or a refresh or once the centre has moved
         more than one skin from ``X_c``. A particle then has moved less than a

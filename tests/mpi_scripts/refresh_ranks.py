@@ -85,7 +85,7 @@ if comm.size > 1:
     assert sim.n_refreshes == 1 and sim.n_rebuilds == 1
     x = st.x.copy()
     sim.halo.update(x)
-    missed = comm.allreduce(unlisted_contacts(sim, x) + missing_partners(sim, x), op=MPI.SUM)
+    t_missed = comm.allreduce(unlisted_contacts(sim, x) + missing_partners(sim, x), op=MPI.SUM)
     named = comm.allreduce(sim.n_refreshed_ghosts if comm.rank == 1 else 0, op=MPI.SUM)
     if comm.rank == 0:  # a row deeper in rank 0, not a ghost of rank 1's
         sent = np.zeros(st.n_owned, dtype=bool)
@@ -97,11 +97,11 @@ if comm.size > 1:
     rebuilt = sim.n_rebuilds - 1
     x = st.x.copy()
     sim.halo.update(x)
-    missed += comm.allreduce(unlisted_contacts(sim, x) + missing_partners(sim, x), op=MPI.SUM)
+    t_missed += comm.allreduce(unlisted_contacts(sim, x) + missing_partners(sim, x), op=MPI.SUM)
 else:
-    missed, rebuilt = 0, 1
+    t_missed, rebuilt = 0, 1
 if comm.rank == 0:
-    print("teleport", missed, named, rebuilt)
+    print("teleport", t_missed, named, rebuilt)
     assert hashes[0] == hashes[1], hashes
     print("state", hashes[0])
     print("refreshes", refreshes)
