@@ -41,6 +41,14 @@ class Halo:
     def _sendrecv(self, send, dest, recv, source, tag):
         self.comm.Sendrecv(send, dest, tag, recv, source, tag)
 
+    def _exchange_counts(self, to_l: int, to_r: int) -> tuple[int, int]:
+        """Send counts left and right, return those that came (from left, from right)."""
+        got_l, got_r = self._exchange(
+            np.array([to_l], dtype=np.int64), np.array([to_r], dtype=np.int64),
+            1 if self.left >= 0 else 0, 1 if self.right >= 0 else 0, np.int64, (),
+        )  # fmt: skip
+        return (int(got_l[0]) if len(got_l) else 0), (int(got_r[0]) if len(got_r) else 0)
+
     def _exchange(self, a_l, a_r, n_from_l, n_from_r, dtype, tail):
         """Send rows ``a_l`` left and ``a_r`` right, return (from left, from right)."""
         from_r = np.empty((n_from_r,) + tail, dtype=dtype)
@@ -61,13 +69,7 @@ class Halo:
         none = np.zeros(0, dtype=np.int64)
         self.send_l = np.nonzero(coord < self.lo + self.width)[0] if self.left >= 0 else none
         self.send_r = np.nonzero(coord >= self.hi - self.width)[0] if self.right >= 0 else none
-        cnt_l = np.array([len(self.send_l)], dtype=np.int64)
-        cnt_r = np.array([len(self.send_r)], dtype=np.int64)
-        got_l, got_r = self._exchange(
-            cnt_l, cnt_r, 1 if self.left >= 0 else 0, 1 if self.right >= 0 else 0, np.int64, ()
-        )
-        n_l = int(got_l[0]) if len(got_l) else 0
-        n_r = int(got_r[0]) if len(got_r) else 0
+        n_l, n_r = self._exchange_counts(len(self.send_l), len(self.send_r))
         d = store.x.shape[1]
         gl, gr = self._exchange(
             store.gid[:n][self.send_l], store.gid[:n][self.send_r], n_l, n_r, np.int64, ()
@@ -104,19 +106,24 @@ class Halo:
             np.ascontiguousarray(a[self.send_r]), self.right, a[self.slice_l], self.left, _TAG_RIGHT
         )
 
+    def _places(self, rows: np.ndarray) -> tuple:
+        """For each send list (left, right): which of ``rows`` are in it, and where."""
+        out = []
+        for send in (self.send_l, self.send_r):
+            k = np.searchsorted(send, rows)
+            ok = k < len(send)
+            ok[ok] = send[k[ok]] == rows[ok]
+            out.append((ok, k[ok].astype(np.int64)))
+        return tuple(out)
+
     def sent(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Which of the owned ``rows`` (increasing) each neighbour holds as a ghost.
 
         Returns two boolean masks over ``rows``: in the left and in the right
         send list of the last :meth:`build`.
         """
-        out = []
-        for send in (self.send_l, self.send_r):
-            k = np.searchsorted(send, rows)
-            ok = k < len(send)
-            ok[ok] = send[k[ok]] == rows[ok]
-            out.append(ok)
-        return out[0], out[1]
+        (in_l, _), (in_r, _) = self._places(rows)
+        return in_l, in_r
 
     def ghosts_named(self, rows: np.ndarray) -> np.ndarray:
         """Tell the neighbours which of their ghosts are the owned ``rows``; hear theirs.
@@ -127,16 +134,8 @@ class Halo:
         neighbours named, increasing (collective between neighbours: every
         rank calls it).
         """
-        in_l, in_r = self.sent(rows)
-        at_l = np.searchsorted(self.send_l, rows[in_l]).astype(np.int64)
-        at_r = np.searchsorted(self.send_r, rows[in_r]).astype(np.int64)
-        cnt_l = np.array([len(at_l)], dtype=np.int64)
-        cnt_r = np.array([len(at_r)], dtype=np.int64)
-        got_l, got_r = self._exchange(
-            cnt_l, cnt_r, 1 if self.left >= 0 else 0, 1 if self.right >= 0 else 0, np.int64, ()
-        )
-        n_l = int(got_l[0]) if len(got_l) else 0
-        n_r = int(got_r[0]) if len(got_r) else 0
+        (_, at_l), (_, at_r) = self._places(rows)
+        n_l, n_r = self._exchange_counts(len(at_l), len(at_r))
         from_l, from_r = self._exchange(at_l, at_r, n_l, n_r, np.int64, ())
         # the left neighbour's send_r rows are this rank's first ghost block, in order
         return np.concatenate([self.slice_l.start + from_l, self.slice_r.start + from_r])
