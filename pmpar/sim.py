@@ -348,6 +348,7 @@ class Simulation:
         self._drift = 0.0
         self._exact = False
         self._ref_err = 0.0
+        self._max_buf = np.zeros(1)  # the check's all-reduce
         # False: the exact displacement every step (the same on every rank;
         # takes effect at the next rebuild)
         self.drift_bound = True
@@ -888,7 +889,10 @@ class Simulation:
         is measured once and the check is exact until the next build, so
         rebuilds happen at exactly the steps the exact check gives.
         """
-        g = self.comm.allreduce(m2, op=MPI.MAX)
+        red = self._max_buf
+        red[0] = m2
+        self.comm.Allreduce(MPI.IN_PLACE, red, op=MPI.MAX)  # (a buffer: no pickling)
+        g = float(red[0])
         if self._exact:
             return g > self._limit2
         self._drift += self.dt * math.sqrt(self.lattice.dim * g)
