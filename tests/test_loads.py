@@ -426,3 +426,77 @@ def test_a_supports_reaction_is_summed_when_measured():
                 assert np.array_equal(got[ld.name][f"{ld.name}_force"], want)
         sim.integrate()
     assert {"tup", "left", "right"} <= touched, touched
+
+
+#: a heavy, nearly flat indenter (a circle of radius 200 m) on a long thin plate: its
+#: whole top row, about 300 particles, is in contact at once
+WIDE_PRESS = """
+[lattice]
+kind = "triangular"
+spacing = 0.001
+size = [0.3, 0.008]
+[[material]]
+name = "m"
+density = 2000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.5
+[[load]]
+kind = "indenter"
+name = "tup"
+shape = "circle"
+radius = 200.0
+position = [0.15, 200.0078]
+velocity = [0.0, -5.0]
+mass = 5.0
+[run]
+steps = 300
+thermo_every = 20
+[output]
+every = 300
+"""
+
+
+def test_a_reaction_with_more_contacts_than_the_gather_holds_is_the_sorted_sum():
+    # Rigid._reaction gathers a fixed number of contacts per rank; a rank with more
+    # makes every rank gather again with room for them: the reaction is still the
+    # contact forces summed in global-id order, and the body moves as Newton says
+    sim = make_sim(WIDE_PRESS)
+    tup = sim.loads[0]
+    cap0 = tup._cap
+    most = 0
+    for _ in range(120):
+        sim.compute_forces()
+        order = np.argsort(sim.store.gid[tup.rows], kind="stable")
+        want = -np.sum(tup.fv[order], axis=0) if len(tup.rows) else np.zeros(2)
+        assert np.array_equal(tup.F, want)
+        assert tup.n_contacts == len(tup.rows)
+        most = max(most, tup.n_contacts)
+        sim.integrate()
+    assert most > 2 * cap0 and tup._cap >= most, (most, cap0, tup._cap)
+
+
+@pytest.mark.mpi
+def test_a_wide_indenter_runs_bitwise_on_1_2_3_ranks(tmp_path):
+    # more contacts on each rank than the reaction's gather holds at first (the
+    # gather grows): the run and the indenter's curves are bit for bit those of one rank
+    deck = tmp_path / "press.toml"
+    deck.write_text(WIDE_PRESS)
+    got = {}
+    for n in (1, 2, 3):
+        run_pmpar(n, deck, tmp_path / f"r{n}")
+        with open_run(tmp_path / f"r{n}") as r:
+            x = r.position(-1)
+            keys = ("load", "displacement", "velocity", "contacts")
+            series = [r.series(f"tup_{k}")[1] for k in keys]
+        got[n] = (x, series)
+    x1, s1 = got[1]
+    # nearly the whole top row (300 particles, 100 on each third of the plate, the
+    # slabs of 3 ranks) is in contact at once: more than 64 on every rank
+    assert s1[3].max() >= 270, s1[3].max()
+    assert s1[0].max() > 0  # pressing
+    for n in (2, 3):
+        x, s = got[n]
+        assert np.array_equal(x, x1), n
+        for a, b in zip(s, s1, strict=True):
+            assert np.array_equal(a, b), n

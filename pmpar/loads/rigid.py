@@ -15,7 +15,7 @@ the mass of the slice of thickness ``lattice.thickness`` the model
 represents.
 
 The force on the rigid body is the sum over contacts in global-id order
-(``Allgatherv`` of the few contact forces, then a sorted sum), so its motion
+(one ``Allgather`` of the few contact forces, then a sorted sum), so its motion
 is bitwise the same on any number of ranks: every step for an indenter, which
 moves with it; for a support, whose force is only recorded, at the steps it
 is measured. Each body tests only the rows that can reach it (within two
@@ -30,10 +30,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from mpi4py import MPI
 from numba import njit
-
-from .blast import work_half
 
 
 @njit(cache=True)
@@ -82,6 +79,75 @@ def rigid_contacts(x, cand, nc, X, R, K, mask, per, f, rows, fv, push):
     return m
 
 
+@njit(cache=True)
+def contact_power(fv, v, rows):
+    """``sum_k fv[k] . v[rows[k]]`` [W]: the power of the contact forces ``fv`` on the rows."""
+    p = 0.0
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        for c in range(fv.shape[1]):
+            p += fv[k, c] * v[i, c]
+    return p
+
+
+@njit(cache=True)
+def pack_contacts(send, gid, rows, fv, cap):
+    """Write the contact count, then up to ``cap`` rows of (global id, force), into ``send``.
+
+    The ids are stored as doubles (exact below 2^53). The count is the true
+    one even above ``cap`` (the rows are then cut off: :meth:`Rigid._reaction`
+    gathers again with room for them).
+    """
+    m = rows.shape[0]
+    d = fv.shape[1]
+    send[0] = m
+    for k in range(min(m, cap)):
+        o = 1 + k * (1 + d)
+        send[o] = gid[rows[k]]
+        for c in range(d):
+            send[o + 1 + c] = fv[k, c]
+
+
+@njit(cache=True)
+def sum_reaction(recv, d, out):
+    """The body's reaction from the gathered contacts of every rank, into ``out``; their number.
+
+    ``recv[p]`` is rank ``p``'s buffer of :func:`pack_contacts` (all of its
+    rows held). The forces are summed in increasing global id, starting from
+    the first (as numpy's ``sum`` along axis 0, which it replaced bitwise),
+    and negated: the particles' force on the body. No contact: ``out`` is
+    left as it is (zeros).
+    """
+    tot = 0
+    for p in range(recv.shape[0]):
+        tot += int(recv[p, 0])
+    if tot == 0:
+        return 0
+    ids = np.empty(tot)
+    at = np.empty(tot, np.int64)  # where each row's force starts, as (rank, offset) flat
+    k = 0
+    w = recv.shape[1]
+    for p in range(recv.shape[0]):
+        for q in range(int(recv[p, 0])):
+            o = 1 + q * (1 + d)
+            ids[k] = recv[p, o]
+            at[k] = p * w + o + 1
+            k += 1
+    order = np.argsort(ids, kind="mergesort")
+    flat = recv.reshape(-1)
+    acc = np.empty(d)
+    first = at[order[0]]
+    for c in range(d):
+        acc[c] = flat[first + c]
+    for u in range(1, tot):
+        b = at[order[u]]
+        for c in range(d):
+            acc[c] += flat[b + c]
+    for c in range(d):
+        out[c] = -acc[c]
+    return tot
+
+
 class Rigid:
     def __init__(self, sim, deck):
         self.deck = deck
@@ -116,15 +182,18 @@ class Rigid:
         self._cand_key = None  # (sim.n_rebuilds, sim.n_refreshes, owned rows) at the list
         self._cand_X = self.X.copy()  # the body's centre then
         self._all = np.zeros(0, dtype=np.int64)  # 0..n_owned-1
-        self._count = np.zeros(1, dtype=np.int64)  # this rank's contacts, for the Allgather
-        self._counts = np.zeros(sim.comm.Get_size(), dtype=np.int64)
+        self._cand_buf = np.empty(0, dtype=np.int64)
+        #: contacts per rank the reaction's gather holds (grown when a rank has more)
+        self._cap = 64
+        self._send = np.empty(0)
+        self._recv = np.empty((0, 0))
         self._reaction_due = False  # a support's F not summed yet for this step
         self.n_contacts = 0  # contacts on all ranks at the last summed step
         self.work_local = 0.0  # this rank's work of the contact forces on the body
         self.work_pending = 0.0
 
     def observables(self):
-        work = [(f"{self.name}_work", (), "J")]
+        work = [(f"{self.name}_work", (), "J"), (f"{self.name}_contacts", (), "1")]
         if self.moving:
             return [
                 (f"{self.name}_load", (), "N"),
@@ -164,8 +233,8 @@ class Rigid:
         if key != self._cand_key or float(moved @ moved) > sim.skin * sim.skin:
             reach = self.R + self.REACH_SKINS * sim.skin
             m = rigid_contacts(sim.store.x, self._all, n, self.X, reach, 0.0, self.mask,
-                               self._per, sim.f, self._rows_buf, self._f_buf, False)  # fmt: skip
-            self._cand = self._rows_buf[:m].copy()
+                               self._per, sim.f, self._cand_buf, self._f_buf, False)  # fmt: skip
+            self._cand = self._cand_buf[:m].copy()
             self._cand_key = key
             self._cand_X = self.X.copy()
         return self._cand, len(self._cand)
@@ -175,13 +244,17 @@ class Rigid:
         n = st.n_owned
         if len(self._rows_buf) < n:  # (grown with the rank's rows: rebalancing)
             self._rows_buf = np.empty(n, dtype=np.int64)
+            self._cand_buf = np.empty(n, dtype=np.int64)
             self._f_buf = np.empty((n, len(self.X)))
         cand, nc = self._candidates(sim)
         m = rigid_contacts(st.x, cand, nc, self.X, self.R, self.K, self.mask, self._per, sim.f,
                            self._rows_buf, self._f_buf, True)  # fmt: skip
-        rows, fv = self._rows_buf[:m].copy(), self._f_buf[:m].copy()
-        self.rows, self.fv = rows, fv
-        self.work_pending = work_half(sim, fv, st.v[rows]) if len(rows) else 0.0
+        # views: nothing writes the buffers before after_integrate and measure have read
+        # them (the candidate search has its own)
+        self.rows, self.fv = self._rows_buf[:m], self._f_buf[:m]
+        self.work_pending = 0.0
+        if m and sim.step_index > 0:  # (work_half: none before t_0)
+            self.work_pending = 0.5 * sim.dt_prev * contact_power(self.fv, st.v, self.rows)
         if not self.moving:  # a support's reaction is read by measure() only: summed there
             self._reaction_due = True
             return
@@ -193,32 +266,35 @@ class Rigid:
 
     def _reaction(self, sim) -> np.ndarray:
         """The particles' force on the body at this step [N]: the contacts of all ranks
-        summed in global-id order (collective). Sets ``n_contacts``."""
-        comm = sim.comm
+        summed in global-id order (collective). Sets ``n_contacts``.
+
+        One ``Allgather`` of a fixed-size buffer per call: each rank's count, then
+        up to ``_cap`` rows of (global id, force). When a rank has more contacts
+        than that (every rank sees it in the gathered counts), all grow the
+        capacity to the next power of two above the largest count and gather
+        again, so the sum never depends on the capacity.
+        """
         rows, fv = self.rows, self.fv
-        self._count[0] = len(rows)
-        counts = self._counts
-        comm.Allgather(self._count, counts)
-        tot = int(counts.sum())
-        self.n_contacts = tot
-        dd = fv.shape[1]
-        if tot == 0:  # no contact anywhere: no force, nothing to gather
-            return np.zeros(dd)
-        # one gather of (gid, force) rows: the ids as doubles (exact below 2^53)
-        mine = np.empty((len(rows), 1 + dd))
-        mine[:, 0] = sim.store.gid[rows]
-        mine[:, 1:] = fv
-        every = np.empty((tot, 1 + dd))
-        displ = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        w = 1 + dd
-        comm.Allgatherv(mine, [every, (counts * w, displ * w), MPI.DOUBLE])
-        order = np.argsort(every[:, 0], kind="stable")
-        return -np.sum(every[order, 1:], axis=0)
+        d = fv.shape[1]
+        while True:
+            w = 1 + self._cap * (1 + d)
+            if self._send.shape[0] != w:
+                self._send = np.empty(w)
+                self._recv = np.empty((sim.comm.Get_size(), w))
+            pack_contacts(self._send, sim.store.gid, rows, fv, self._cap)
+            sim.comm.Allgather(self._send, self._recv)
+            most = int(self._recv[:, 0].max())
+            if most <= self._cap:
+                break
+            self._cap = 1 << most.bit_length()  # the same on every rank
+        out = np.zeros(d)
+        self.n_contacts = sum_reaction(self._recv, d, out)
+        return out
 
     def after_integrate(self, sim) -> None:
         if len(self.rows):  # (no contact on this rank: no work)
-            v = sim.store.v[self.rows]  # v_{k+1/2}
-            self.work_local += self.work_pending + 0.5 * sim.dt * float(np.sum(self.fv * v))
+            p = contact_power(self.fv, sim.store.v, self.rows)  # at v_{k+1/2}
+            self.work_local += self.work_pending + 0.5 * sim.dt * p
         self.work_pending = 0.0
         if self.moving:
             # Eq. 16 on the first step; the two half-kicks around t_k (see Simulation.set_dt)
@@ -231,8 +307,9 @@ class Rigid:
             if self._reaction_due:  # (measure runs at the same steps on every rank)
                 self.F = self._reaction(sim)
                 self._reaction_due = False
-            return {f"{self.name}_force": -self.F}
+            return {f"{self.name}_force": -self.F, f"{self.name}_contacts": float(self.n_contacts)}
         return {
+            f"{self.name}_contacts": float(self.n_contacts),
             f"{self.name}_load": float(-self.F @ self.e),
             f"{self.name}_displacement": float((self.X - self.X0) @ self.e),
             f"{self.name}_velocity": float(self.Vk @ self.e),
