@@ -133,6 +133,8 @@ def run_pair(path: str, block: int, steps: int | None, comm) -> dict:
         "bitwise": same,
         "loads_head_s": round(a.timers["loads"], 3),
         "loads_base_s": round(b.timers["loads"], 3),
+        "force_head_s": round(a.timers["force"], 3),
+        "force_base_s": round(b.timers["force"], 3),
         "rebuilds": [a.n_rebuilds, b.n_rebuilds],
         "refreshes": [getattr(a, "n_refreshes", 0), getattr(b, "n_refreshes", 0)],
     }
