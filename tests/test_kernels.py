@@ -235,7 +235,8 @@ def test_bond_runs_partner_offsets():
         partner = st.nbr[rows][:, sim.forward_slots]
         if not vec[b]:
             continue
-        assert kernels.RUN_MIN <= len(rows) <= kernels.RUN_MAX
+        run_min = kernels.RUN_MIN_2D if st.x.shape[1] == 2 else kernels.RUN_MIN_3D
+        assert run_min <= len(rows) <= kernels.RUN_MAX
         assert np.all(offs[b] >= 0) and np.all(partner[intact] < hi)
         k = np.arange(len(rows))
         for t in range(len(sim.forward_slots)):  # span: the intact rows, when one range

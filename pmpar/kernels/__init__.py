@@ -120,7 +120,7 @@ from .leapfrog import (
 )
 from .plan import bond_plan, check_slot_order, hold_rows, rows_pulling_below, unsorted_rows
 from .rng import uniform
-from .runs import _SCRATCH, _TERMS, RUN_MAX, RUN_MIN, bond_runs
+from .runs import _SCRATCH, _TERMS, RUN_MAX, RUN_MIN_2D, RUN_MIN_3D, bond_runs
 from .separation import _half, _sep, _sep_into, _wrap
 from .state import BROKEN, BROKEN_NOW, INTACT, NO_BOND, WRAP, take_broken_now
 
@@ -139,7 +139,8 @@ __all__ = [
     "wrap_rows",
     "bond_runs",
     "RUN_MAX",
-    "RUN_MIN",
+    "RUN_MIN_2D",
+    "RUN_MIN_3D",
     "bond_plan",
     "rows_pulling_below",
     "hold_rows",

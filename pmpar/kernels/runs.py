@@ -24,10 +24,11 @@ from .state import INTACT, NO_BOND
 
 #: rows per run of the vectorised push at most (its term buffer, ZH x D x
 #: RUN_MAX doubles, is 12 kB in 2D and at most 36 kB in 3D, where lattice
-#: lines are shorter: it stays in L1) and at least (shorter runs are not worth
-#: the loop set-up)
+#: lines are shorter: it stays in L1)
 RUN_MAX = 256
-RUN_MIN = 8
+#: and at least, per dimension (shorter runs are not worth the loop set-up)
+RUN_MIN_2D = 2
+RUN_MIN_3D = 8
 
 
 # Vectorised push (bond_runs, _make_run_kernels): in a run of rows whose
@@ -296,7 +297,7 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
             if i > a:  # close [a, i)
                 if fill:
                     starts[nr] = a
-                    vec[nr] = regular and i - a >= RUN_MIN
+                    vec[nr] = regular and i - a >= (RUN_MIN_2D if zh == 3 else RUN_MIN_3D)
                     for t in range(zh):
                         offs[nr, t] = max(cur[t], 0)  # offset 0: the row itself, zero terms
                         # the slot's intact rows when they are one range (or none), else -1
@@ -396,7 +397,8 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None):
         Forward slots by decreasing offset (the order partners receive terms);
         -1 for a slot whose partners are pull rows (they receive nothing).
     vec : (n_runs,) bool
-        The run is computed vectorised (regular and at least RUN_MIN rows).
+        The run is computed vectorised (regular and at least RUN_MIN_2D or
+        RUN_MIN_3D rows).
     span : (n_runs, z_f, 2) int64
         For a vectorised run with ``span[b, t, 0] >= 0``: the slot is intact
         exactly in rows ``span[b, t, 0]..span[b, t, 1]-1`` of the run (counted
