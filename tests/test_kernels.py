@@ -163,6 +163,34 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
             assert c[2] == pytest.approx(ref[2][2], rel=1e-12), (split, own)
 
 
+def test_short_2d_runs_of_a_thin_beam_are_vectorised_bitwise():
+    """A 2D beam 14 rows thick, cut along its length: ids run across the beam, and
+    in a plane of the decomposition axis every other row of the triangular lattice
+    lies, so every lattice line is a run of 7 rows. Runs that short are vectorised
+    in 2D (from RUN_MIN_2D rows), bitwise the scalar rows."""
+    beam = DECK.replace(
+        '[[region]]\nshape = "box"\nmin = {lo}\nmax = {hi}\nmaterial = "b"\n', ""
+    ).format(kind="triangular", law='law = "linear"', size=[1.0, 0.11], lo0=[0.0, 0.0])
+    sim = make_sim(beam)
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    starts, offs, order, vec, span, run_law = sim.runs
+    length = np.diff(starts)
+    assert kernels.RUN_MIN_2D <= 7 < kernels.RUN_MIN_3D
+    assert np.median(length) == 7 and length[vec].sum() > 0.9 * n  # short and vectorised
+    rng = np.random.default_rng(11)
+    x = st.x + rng.normal(scale=0.005 * sim.lattice.r0, size=st.x.shape)
+    f_ext = rng.normal(size=(n, 2))
+    ref = _forces(sim, x, None, f_ext, want_energy=False)
+    assert np.any(ref[1] == kernels.BROKEN_NOW)  # bonds break in some runs
+    for split in [(0, n), (n // 3, 2 * n // 3)]:
+        f, s2, c = _forces(sim, x, split, f_ext, want_energy=False, n_own=n)
+        assert np.array_equal(f.view(np.int64), ref[0].view(np.int64)), split
+        assert np.array_equal(s2, ref[1]), split
+        assert (c[1], c[3]) == (ref[2][1], ref[2][3]), split
+
+
 @pytest.mark.parametrize("want_energy", [False, True])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
 def test_run_flags_follow_breaking_bonds(kind, want_energy):
