@@ -20,7 +20,7 @@ energy ledger's account of their work (:class:`pmpar.sim.Ledger`):
 :func:`pmpar.loads.blast.work_half`); the series ``NAME_work``.
 
 All reductions are rank-count independent: forces on a rigid body are summed
-in global-id order after an ``Allgatherv``; counts are integers.
+in global-id order after one ``Allgather`` of every rank's contacts; counts are integers.
 """
 
 from __future__ import annotations
