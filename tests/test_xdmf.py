@@ -259,6 +259,30 @@ def test_writer_can_build_the_same_text_without_opening_the_file(run):
     assert not [p for p in outdir.iterdir() if p.name.endswith(".tmp")]
 
 
+def test_the_frame_template_gives_the_document_built_frame_by_frame():
+    # xdmf_text repeats one frame's grid, built with stand-ins, with each frame's
+    # values: the text is that of the XML tree with every frame's grid (any field
+    # set, 2D and 3D, datasets holding more frames), and it falls back to the tree
+    # where a stand-in's digits also appear elsewhere (here: as the particle count)
+    from pmpar.io import xdmf
+
+    for n_frames in (0, 1, 2, 5):
+        times = [k * 1.0e-4 + 1.0e-9 / 3 for k in range(n_frames)]
+        steps = [500 * k + 3 for k in range(n_frames)]
+        for dim in (2, 3):
+            for fields in (["position"], ["position", "fragment"], list(FIELDS)):
+                for extra in (0, 2):
+                    stored = {f: n_frames + extra for f in fields}
+                    want = xdmf._tree_text(17, dim, times, steps, set(fields), "p.h5", stored)
+                    got = xdmf_text(17, dim, times, steps, fields, "p.h5", stored=stored)
+                    assert got == want, (n_frames, dim, fields, extra)
+    n = int(str(xdmf._INDEX_SENTINEL) + "1")  # the index stand-in's digits inside n
+    stored = {"position": 2}
+    want = xdmf._tree_text(n, 2, [0.0, 1.0], [0, 7], {"position"}, "p.h5", stored)
+    assert xdmf_text(n, 2, [0.0, 1.0], [0, 7], ["position"], "p.h5") == want
+    assert str(xdmf._INDEX_SENTINEL) not in want.replace(str(n), "")
+
+
 # ----------------------------------------------------------------------
 # meshio
 # ----------------------------------------------------------------------

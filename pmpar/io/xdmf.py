@@ -216,12 +216,50 @@ def xdmf_text(
     if short:
         raise ValueError(f"stored frames {short} < {n_frames} frames described")
 
+    if n_frames == 0:
+        return _tree_text(n, dim, times, steps, fields, h5_name, stored)
+    # One frame's grid built as XML with sentinels for its time, step and index, then
+    # the text repeated with each frame's values: the same document as building every
+    # frame's grid (tested), without the cost of serialising T grids per frame
+    # written (0.35 ms per frame described: 1 000 frames took 0.35 s per rewrite).
+    text = _tree_text(n, dim, [_TIME_SENTINEL], [_STEP_SENTINEL], fields, h5_name, stored,
+                      index=_INDEX_SENTINEL)  # fmt: skip
+    begin = text.index("   <Grid Name=")
+    end = text.rindex("\n  </Grid>\n </Domain>")
+    block = text[begin:end]
+    marks = (repr(_TIME_SENTINEL), str(_STEP_SENTINEL), str(_INDEX_SENTINEL))
+    # each stand-in where the grid has it and nowhere else (not inside n, a stored
+    # count or the file name): else the tree, frame by frame
+    want = (1, 1, len(fields))  # the time, the name, a hyperslab per field
+    if any(text.count(mk) != k or block.count(mk) != k for mk, k in zip(marks, want, strict=True)):
+        return _tree_text(n, dim, times, steps, fields, h5_name, stored)
+    parts = [
+        block.replace(marks[0], repr(float(time)))
+        .replace(marks[1], str(int(step)))
+        .replace(marks[2], str(t))
+        for t, (time, step) in enumerate(zip(times, steps, strict=True))
+    ]
+    return text[:begin] + "\n".join(parts) + text[end:]
+
+
+#: stand-ins for one frame's time [s], step and index in the template of xdmf_text
+_TIME_SENTINEL = 1.2345678901234567e300
+_STEP_SENTINEL = 9_876_543_210_987_651
+_INDEX_SENTINEL = 9_876_543_210_987_653
+
+
+def _tree_text(n, dim, times, steps, fields, h5_name, stored, index=None) -> str:
+    """The XDMF document of :func:`xdmf_text` built as an XML tree, frame by frame.
+
+    ``index``: the frame index in the hyperslabs of the (single) frame, if not 0.
+    """
     root = ET.Element("Xdmf", Version="3.0")
     domain = ET.SubElement(root, "Domain")
     series = ET.SubElement(
         domain, "Grid", Name="particles", GridType="Collection", CollectionType="Temporal"
     )
     for t, (time, step) in enumerate(zip(times, steps, strict=True)):
+        t = t if index is None else index
         grid = ET.SubElement(series, "Grid", Name=f"step_{int(step)}", GridType="Uniform")
         ET.SubElement(grid, "Time", Value=repr(float(time)))
         topo = ET.SubElement(
