@@ -308,3 +308,36 @@ def test_wall_clock_checkpoints(reference, tmp_path):
     assert lines[-1].startswith("checkpoint: step 400 ")
     with h5py.File(tmp_path / "o" / "checkpoint.h5", "r") as f:
         assert int(f.attrs["step"]) == 400
+
+
+@pytest.mark.mpi
+def test_restart_of_a_file_without_a_newer_series_adds_it(tmp_path):
+    # a file written before NAME_contacts (or friction_work) existed: the restart adds
+    # the series, NaN for the rows before the checkpoint and from it on the values of
+    # the run without a restart
+    from test_loads import WIDE_PRESS
+
+    deck = tmp_path / "press.toml"
+    deck.write_text(WIDE_PRESS.replace("steps = 300", "steps = 80"))
+
+    def run(out, *args):
+        sets = ["--quiet", "--set", "output.checkpoint_every=40", "-o", str(out)]
+        r = run_mpi(2, ["-m", "pmpar", "run", str(deck), *sets, *args])
+        assert r.returncode == 0, r.stderr[-2000:]
+
+    run(tmp_path / "ref")
+    out = tmp_path / "run"
+    run(out, "--set", "run.steps=40")
+    with h5py.File(out / "particles.h5", "r+") as f:  # as an older version wrote it
+        del f["observables/tup_contacts"]
+        del f["observables/friction_work"]
+    run(out, "--restart", str(out / "checkpoint.h5"))
+    with h5py.File(out / "particles.h5", "r") as f, h5py.File(tmp_path / "ref/particles.h5") as r:
+        for name in ("tup_contacts", "friction_work"):
+            g, want = f[f"observables/{name}"], r[f"observables/{name}"]
+            assert np.array_equal(g["step"][()], want["step"][()]), name
+            assert np.array_equal(g["time"][()], want["time"][()]), name
+            v, w, after = g["value"][()], want["value"][()], want["step"][()] >= 40
+            assert np.all(np.isnan(v[~after])) and np.array_equal(v[after], w[after]), name
+        assert g["value"].attrs["unit"] == want["value"].attrs["unit"]
+        assert np.min(f["observables/tup_contacts/value"][()][after]) > 64

@@ -121,6 +121,7 @@ class H5MDWriter:
         self.dim = sim.lattice.dim
         self.fields = sim.deck.output.fields
         self.series = list(OBSERVABLES) + [o[0] for o in sim.extra_observables]
+        self._extra = {name: (tuple(shape), unit) for name, shape, unit in sim.extra_observables}
         self._events: list[np.ndarray] = []
         self._rows: list[dict] = []  # thermo rows not yet written (observe)
         #: open dataset handles by path (a lookup by path costs about 0.1 ms; a batch of
@@ -252,9 +253,13 @@ class H5MDWriter:
                 raise RunError(f"restart: {self.path} has no field {name!r} to append to")
             for k in ("step", "time", "value"):
                 part[name][k].resize(resume["frames"], axis=0)
+        obs = self.f["observables"]
+        m = resume["observations"]
         for name in self.series:
+            if name not in obs:
+                self._add_series_on_resume(name, m)
             for k in ("step", "time", "value"):
-                self.f["observables"][name][k].resize(resume["observations"], axis=0)
+                obs[name][k].resize(m, axis=0)
         if "fragment" in self.fields:
             for name, _, _ in FRAGMENT_SERIES:
                 for k in ("step", "time", "value"):
@@ -262,6 +267,24 @@ class H5MDWriter:
         self.f["connectivity/broken_bonds"].resize(resume["broken_rows"], axis=0)
         self.f["parameters"].attrs["ranks_restarted"] = np.int32(self.comm.Get_size())
         self.f.flush()
+
+    def _add_series_on_resume(self, name: str, m: int) -> None:
+        """A series this version records that the file, written by an older one, lacks.
+
+        Created with the file's first ``m`` thermo steps and times and NaN values
+        (not recorded then), so that the appended rows line up (collective).
+        """
+        obs = self.f["observables"]
+        shape, unit = self._extra.get(name, ((), UNITS.get(name, "")))
+        g = self._series(obs, name, shape)
+        g["value"].attrs["unit"] = unit
+        ref = obs[OBSERVABLES[0]]
+        for k in ("step", "time", "value"):
+            g[k].resize(m, axis=0)
+        if self.comm.Get_rank() == 0 and m:
+            g["step"][:] = ref["step"][:m]
+            g["time"][:] = ref["time"][:m]
+            g["value"][:] = np.full((m,) + shape, np.nan)
 
     def _ds(self, path: str):
         """The dataset at ``path`` in the file, its handle kept while the file is open."""
