@@ -104,7 +104,7 @@ def _touch() -> None:
 
     from . import kernels
     from .deck import loads
-    from .loads.rigid import rigid_contacts
+    from .loads.rigid import contact_power, pack_contacts, rigid_contacts, sum_reaction
     from .sim import Simulation
 
     for kind, size in (("triangular", "[3.0, 3.0]"), ("fcc", "[2.0, 2.0, 2.0]")):
@@ -116,7 +116,12 @@ def _touch() -> None:
         d = st.x.shape[1]
         rows, fv = np.empty(st.n_owned, dtype=np.int64), np.empty((st.n_owned, d))
         every = np.arange(st.n_owned, dtype=np.int64)
-        rigid_contacts(st.x, every, st.n_owned, np.zeros(d), 0.5, 1.0, np.ones(d, dtype=np.bool_),
-                       np.zeros(d), np.zeros_like(st.x), rows, fv, True)  # fmt: skip
+        m = rigid_contacts(st.x, every, st.n_owned, np.zeros(d), 0.5, 1.0,
+                           np.ones(d, dtype=np.bool_), np.zeros(d), np.zeros_like(st.x), rows,
+                           fv, True)  # fmt: skip
+        contact_power(fv[:m], st.v, rows[:m])
+        buf = np.empty((1, 1 + m * (1 + d)))
+        pack_contacts(buf[0], st.gid, rows[:m], fv[:m], m)
+        sum_reaction(buf, d, np.zeros(d))
         none = np.zeros(0, dtype=np.int64)
         kernels.merge_pairs(st.gid, none, none, none, none)

@@ -464,16 +464,19 @@ def test_a_reaction_with_more_contacts_than_the_gather_holds_is_the_sorted_sum()
     sim = make_sim(WIDE_PRESS)
     tup = sim.loads[0]
     cap0 = tup._cap
-    most = 0
-    for _ in range(120):
+    most, caps = 0, []
+    for _ in range(300):
         sim.compute_forces()
         order = np.argsort(sim.store.gid[tup.rows], kind="stable")
         want = -np.sum(tup.fv[order], axis=0) if len(tup.rows) else np.zeros(2)
         assert np.array_equal(tup.F, want)
-        assert tup.n_contacts == len(tup.rows)
+        assert tup.n_contacts == len(tup.rows) <= tup._cap
         most = max(most, tup.n_contacts)
+        caps.append(tup._cap)
         sim.integrate()
-    assert most > 2 * cap0 and tup._cap >= most, (most, cap0, tup._cap)
+    assert most > 2 * cap0 and max(caps) >= most, (most, cap0, max(caps))
+    # once the plate has sprung off (no contact), the buffer is back to its first size
+    assert tup.n_contacts == 0 and caps[-1] == cap0 == tup.GATHER_ROWS
 
 
 @pytest.mark.mpi
@@ -500,3 +503,29 @@ def test_a_wide_indenter_runs_bitwise_on_1_2_3_ranks(tmp_path):
         assert np.array_equal(x, x1), n
         for a, b in zip(s, s1, strict=True):
             assert np.array_equal(a, b), n
+
+
+def test_the_gathered_reaction_is_the_sum_in_global_id_order_bitwise():
+    # pack_contacts / sum_reaction against numpy: the rows of 1-4 "ranks" with their
+    # global ids interleaved at random (so that rank order is not id order), forces
+    # over 20 decades and signed zeros, the buffer as large as the largest count
+    from pmpar.loads.rigid import pack_contacts, sum_reaction
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        d, ranks = int(rng.choice([2, 3])), int(rng.integers(1, 5))
+        counts = rng.integers(0, 150 if trial % 3 else 4, ranks)
+        tot = int(counts.sum())
+        gids = rng.permutation(10**6)[:tot]
+        force = rng.standard_normal((tot, d)) * 10.0 ** rng.integers(-10, 10, (tot, 1))
+        force[rng.random((tot, d)) < (0.3 if trial % 7 == 0 else 0.0)] = -0.0
+        cap = 1 << int(max(counts.max(), 1)).bit_length()
+        recv = np.empty((ranks, 1 + cap * (1 + d)))
+        off = 0
+        for p, c in enumerate(counts):
+            pack_contacts(recv[p], gids[off : off + c], np.arange(c), force[off : off + c], cap)
+            off += c
+        out = np.zeros(d)
+        assert sum_reaction(recv, d, out) == tot
+        want = -np.sum(force[np.argsort(gids, kind="stable")], axis=0) if tot else np.zeros(d)
+        assert np.array_equal(out.view(np.int64), want.view(np.int64)), trial

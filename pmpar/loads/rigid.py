@@ -113,10 +113,9 @@ def sum_reaction(recv, d, out):
     """The body's reaction from the gathered contacts of every rank, into ``out``; their number.
 
     ``recv[p]`` is rank ``p``'s buffer of :func:`pack_contacts` (all of its
-    rows held). The forces are summed in increasing global id, starting from
-    the first (as numpy's ``sum`` along axis 0, which it replaced bitwise),
-    and negated: the particles' force on the body. No contact: ``out`` is
-    left as it is (zeros).
+    rows held). The forces are summed in increasing global id from +0.0 (as
+    numpy's ``sum`` along axis 0, which it replaced, bitwise) and negated: the
+    particles' force on the body. No contact: ``out`` is left as it is (zeros).
     """
     tot = 0
     for p in range(recv.shape[0]):
@@ -135,11 +134,8 @@ def sum_reaction(recv, d, out):
             k += 1
     order = np.argsort(ids, kind="mergesort")
     flat = recv.reshape(-1)
-    acc = np.empty(d)
-    first = at[order[0]]
-    for c in range(d):
-        acc[c] = flat[first + c]
-    for u in range(1, tot):
+    acc = np.zeros(d)  # from +0.0, as numpy (an all -0.0 component sums to +0.0)
+    for u in range(tot):
         b = at[order[u]]
         for c in range(d):
             acc[c] += flat[b + c]
@@ -184,7 +180,7 @@ class Rigid:
         self._all = np.zeros(0, dtype=np.int64)  # 0..n_owned-1
         self._cand_buf = np.empty(0, dtype=np.int64)
         #: contacts per rank the reaction's gather holds (grown when a rank has more)
-        self._cap = 64
+        self._cap = self.GATHER_ROWS
         self._send = np.empty(0)
         self._recv = np.empty((0, 0))
         self._reaction_due = False  # a support's F not summed yet for this step
@@ -202,6 +198,9 @@ class Rigid:
                 (f"{self.name}_energy", (), "J"),
             ] + work
         return [(f"{self.name}_force", (len(self.X),), "N")] + work
+
+    #: contacts per rank the reaction's gather holds at least (_reaction)
+    GATHER_ROWS = 64
 
     #: the candidates' reach beyond R, in skins (2: see _candidates; the rest rounding)
     REACH_SKINS = 2.02
@@ -272,7 +271,9 @@ class Rigid:
         up to ``_cap`` rows of (global id, force). When a rank has more contacts
         than that (every rank sees it in the gathered counts), all grow the
         capacity to the next power of two above the largest count and gather
-        again, so the sum never depends on the capacity.
+        again, so the sum never depends on the capacity; when the largest count
+        falls below an eighth of it, all shrink it for the next call (to a power
+        of two above twice that count, at least ``GATHER_ROWS``).
         """
         rows, fv = self.rows, self.fv
         d = fv.shape[1]
@@ -289,6 +290,11 @@ class Rigid:
             self._cap = 1 << most.bit_length()  # the same on every rank
         out = np.zeros(d)
         self.n_contacts = sum_reaction(self._recv, d, out)
+        if 8 * most < self._cap and self._cap > self.GATHER_ROWS:
+            # the busiest rank has far fewer contacts than the buffer holds: shrink it for
+            # the next gather (every rank alike), so that a brief crowd does not set
+            # the traffic of every later step (ranks x capacity rows per rank)
+            self._cap = max(self.GATHER_ROWS, 1 << (2 * most).bit_length())
         return out
 
     def after_integrate(self, sim) -> None:
