@@ -889,10 +889,7 @@ class Simulation:
         is measured once and the check is exact until the next build, so
         rebuilds happen at exactly the steps the exact check gives.
         """
-        red = self._max_buf
-        red[0] = m2
-        self.comm.Allreduce(MPI.IN_PLACE, red, op=MPI.MAX)  # (a buffer: no pickling)
-        g = float(red[0])
+        g = self._max_over_ranks(m2)
         if self._exact:
             return g > self._limit2
         self._drift += self.dt * math.sqrt(self.lattice.dim * g)
@@ -909,7 +906,14 @@ class Simulation:
             st.x, self.x_org, self.x_ref, st.state, self.contact.enabled, st.n_owned
         )
         self._exact = True
-        return self.comm.allreduce(e, op=MPI.MAX) > self._limit2
+        return self._max_over_ranks(e) > self._limit2
+
+    def _max_over_ranks(self, value: float) -> float:
+        """The largest ``value`` of all ranks (collective; through a buffer: no pickling)."""
+        red = self._max_buf
+        red[0] = value
+        self.comm.Allreduce(MPI.IN_PLACE, red, op=MPI.MAX)
+        return float(red[0])
 
     def set_dt(self, dt: float) -> None:
         """Take the time step ``dt`` [s] from the next step on (the same value on every rank).

@@ -333,7 +333,8 @@ class Blast:
             self.rows_now = front_rows
             self.f_now = np.full(len(self.rows_now), f_line)
         sim.f[self.rows_now, self.axis] += self.f_now
-        self.work_pending = work_half(sim, self.f_now, st.v[self.rows_now, self.axis])
+        v = st.v[self.rows_now, self.axis]
+        self.work_pending = work_half(sim, float(np.sum(self.f_now * v)))
         # the total force, the same on every rank: P A times the lines that have a front
         force = self.p_now * self.area_per_line * self.n_front
         if sim.step_index > 0:  # the kick's half before t_k (Eq. 17); Eq. 16 has none
@@ -369,8 +370,10 @@ class Blast:
             self.impulse_given, self.impulse_positive = float(a[0]), float(a[1])
 
 
-def work_half(sim, force, v_before) -> float:
+def work_half(sim, power: float) -> float:
     """This rank's work of a load in the half step before ``t_k``, ``(dt/2) F_k . v_{k-1/2}`` [J].
+
+    ``power`` is ``F_k . v_{k-1/2}`` [W] over the rank's loaded rows.
 
     The work leapfrog is exact for: the kinetic energy at whole steps
     (``v_k = v_{k-1/2} + dt/2 a_k``) changes from step ``k-1`` to ``k`` by
@@ -384,4 +387,4 @@ def work_half(sim, force, v_before) -> float:
     """
     if sim.step_index == 0:
         return 0.0
-    return 0.5 * sim.dt_prev * float(np.sum(force * v_before))  # the step before t_k
+    return 0.5 * sim.dt_prev * power  # the step before t_k

@@ -32,6 +32,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .blast import work_half
+
 
 @njit(cache=True)
 def rigid_contacts(x, cand, nc, X, R, K, mask, per, f, rows, fv, push):
@@ -251,9 +253,7 @@ class Rigid:
         # views: nothing writes the buffers before after_integrate and measure have read
         # them (the candidate search has its own)
         self.rows, self.fv = self._rows_buf[:m], self._f_buf[:m]
-        self.work_pending = 0.0
-        if m and sim.step_index > 0:  # (work_half: none before t_0)
-            self.work_pending = 0.5 * sim.dt_prev * contact_power(self.fv, st.v, self.rows)
+        self.work_pending = work_half(sim, contact_power(self.fv, st.v, self.rows)) if m else 0.0
         if not self.moving:  # a support's reaction is read by measure() only: summed there
             self._reaction_due = True
             return
