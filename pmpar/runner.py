@@ -125,3 +125,8 @@ def _touch() -> None:
         sum_reaction(buf, d, np.zeros(d))
         none = np.zeros(0, dtype=np.int64)
         kernels.merge_pairs(st.gid, none, none, none, none)
+        if sim.contact.enabled:  # the contact runs' scan (their loops come with the forces)
+            kernels.contact_runs(
+                st.nbr, st.state, sim.forward_slots, st.n_owned, st.x.shape[0], st.mat,
+                sim.c_rows, sim.c_start, sim.c_cand, sim.c_pull,
+            )  # fmt: skip

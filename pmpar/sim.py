@@ -329,6 +329,9 @@ class Simulation:
         self.n_refreshed_ghosts = 0  # neighbours' refreshed rows this rank searched as ghosts
         #: False: every rebuild request rebuilds all lists (the same results, slower)
         self.refresh_lists = True
+        #: contact runs (kernels.contact_runs) of the last build, None: none
+        self.c_runs = None
+        self._want_ke = True  # does the next integrate() sum the kinetic energy?
         self.n_dt_changes = 0
         #: body-dt checks (one local bound each) and full estimates (Lanczos) after t = 0
         self.n_dt_checks = 0
@@ -424,6 +427,18 @@ class Simulation:
             self.c_fwd, self.c_pull = kernels.contact_push_plan(
                 st.gid, n, self.c_rows, self.c_start, self.c_cand
             )
+            # rows whose pairs are all broken bonds, in runs of the lattice's lines
+            # (vectorised in contact_forces; bitwise the rows' own sums)
+            self.c_runs = None
+            if (
+                self.lattice.dim in self.CONTACT_RUNS
+                and len(self.c_cand) >= self.CONTACT_RUNS_MIN * n
+            ):
+                *cr, self.c_other = kernels.contact_runs(
+                    st.nbr, st.state, self.forward_slots, n, st.x.shape[0], st.mat,
+                    self.c_rows, self.c_start, self.c_cand, self.c_pull,
+                )  # fmt: skip
+                self.c_runs = (st.state, self.forward_slots, *cr, self.c_other)
             # pairs whose bond breaks before the next build join the contact lists
             self.c_ex_row = np.zeros(0, dtype=np.int64)
             self.c_ex_j = np.zeros(0, dtype=np.int64)
@@ -554,6 +569,8 @@ class Simulation:
                 )  # fmt: skip
                 if len(rows):
                     self._add_contact_pairs(rows, js)
+                    if self.c_runs is not None:  # pairs the runs would not see
+                        self.c_other[rows] = 1
         self._ref_err = float(flags[1])
         self._limit2 = slack * slack
         self.n_refreshes += 1
@@ -722,7 +739,7 @@ class Simulation:
                 st.x, st.gid, st.mat, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
                 self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
                 self.contact.stiffness, self.f, want_energy, self.period, self.c_fwd,
-                self.c_pull,
+                self.c_pull, self.c_runs,
             )  # fmt: skip
             pe += self.pe_contact_local
         if self.friction:
@@ -932,6 +949,15 @@ class Simulation:
 
     #: steps between the checks of the body's stiffness (dt = "auto", dt_from = "body")
     DT_CHECK_EVERY = 20
+    #: the dimensions with vectorised contact runs (kernels.contact_runs); elsewhere
+    #: every contact row by itself (bitwise the same results). In 3D a run's pair
+    #: term costs 5.8-7.5 ns against 6-7 ns per candidate of the lists, most of which
+    #: are out of reach and cut short (the cracked 3D retrofit wall: 2.40 against
+    #: 2.44 ms), so 3D keeps the lists; in 2D the runs take half the time
+    CONTACT_RUNS = (2,)
+    #: and only with at least this many candidates per owned row: the scan costs about
+    #: 25 ns per row, more than the rows of the first cracks' few contacts cost
+    CONTACT_RUNS_MIN = 0.5
     #: the cheap bound may rise this much (relative to its value at the last estimate)
     #: before dt is estimated anew
     DT_RISE = 1.1

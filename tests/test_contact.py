@@ -372,3 +372,145 @@ def test_pushed_contact_pairs_give_the_pulled_sums_bitwise(d):
         assert pulled.tobytes() == pushed.tobytes(), per_axis
         assert pe_push == pe_pull > 0.0
         assert not np.array_equal(pushed, f0)
+
+
+def _crush_deck(kind, v=40.0, steps=300, periodic=False):
+    """Two blocks colliding fast enough that the wave crushes them (bonds break at 0.3 %).
+
+    ``periodic``: periodic across the blocks' width, y (a whole number of periods).
+    """
+    if periodic and kind == "triangular":
+        w = 0.103923048
+        text = TWO_BLOCKS.format(
+            kind=kind, size=f"[0.205, {w}]", a_min="[0.0, 0.0]", a_max=f"[0.08, {w}]",
+            b_min="[0.125, 0.0]", b_max=f"[0.205, {w}]", va=f"[{v}, 0.0]", vb=f"[{-v}, 0.0]",
+        )  # fmt: skip
+    elif periodic:
+        w = 0.0692820323
+        text = TWO_BLOCKS.format(
+            kind=kind, size=f"[0.105, {w}, 0.04]", a_min="[0.0, 0.0, 0.0]",
+            a_max=f"[0.04, {w}, 0.04]", b_min="[0.065, 0.0, 0.0]", b_max=f"[0.105, {w}, 0.04]",
+            va=f"[{v}, 0.0, 0.0]", vb=f"[{-v}, 0.0, 0.0]",
+        )  # fmt: skip
+    else:
+        text = _deck(kind, v)
+    if periodic:
+        text = text.replace("[lattice]\n", '[lattice]\nperiodic = ["y"]\n')
+    text = text.replace("r_t = 1.5", "r_t = 1.003\nr_c = 0.997")
+    return text.replace("steps = 1\n", f"steps = {steps}\n")
+
+
+def _crushed(kind, periodic, steps):
+    sim = make_sim(_crush_deck(kind, periodic=periodic))
+    sim.CONTACT_RUNS = (2, 3)
+    for _ in range(steps):
+        sim.step()
+    return sim
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+@pytest.mark.parametrize("periodic", [False, True])
+def test_contact_runs_give_the_rows_sums_bitwise(kind, periodic):
+    """The vectorised runs over broken bonds add what the rows would, in their order."""
+    from pmpar.kernels import (
+        BROKEN,
+        BROKEN_NOW,
+        NO_BOND,
+        contact_forces,
+        contact_runs,
+        merge_pairs,
+    )
+
+    sim = _crushed(kind, periodic, 200)
+    st = sim.store
+    n, d = st.n_owned, sim.lattice.dim
+    rng = np.random.default_rng(7)
+    broken = (st.state == BROKEN) | (st.state == BROKEN_NOW)
+    assert broken.mean() > 0.3  # crushed
+    # and pressed together along x by 1 % (the pairs within reach of the lists are
+    # then in contact), with the lists built anew
+    c = st.x[:, 0].mean()
+    st.x[:, 0] = c + 0.99 * (st.x[:, 0] - c)
+    sim.rebuild()
+    fs = sim.forward_slots
+    # rows that pull (as those with a ghost partner do): partners of runs among them
+    pull = sim.c_pull.copy()
+    pull[rng.permutation(n)[: n // 10]] = 1
+    lo, hi, offs, dec, other = contact_runs(
+        st.nbr, st.state, fs, n, st.x.shape[0], st.mat, sim.c_rows, sim.c_start, sim.c_cand, pull
+    )
+    in_run = np.zeros(n, bool)
+    for b in range(len(lo)):
+        in_run[lo[b] : hi[b]] = True
+        for k in range(lo[b], hi[b]):  # every partner at its slot's offset, further on
+            assert pull[k] == 0 and other[k] == 0
+            for t, s in enumerate(fs):
+                j = st.nbr[k, s]
+                assert j < 0 and st.state[k, s] == NO_BOND or j == k + offs[b, t] > k
+    assert in_run.sum() > n // 4  # (the runs are not empty)
+    per = sim.period
+    args = (st.x, st.gid, st.mat, sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j,
+            sim.pair_law, sim.law_table, sim.contact_distance, sim.contact.stiffness)  # fmt: skip
+    runs = (st.state, fs, lo, hi, offs, dec, other)
+    f0 = rng.normal(size=(n, d))  # (no -0.0)
+    ex_row, ex_j = sim.c_ex_row, sim.c_ex_j
+    for case in ("built", "a run's rows pull now", "another partner now"):
+        if case == "a run's rows pull now":  # that run is computed by its rows
+            b = len(lo) // 2
+            pull[lo[b] : hi[b]] = 1
+        if case == "another partner now":  # (a refresh's pair: it marks the row)
+            b = len(lo) // 3
+            i = lo[b] + 1
+            j = int(np.flatnonzero(~in_run & (np.arange(n) > i))[-1])
+            assert j not in st.nbr[i]
+            st.x[j] = st.x[i] + 0.6 * sim.lattice.r0 * np.eye(d)[0]  # in contact
+            new_r, new_j = np.array([i, j]), np.array([j, i])
+            o = np.lexsort((st.gid[new_j], new_r))
+            ex_row, ex_j = merge_pairs(st.gid, ex_row, ex_j, new_r[o], new_j[o])
+            other[i] = 1
+        args = args[:6] + (ex_row, ex_j) + args[8:]
+        f_runs, f_rows = f0.copy(), f0.copy()
+        contact_forces(*args, f_runs, False, per, sim.c_fwd, pull, runs)
+        contact_forces(*args, f_rows, False, per, sim.c_fwd, pull)
+        assert f_runs.tobytes() == f_rows.tobytes(), case
+        assert not np.array_equal(f_runs, f0)
+        # and what every row computing every pair itself gives
+        f_all = f0.copy()
+        contact_forces(*args, f_all, False, per)
+        assert f_all.tobytes() == f_rows.tobytes(), case
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_a_crushing_run_is_bitwise_with_and_without_contact_runs(kind):
+    """Whole runs, fused steps, rebuilds and bonds breaking after them included."""
+    a = make_sim(_crush_deck(kind))
+    b = make_sim(_crush_deck(kind))
+    a.CONTACT_RUNS = (2, 3)
+    b.CONTACT_RUNS = ()
+    used = 0
+    for k in range(300):
+        for s in (a, b):
+            s.step(want_energy=k % 25 == 0)
+        if a.c_runs is not None:
+            used = max(used, int(np.sum(a.c_runs[3] - a.c_runs[2])))
+    assert b.c_runs is None and used > a.store.n_owned // 4
+    assert a.store.x.tobytes() == b.store.x.tobytes()
+    assert a.store.v.tobytes() == b.store.v.tobytes()
+    assert a.broken_local == b.broken_local > 0
+
+
+@pytest.mark.mpi
+def test_a_crushed_2d_block_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
+    """The contact runs (2D, on by default) with ghosts, pulling rows and slab faces."""
+    import h5py
+
+    deck = tmp_path / "crush.toml"
+    deck.write_text(_crush_deck("triangular", steps=400))
+    x = {}
+    for n in (1, 2, 3):
+        out = tmp_path / f"o{n}"
+        run_pmpar(n, deck, out, 'decomposition.axis="x"', "output.every=200")
+        with h5py.File(out / "particles.h5", "r") as f:
+            x[n] = f["particles/all/position/value"][()], f["particles/all/velocity/value"][()]
+    for n in (2, 3):
+        assert np.array_equal(x[1][0], x[n][0]) and np.array_equal(x[1][1], x[n][1])

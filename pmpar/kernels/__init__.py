@@ -36,7 +36,8 @@ module                              what it holds
                                     :func:`gather_rows`
 :mod:`~pmpar.kernels.contact`       Verlet lists (:func:`contact_candidates`),
                                     :func:`contact_forces` (each pair once where
-                                    :func:`contact_push_plan` allows),
+                                    :func:`contact_push_plan` allows; vectorised
+                                    over the broken bonds of :func:`contact_runs`),
                                     :func:`merged_contact_lists`, a refresh's
                                     :func:`refresh_pairs`
 :mod:`~pmpar.kernels.graph`         fragments: :func:`local_components` (union-find),
@@ -84,6 +85,7 @@ from .contact import (
     contact_candidates,
     contact_forces,
     contact_push_plan,
+    contact_runs,
     merge_pairs,
     merged_contact_lists,
     refresh_pairs,
@@ -157,6 +159,7 @@ __all__ = [
     "contact_candidates",
     "contact_forces",
     "contact_push_plan",
+    "contact_runs",
     "merge_pairs",
     "merged_contact_lists",
     "refresh_pairs",
