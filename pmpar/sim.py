@@ -657,6 +657,7 @@ class Simulation:
         tm = self.timers
         t = time.perf_counter()
         pending = None
+        self._want_ke = want_energy  # (the kinetic energy integrate() returns: else NaN)
         # damping is added once every other force of a row is summed: no fused leapfrog
         fuse = fuse and not self.damping
         if self._need_rebuild:
@@ -822,7 +823,11 @@ class Simulation:
         )
 
     def integrate(self, advance: bool = True) -> float:
-        """Leapfrog from step k to k+1 (Eqs. 16-18); returns KE at step k [J]."""
+        """Leapfrog from step k to k+1 (Eqs. 16-18); returns KE at step k [J].
+
+        NaN unless the force call before asked for energies (or a fused step
+        advanced rows already); without ``advance``, always the energy.
+        """
         st = self.store
         t3 = time.perf_counter()
         if advance:
@@ -832,8 +837,10 @@ class Simulation:
             ke, md2, w = kernels.leapfrog(
                 st.x, st.v, self.f, st.mat, self.mass_of_mat, st.n_owned, self.dt,
                 self.step_index == 0, st.bc, self.bc_vel, self.x_ref, self.x_org, st.state,
-                self.contact.enabled, lo, hi, self.hold, self._exact,
+                self.contact.enabled, lo, hi, self.hold, self._exact, self._want_ke,
             )  # fmt: skip
+            if not self._want_ke:
+                ke = math.nan  # (summed in part only)
             self._f_zero = True  # each row zeroed by whichever leapfrog advanced it
             if self._fused is not None:
                 md2 = max(md2, self._fused[0])

@@ -515,3 +515,68 @@ def test_take_broken_now_finds_every_mark_in_row_and_slot_order():
         got_rows, got_slots = take_broken_now(st)
         assert np.array_equal(got_rows, want_rows) and np.array_equal(got_slots, want_slots)
         assert np.array_equal(st, after)
+
+
+def _leapfrog_rows(x, v, f, mat, mass_of_mat, n, dt, bc, bc_vel, x_ref, x_org, lo, hi, hold, exact):
+    """leapfrog() after the first step, row by row in Python (the same IEEE operations)."""
+    ke = md2 = w_ext = 0.0
+    for i in range(n):
+        if lo <= i < hi and hold[i] == 0:
+            continue
+        m = mass_of_mat[mat[i]]
+        b = bc[i]
+        v2 = disp2 = 0.0
+        for c in range(x.shape[1]):
+            a = f[i, c] / m
+            f[i, c] = 0.0
+            vk = v[i, c] + 0.5 * dt * a
+            vn = v[i, c] + dt * a
+            if b >= 0:
+                w_ext += m * (bc_vel[b, c] - vn) * bc_vel[b, c]
+                vk = vn = bc_vel[b, c]
+            v[i, c] = vn
+            x[i, c] = x[i, c] + dt * vn
+            v2 += vk * vk
+            if exact:
+                dd = (x[i, c] - x_org[c]) - float(x_ref[i, c])
+                disp2 += dd * dd
+            else:
+                disp2 = max(disp2, vn * vn)
+        ke += 0.5 * m * v2
+        md2 = max(md2, disp2)
+    return ke, md2, w_ext
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_leapfrog_blocks_are_the_rows_bitwise(d):
+    """The flat loops over blocks of free rows give what row by row gives (contact: every
+    row watched), held rows, other materials and rows the fused push advanced between."""
+    from pmpar.kernels import leapfrog
+
+    rng = np.random.default_rng(5)
+    n = 700
+    x = rng.normal(size=(n, d))
+    v = rng.normal(size=(n, d))
+    f = rng.normal(size=(n, d))
+    mat = (rng.random(n) < 0.1).astype(np.int32)  # blocks cut by another material
+    mass = np.array([1.3, 0.7])
+    bc = np.where(rng.random(n) < 0.03, 0, -1).astype(np.int16)  # and by held rows
+    bc_vel = np.array([[0.5, -0.25, 0.125][:d]])
+    x_org = rng.normal(size=d)
+    x_ref = (x - x_org).astype(np.float32)
+    hold = (rng.random(n) < 0.5).astype(np.uint8)  # advanced by the push unless held
+    state = np.ones((n, 6 if d == 2 else 12), np.int8)
+    dt = 1e-3
+    for exact in (True, False):
+        for want_ke in (True, False):
+            a = [u.copy() for u in (x, v, f)]
+            b = [u.copy() for u in (x, v, f)]
+            got = leapfrog(*a, mat, mass, n, dt, False, bc, bc_vel, x_ref, x_org, state, True,
+                           200, 450, hold, exact, want_ke)  # fmt: skip
+            want = _leapfrog_rows(*b, mat, mass, n, dt, bc, bc_vel, x_ref, x_org, 200, 450,
+                                  hold, exact)  # fmt: skip
+            for p, q in zip(a, b, strict=True):
+                assert p.tobytes() == q.tobytes()
+            assert got[1:] == want[1:]
+            if want_ke:
+                assert got[0] == want[0]

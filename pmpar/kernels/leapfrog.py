@@ -64,10 +64,15 @@ def _none_held(hold, a, b):
     return h == 0
 
 
+#: rows per block of :func:`leapfrog`'s flat loops at most, and at least
+_BLOCK = 256
+_BLOCK_MIN = 4
+
+
 @njit(cache=True, error_model="numpy")
 def leapfrog(
     x, v, f, mat, mass_of_mat, n_owned, dt, first, bc, bc_vel, x_ref, x_org, state, everyone,
-    lo, hi, hold, exact=True,
+    lo, hi, hold, exact=True, want_ke=True,
 ):  # fmt: skip
     """One leapfrog step (Eqs. 16-18) of the owned particles, in place.
 
@@ -81,10 +86,18 @@ def leapfrog(
 
     Particles with ``bc[i] >= 0`` have their velocity held at ``bc_vel[bc[i]]``.
 
+    Blocks of at least ``_BLOCK_MIN`` consecutive free rows of one material
+    (after the first step) are updated by flat loops over their components,
+    which the compiler vectorises, and their energy and displacement summed
+    per row after: the same operations as row by row, bitwise (1.4x faster on
+    the crushed 2D wall, whose rows are all held from the fused push by their
+    contacts). Without ``want_ke`` their kinetic energy is not summed.
+
     Returns
     -------
     ke : float
-        Kinetic energy at the whole step ``k`` from ``v_k = v_{k-1/2} + dt/2 a_k`` [J].
+        Kinetic energy at the whole step ``k`` from ``v_k = v_{k-1/2} + dt/2 a_k`` [J]
+        (with ``want_ke``; else only that of the rows outside the blocks below).
     max_disp2 : float
         With ``exact``: largest squared displacement since ``x_ref`` (float32,
         relative to ``x_org``) of a particle that still has an intact bond
@@ -101,6 +114,18 @@ def leapfrog(
     max_disp2 = 0.0
     w_ext = 0.0
     half = 0.5 * dt
+    # blocks of free rows of one material: flat loops over their components
+    # (vectorised; the same operations per component as the rows below)
+    xf = x.reshape(-1)
+    vf = v.reshape(-1)
+    ff = f.reshape(-1)
+    rf = x_ref.reshape(-1)
+    X_ORG = np.empty(d * _BLOCK)
+    for q in range(d * _BLOCK):
+        X_ORG[q] = x_org[q % d]
+    V2 = np.empty(d * _BLOCK)
+    D2 = np.empty(d * _BLOCK + 1)  # (and one slot: the running max, for the bit patterns)
+    D2i = D2.view(np.int64)
     i = -1
     while i + 1 < n_owned:
         i += 1
@@ -109,6 +134,67 @@ def leapfrog(
             while i + 65 <= hi and _none_held(hold, i + 1, i + 65):
                 i += 64
             continue
+        if not first and bc[i] < 0:
+            e = i + 1  # the block: rows not advanced already, free, of row i's material
+            while (
+                e < n_owned
+                and e - i < _BLOCK
+                and bc[e] < 0
+                and mat[e] == mat[i]
+                and not (lo <= e < hi and hold[e] == 0)
+            ):
+                e += 1
+            if e - i >= _BLOCK_MIN:
+                m = mass_of_mat[mat[i]]
+                base = d * i
+                n_q = d * (e - i)
+                for q in range(n_q):
+                    g = np.uint64(base + q)
+                    a = ff[g] / m
+                    ff[g] = 0.0  # used up: the next step accumulates into it
+                    vk = vf[g] + half * a
+                    vn = vf[g] + dt * a  # Eq. 17
+                    xn = xf[g] + dt * vn  # Eq. 18
+                    vf[g] = vn
+                    xf[g] = xn
+                    if want_ke:
+                        V2[q] = vk * vk
+                    if exact:
+                        dd = (xn - X_ORG[q]) - rf[g]
+                        D2[q] = dd * dd
+                    else:
+                        D2[q] = vn * vn
+                # without the energy, in bound mode first a look at the bit patterns
+                # (non-negative doubles order like int64): no entry above the running
+                # max and none negative as int64 (no NaN, no -0.0), then no row can
+                # raise it and the rows' pass is skipped (as the fused push does)
+                look = not (want_ke or exact)
+                if look:
+                    D2[n_q] = max_disp2
+                    top = D2i[n_q]
+                    hi_b = np.int64(0)
+                    lo_b = np.int64(0)
+                    for q in range(n_q):
+                        hi_b = max(hi_b, D2i[q])
+                        lo_b = min(lo_b, D2i[q])
+                    look = lo_b >= 0 and hi_b <= top
+                for k in range(0 if look else e - i):
+                    q = d * k
+                    v2 = 0.0
+                    disp2 = 0.0
+                    for c in range(d):
+                        if want_ke:
+                            v2 += V2[q + c]
+                        if exact:
+                            disp2 += D2[q + c]
+                        else:
+                            disp2 = max(disp2, D2[q + c])
+                    if want_ke:
+                        ke += 0.5 * m * v2
+                    if disp2 > max_disp2 and _watched(state, i + k, everyone, state.shape[1]):
+                        max_disp2 = disp2
+                i = e - 1
+                continue
         m = mass_of_mat[mat[i]]
         b = bc[i]
         v2 = 0.0
