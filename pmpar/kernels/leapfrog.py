@@ -120,11 +120,17 @@ def leapfrog(
     vf = v.reshape(-1)
     ff = f.reshape(-1)
     rf = x_ref.reshape(-1)
-    X_ORG = np.empty(d * _BLOCK)
-    for q in range(d * _BLOCK):
-        X_ORG[q] = x_org[q % d]
-    V2 = np.empty(d * _BLOCK)
-    D2 = np.empty(d * _BLOCK + 1)  # (and one slot: the running max, for the bit patterns)
+    # their scratch in one allocation (each costs about 0.5 us: a 2D indenter's step,
+    # whose rows the push advances, is 170 us)
+    nb = d * _BLOCK
+    scratch = np.empty(3 * nb + 1)
+    X_ORG = scratch[:nb]
+    for c in range(d if exact else 0):  # (read in exact mode only)
+        X_ORG[c] = x_org[c]
+    for q in range(d, nb if exact else 0):
+        X_ORG[q] = X_ORG[q - d]
+    V2 = scratch[nb : 2 * nb]
+    D2 = scratch[2 * nb :]  # (and one slot: the running max, for the bit patterns)
     D2i = D2.view(np.int64)
     i = -1
     while i + 1 < n_owned:
