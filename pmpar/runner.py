@@ -125,7 +125,15 @@ def _touch() -> None:
         sum_reaction(buf, d, np.zeros(d))
         none = np.zeros(0, dtype=np.int64)
         kernels.merge_pairs(st.gid, none, none, none, none)
-        if sim.contact.enabled:  # the contact runs' scan (their loops come with the forces)
+        # the contact forces (with runs or without: one signature), then the runs' scan
+        n = st.n_owned
+        e32, e64 = np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int64)
+        kernels.contact_forces(
+            st.x, st.gid, st.mat, e32, np.zeros(1, dtype=np.int64), e32, e64, e64, sim.pair_law,
+            sim.law_table, 1.0, 1.0, np.zeros((n, d)), False, sim.period, e64,
+            np.zeros(n, dtype=np.uint8),
+        )  # fmt: skip
+        if sim.contact.enabled:
             kernels.contact_runs(
                 st.nbr, st.state, sim.forward_slots, st.n_owned, st.x.shape[0], st.mat,
                 sim.c_rows, sim.c_start, sim.c_cand, sim.c_pull,

@@ -480,15 +480,41 @@ def test_contact_runs_give_the_rows_sums_bitwise(kind, periodic):
         assert f_all.tobytes() == f_rows.tobytes(), case
 
 
-@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+#: a 2D block periodic along x, shaken apart: the slabs go along y, so a bond across
+#: the period joins a row to one further on through a backward slot (found by review:
+#: the runs lost such a pair's contact once the bond broke after a build)
+SHAKEN_PERIODIC_X = """
+[lattice]
+kind = "triangular"
+periodic = ["x"]
+spacing = 0.01
+size = [0.2, 0.2]
+[[material]]
+name = "m"
+density = 1000.0
+law = "linear"
+E = 1.0e9
+r_t = 1.003
+r_c = 0.997
+[initial]
+random_velocity = 5.0
+[run]
+steps = 400
+thermo_every = 1
+"""
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc", "shaken_periodic_x"])
 def test_a_crushing_run_is_bitwise_with_and_without_contact_runs(kind):
     """Whole runs, fused steps, rebuilds and bonds breaking after them included."""
-    a = make_sim(_crush_deck(kind))
-    b = make_sim(_crush_deck(kind))
+    text = SHAKEN_PERIODIC_X if kind == "shaken_periodic_x" else _crush_deck(kind)
+    steps = 400 if kind == "shaken_periodic_x" else 300
+    a = make_sim(text)
+    b = make_sim(text)
     a.CONTACT_RUNS = (2, 3)
     b.CONTACT_RUNS = ()
     used = 0
-    for k in range(300):
+    for k in range(steps):
         for s in (a, b):
             s.step(want_energy=k % 25 == 0)
         if a.c_runs is not None:

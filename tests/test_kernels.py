@@ -4,6 +4,8 @@ rows; and the slot order the kernels sum in is the global-id order."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from helpers import make_sim
@@ -517,7 +519,8 @@ def test_take_broken_now_finds_every_mark_in_row_and_slot_order():
         assert np.array_equal(st, after)
 
 
-def _leapfrog_rows(x, v, f, mat, mass_of_mat, n, dt, bc, bc_vel, x_ref, x_org, lo, hi, hold, exact):
+def _leapfrog_rows(x, v, f, mat, mass_of_mat, n, dt, bc, bc_vel, x_ref, x_org, lo, hi, hold, exact,
+                   watched):  # fmt: skip
     """leapfrog() after the first step, row by row in Python (the same IEEE operations)."""
     ke = md2 = w_ext = 0.0
     for i in range(n):
@@ -543,7 +546,8 @@ def _leapfrog_rows(x, v, f, mat, mass_of_mat, n, dt, bc, bc_vel, x_ref, x_org, l
             else:
                 disp2 = max(disp2, vn * vn)
         ke += 0.5 * m * v2
-        md2 = max(md2, disp2)
+        if watched[i]:
+            md2 = max(md2, disp2)
     return ke, md2, w_ext
 
 
@@ -566,17 +570,18 @@ def test_leapfrog_blocks_are_the_rows_bitwise(d):
     x_ref = (x - x_org).astype(np.float32)
     hold = (rng.random(n) < 0.5).astype(np.uint8)  # advanced by the push unless held
     state = np.ones((n, 6 if d == 2 else 12), np.int8)
+    state[rng.random(n) < 0.3] = 2  # loose rows: watched only with contact (everyone)
+    bonded = np.any(state == 1, axis=1)
     dt = 1e-3
-    for exact in (True, False):
-        for want_ke in (True, False):
-            a = [u.copy() for u in (x, v, f)]
-            b = [u.copy() for u in (x, v, f)]
-            got = leapfrog(*a, mat, mass, n, dt, False, bc, bc_vel, x_ref, x_org, state, True,
-                           200, 450, hold, exact, want_ke)  # fmt: skip
-            want = _leapfrog_rows(*b, mat, mass, n, dt, bc, bc_vel, x_ref, x_org, 200, 450,
-                                  hold, exact)  # fmt: skip
-            for p, q in zip(a, b, strict=True):
-                assert p.tobytes() == q.tobytes()
-            assert got[1:] == want[1:]
-            if want_ke:
-                assert got[0] == want[0]
+    for exact, want_ke, everyone in itertools.product((True, False), repeat=3):
+        a = [u.copy() for u in (x, v, f)]
+        b = [u.copy() for u in (x, v, f)]
+        got = leapfrog(*a, mat, mass, n, dt, False, bc, bc_vel, x_ref, x_org, state,
+                       everyone, 200, 450, hold, exact, want_ke)  # fmt: skip
+        want = _leapfrog_rows(*b, mat, mass, n, dt, bc, bc_vel, x_ref, x_org, 200, 450,
+                              hold, exact, bonded | everyone)  # fmt: skip
+        for p, q in zip(a, b, strict=True):
+            assert p.tobytes() == q.tobytes()
+        assert got[1:] == want[1:]
+        if want_ke:
+            assert got[0] == want[0]

@@ -785,9 +785,9 @@ def _other_partners(nbr, n_owned, rows, start, cand, other):
 
     A pair of lattice neighbours whose bond broke is named by a slot of both
     ends (``nbr[i, s] == j``); anything else in a row's list (debris from
-    elsewhere, or a broken bond across a periodic boundary, whose partner no
-    slot maps) is another partner, which the runs of :func:`contact_runs`
-    do not see.
+    elsewhere, or, after the next build, a broken bond across a periodic
+    boundary, whose partner no slot maps then) is another partner, which the
+    runs of :func:`contact_runs` do not see.
     """
     other[:] = 0
     z = nbr.shape[1]
@@ -810,6 +810,10 @@ def _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, h
                        fill):  # fmt: skip
     """Cut the owned rows into contact runs (see :func:`contact_runs`); count or fill them."""
     zh = fwd.shape[0]
+    z = nbr.shape[1]
+    is_fwd = np.zeros(z, np.bool_)
+    for t in range(zh):
+        is_fwd[fwd[t]] = True
     cur = np.full(zh, -1, np.int64)  # partner offset per slot in the open run (-1: none yet)
     side = np.zeros(zh, np.bool_)  # the slot's partners are ghosts (rows >= n_owned)
     nr = 0
@@ -829,6 +833,14 @@ def _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, h
                 ok = False  # an interface: the pair's law is looked up per pair
             elif j >= 0 and j <= i:
                 ok = False  # (a partner that is not further on: across a periodic boundary)
+        for s in range(z if ok else 0):
+            # a backward slot's partner further on (a bond across a periodic boundary
+            # along an axis other than the decomposition's: the id order is not the
+            # slot's there): that pair is the row's to compute by id, which a run,
+            # computing its forward slots only, would not do
+            j = nbr[i, s]
+            if not is_fwd[s] and i < j < n_owned:
+                ok = False
         ok = ok and broken
         join = ok and open_run and i - a < RUN_MAX and mat[i] == mat[a]
         for t in range(zh if join else 0):
@@ -884,8 +896,10 @@ def contact_runs(nbr, state, fwd, n_owned, n_rows, mat, rows, start, cand, pull)
     if it pushes (``pull[i] == 0``), its lists hold no partner other than its
     slots' (:func:`_other_partners`), a forward bond of it is broken (intact
     rows have nothing to add; a bond that breaks after the build is one of
-    the pairs the rows add by themselves), every slot with a partner has it
-    further on and of its own material, and no broken slot has lost its partner. Runs
+    the pairs the rows add by themselves), every forward slot with a partner
+    has it further on and of its own material, no backward slot has an owned
+    partner further on (across a periodic boundary along an axis other than
+    the decomposition's), and no broken slot has lost its partner. Runs
     are of one material and at least two rows; the slots, intact ones
     included (they may break before the next build), all keep their offset.
 
