@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from .laws import _S0
-from .runs import _TERMS, RUN_MAX
+from .runs import _TERMS, RUN_MAX, _decreasing
 from .separation import _half, _wrap
 from .state import BROKEN, BROKEN_NOW, NO_BOND, _bonded
 
@@ -806,7 +806,7 @@ def _other_partners(nbr, n_owned, rows, start, cand, other):
 
 
 @njit(cache=True)
-def _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, hi, offs, dec,
+def _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, hi, offs, skip,
                        fill):  # fmt: skip
     """Cut the owned rows into contact runs (see :func:`contact_runs`); count or fill them."""
     zh = fwd.shape[0]
@@ -856,17 +856,7 @@ def _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, h
                     hi[nr] = i
                     for t in range(zh):
                         offs[nr, t] = max(cur[t], 0)  # offset 0: no partner, zero terms
-                    # slots by decreasing offset, those with ghost partners left out (-1)
-                    for t in range(zh):
-                        dec[nr, t] = t
-                    for t in range(1, zh):  # insertion sort, stable
-                        u = t
-                        while u > 0 and offs[nr, dec[nr, u - 1]] < offs[nr, dec[nr, u]]:
-                            dec[nr, u - 1], dec[nr, u] = dec[nr, u], dec[nr, u - 1]
-                            u -= 1
-                    for t in range(zh):
-                        if cur[dec[nr, t]] < 0 or side[dec[nr, t]]:
-                            dec[nr, t] = -1
+                        skip[nr, t] = cur[t] < 0 or side[t]  # no partner, or ghosts
                 nr += 1
             open_run = False
         if ok and not open_run:
@@ -922,12 +912,17 @@ def contact_runs(nbr, state, fwd, n_owned, n_rows, mat, rows, start, cand, pull)
     _other_partners(nbr, n_owned, rows, start, cand, other)
     z = np.zeros(0, np.int64)
     nr = _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, z, z,
-                            z.reshape(0, 0), z.reshape(0, 0), False)  # fmt: skip
+                            z.reshape(0, 0), np.zeros((0, 0), np.bool_), False)  # fmt: skip
     lo = np.empty(nr, np.int64)
     hi = np.empty(nr, np.int64)
     offs = np.empty((nr, len(fwd)), np.int64)
-    dec = np.empty((nr, len(fwd)), np.int64)
-    _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, hi, offs, dec, True)
+    skip = np.empty((nr, len(fwd)), np.bool_)
+    _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, hi, offs, skip,
+                       True)  # fmt: skip
+    # slots by decreasing offset, as the bond runs order theirs; -1 where a slot has no
+    # partner in the run or its partners are ghosts
+    dec = _decreasing(offs)
+    dec[np.take_along_axis(skip, dec, axis=1)] = -1
     return lo, hi, offs, dec, other
 
 
