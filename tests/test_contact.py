@@ -103,21 +103,28 @@ def test_without_contact_the_blocks_pass_through_each_other():
     assert st.v[left, 0].mean() > 0  # nothing stopped them
 
 
-@pytest.mark.mpi
-def test_contact_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
+def _frames_on_1_2_3_ranks(tmp_path, text, every):
+    """The deck run on 1, 2 and 3 ranks (slabs along x): its frames' positions and
+    velocities per rank count, asserted bitwise the same; returns those of 1 rank."""
     import h5py
 
-    deck = tmp_path / "blocks.toml"
-    deck.write_text(_deck(v=40.0).replace("steps = 1", "steps = 1500"))
+    deck = tmp_path / "deck.toml"
+    deck.write_text(text)
     x = {}
     for n in (1, 2, 3):
         out = tmp_path / f"o{n}"
-        run_pmpar(n, deck, out, 'decomposition.axis="x"', "output.every=500")
+        run_pmpar(n, deck, out, 'decomposition.axis="x"', f"output.every={every}")
         with h5py.File(out / "particles.h5", "r") as f:
             x[n] = f["particles/all/position/value"][()], f["particles/all/velocity/value"][()]
     for n in (2, 3):
         assert np.array_equal(x[1][0], x[n][0]) and np.array_equal(x[1][1], x[n][1])
-    v_last = x[1][1][-1]
+    return x[1]
+
+
+@pytest.mark.mpi
+def test_contact_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
+    x1 = _frames_on_1_2_3_ranks(tmp_path, _deck(v=40.0).replace("steps = 1", "steps = 1500"), 500)
+    v_last = x1[1][-1]
     assert v_last[: len(v_last) // 2, 0].mean() < 0  # the collision happened
 
 
@@ -528,15 +535,4 @@ def test_a_crushing_run_is_bitwise_with_and_without_contact_runs(kind):
 @pytest.mark.mpi
 def test_a_crushed_2d_block_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
     """The contact runs (2D, on by default) with ghosts, pulling rows and slab faces."""
-    import h5py
-
-    deck = tmp_path / "crush.toml"
-    deck.write_text(_crush_deck("triangular", steps=400))
-    x = {}
-    for n in (1, 2, 3):
-        out = tmp_path / f"o{n}"
-        run_pmpar(n, deck, out, 'decomposition.axis="x"', "output.every=200")
-        with h5py.File(out / "particles.h5", "r") as f:
-            x[n] = f["particles/all/position/value"][()], f["particles/all/velocity/value"][()]
-    for n in (2, 3):
-        assert np.array_equal(x[1][0], x[n][0]) and np.array_equal(x[1][1], x[n][1])
+    _frames_on_1_2_3_ranks(tmp_path, _crush_deck("triangular", steps=400), 200)

@@ -781,7 +781,8 @@ def contact_push_plan(gid, n_owned, rows, start, cand):
 
 @njit(cache=True)
 def _other_partners(nbr, n_owned, rows, start, cand, other):
-    """Mark (``other[i] = 1``) the owned rows whose lists hold a partner that no slot names.
+    """Mark (``other[i] = 1``, ``other`` zero on entry) the owned rows whose lists hold a
+    partner that no slot names.
 
     A pair of lattice neighbours whose bond broke is named by a slot of both
     ends (``nbr[i, s] == j``); anything else in a row's list (debris from
@@ -789,7 +790,6 @@ def _other_partners(nbr, n_owned, rows, start, cand, other):
     boundary, whose partner no slot maps then) is another partner, which the
     runs of :func:`contact_runs` do not see.
     """
-    other[:] = 0
     z = nbr.shape[1]
     for t in range(rows.shape[0]):
         i = rows[t]
@@ -822,10 +822,17 @@ def _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, h
     for i in range(n_owned + 1):
         ok = i < n_owned and pull[i] == 0 and other[i] == 0
         broken = False  # a broken forward bond: else the row has no term to add
-        for t in range(zh if ok else 0):
-            s = fwd[t]
+        for s in range(z if ok else 0):
             j = nbr[i, s]
             st = state[i, s]
+            if not is_fwd[s]:
+                # a backward slot's partner further on (a bond across a periodic
+                # boundary along an axis other than the decomposition's: the id order
+                # is not the slot's there): that pair is the row's to compute by id,
+                # which a run, computing its forward slots only, would not do
+                if i < j < n_owned:
+                    ok = False
+                continue
             broken = broken or st == BROKEN or st == BROKEN_NOW
             if j < 0 and st != NO_BOND:
                 ok = False  # a broken bond whose partner no row holds: not at an offset
@@ -833,14 +840,6 @@ def _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, h
                 ok = False  # an interface: the pair's law is looked up per pair
             elif j >= 0 and j <= i:
                 ok = False  # (a partner that is not further on: across a periodic boundary)
-        for s in range(z if ok else 0):
-            # a backward slot's partner further on (a bond across a periodic boundary
-            # along an axis other than the decomposition's: the id order is not the
-            # slot's there): that pair is the row's to compute by id, which a run,
-            # computing its forward slots only, would not do
-            j = nbr[i, s]
-            if not is_fwd[s] and i < j < n_owned:
-                ok = False
         ok = ok and broken
         join = ok and open_run and i - a < RUN_MAX and mat[i] == mat[a]
         for t in range(zh if join else 0):
