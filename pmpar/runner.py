@@ -125,7 +125,7 @@ def _touch() -> None:
         sum_reaction(buf, d, np.zeros(d))
         none = np.zeros(0, dtype=np.int64)
         kernels.merge_pairs(st.gid, none, none, none, none)
-        # the contact forces (with runs or without: one signature), then the runs' scan
+        # the contact forces, and which of a step's new pairs the bond kernels sum
         n = st.n_owned
         e32, e64 = np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int64)
         kernels.contact_forces(
@@ -133,8 +133,7 @@ def _touch() -> None:
             sim.law_table, 1.0, 1.0, np.zeros((n, d)), False, sim.period, e64,
             np.zeros(n, dtype=np.uint8),
         )  # fmt: skip
-        if sim.contact.enabled:
-            kernels.contact_runs(
-                st.nbr, st.state, sim.forward_slots, st.n_owned, st.x.shape[0], st.mat,
-                sim.c_rows, sim.c_start, sim.c_cand, sim.c_pull,
-            )  # fmt: skip
+        kernels.pairs_in_slots(st.x, st.nbr, st.state, sim.period, e64, e64)
+        if sim.contact.enabled:  # (with friction: the lists' share of the contact kernel)
+            lists = (sim.c_rows, sim.c_start, sim.c_cand)
+            kernels.force_lists(st.x, st.nbr, st.state, sim.period, *lists)

@@ -7,10 +7,12 @@ One step ``k`` (time ``t_k``; ``t_k = k dt`` while the step does not change):
    a few rows far from the slab faces moved far, refresh those rows' contact
    pairs instead: :meth:`Simulation._refresh`); otherwise the halo exchange of
    ghost positions;
-2. bond forces at ``x_k`` with breaking: the rows that need no ghost while
-   the ghost positions travel (``pmpar.kernels.bond_forces_push``), then the
-   rows next to the slab faces (``bond_forces_pull``);
-3. contact between unbonded particles (:func:`pmpar.kernels.contact_forces`)
+2. bond forces at ``x_k`` with breaking, and the contact of the pairs whose
+   bond broke: the rows that need no ghost while the ghost positions travel
+   (``pmpar.kernels.bond_forces_push``), then the rows next to the slab faces
+   (``bond_forces_pull``);
+3. contact between the other unbonded particles (the lists:
+   :func:`pmpar.kernels.contact_forces`)
    and, with ``contact.friction``, its Coulomb friction (:mod:`pmpar.friction`:
    the predictors ``v*_k`` of the contact rows travel to the ghosts first);
 4. with ``run.damping``, the centred damping force ``-m alpha v_k``
@@ -194,6 +196,10 @@ class Simulation:
         self.skin = deck.decomposition.skin * r0
         self.contact = deck.contact
         self.contact_distance = deck.contact.distance * r0
+        #: (d_c, factor) of the contact the bond kernels sum over broken bonds (None: off)
+        self._slot_contact = (
+            (self.contact_distance, float(deck.contact.stiffness)) if deck.contact.enabled else None
+        )
         reach = max(max(law.r_t for law in self.laws), self.contact_distance)
         self.halo_width = reach + self.skin
         #: the period along each axis [m] (0.0: not periodic), for nearest images
@@ -329,8 +335,14 @@ class Simulation:
         self.n_refreshed_ghosts = 0  # neighbours' refreshed rows this rank searched as ghosts
         #: False: every rebuild request rebuilds all lists (the same results, slower)
         self.refresh_lists = True
-        #: contact runs (kernels.contact_runs) of the last build, None: none
-        self.c_runs = None
+        #: the contact lists' pairs the contact kernel computes (kernels.force_lists: the
+        #: others are broken bonds, whose contact the bond kernels sum in their slots),
+        #: and of the pairs added since the build (c_ex_row, c_ex_j) those. Without
+        #: friction, the same arrays as c_rows, c_start, c_cand, c_ex_row, c_ex_j (which
+        #: then hold no broken bond's pair either); with it, the c_ lists hold every
+        #: pair (friction walks them all)
+        self.cf_rows = self.cf_start = self.cf_cand = None
+        self.cf_ex_row = self.cf_ex_j = None
         self._want_ke = True  # does the next integrate() sum the kinetic energy?
         self.n_dt_changes = 0
         #: body-dt checks (one local bound each) and full estimates (Lanczos) after t = 0
@@ -415,33 +427,35 @@ class Simulation:
         self._f_zero = False  # rows moved or the search below used them
         if self.contact.enabled:
             self.c_rows = self.c_start = self.c_cand = None  # free the old lists first
+            self.cf_rows = self.cf_start = self.cf_cand = None
+            # without friction the lists hold only the pairs the contact kernel computes
+            # (a broken bond's contact is the bond kernels', in its slot); friction walks
+            # every pair, and the contact kernel then takes its share (force_lists)
             self.c_rows, self.c_start, self.c_cand = kernels.contact_candidates(
                 st.x, st.gid, n, self.contact_distance + self.skin, st.nbr, st.state,
-                self._f_buf, self.period,
+                self._f_buf, self.period, not self.friction,
             )  # fmt: skip
             # each pair of two rows without a ghost partner computed once (pushed): the
             # lists are symmetric (both ends of a bond agree on its state) and so must
             # be the pairs' laws
             if not np.array_equal(self.pair_law, self.pair_law.T):
                 raise RunError("internal: the pair-law table is not symmetric")
+            if self.friction:
+                self.cf_rows, self.cf_start, self.cf_cand = kernels.force_lists(
+                    st.x, st.nbr, st.state, self.period, self.c_rows, self.c_start, self.c_cand
+                )
+            else:
+                self.cf_rows, self.cf_start, self.cf_cand = self.c_rows, self.c_start, self.c_cand
             self.c_fwd, self.c_pull = kernels.contact_push_plan(
-                st.gid, n, self.c_rows, self.c_start, self.c_cand
+                st.gid, n, self.cf_rows, self.cf_start, self.cf_cand
             )
-            # rows whose pairs are all broken bonds, in runs of the lattice's lines
-            # (vectorised in contact_forces; bitwise the rows' own sums)
-            self.c_runs = None
-            if (
-                self.lattice.dim in self.CONTACT_RUNS
-                and len(self.c_cand) >= self.CONTACT_RUNS_MIN * n
-            ):
-                *cr, self.c_other = kernels.contact_runs(
-                    st.nbr, st.state, self.forward_slots, n, st.x.shape[0], st.mat,
-                    self.c_rows, self.c_start, self.c_cand, self.c_pull,
-                )  # fmt: skip
-                self.c_runs = (st.state, self.forward_slots, *cr, self.c_other)
             # pairs whose bond breaks before the next build join the contact lists
             self.c_ex_row = np.zeros(0, dtype=np.int64)
             self.c_ex_j = np.zeros(0, dtype=np.int64)
+            self.cf_ex_row = np.zeros(0, dtype=np.int64)
+            self.cf_ex_j = np.zeros(0, dtype=np.int64)
+            if not self.friction:
+                self.c_ex_row, self.c_ex_j = self.cf_ex_row, self.cf_ex_j
             if self.friction:
                 if self._vs.shape[0] != rows:
                     self._vs = self._w = None  # free the old ones first
@@ -459,7 +473,10 @@ class Simulation:
         )  # fmt: skip
         if self.hold.shape[0] != n:
             self.hold = np.zeros(n, dtype=np.uint8)
-        c_rows = self.c_rows if self.contact.enabled else np.zeros(0, dtype=np.int32)
+        # rows whose contact is added after the push (friction reads every pair's x_k)
+        c_rows = np.zeros(0, dtype=np.int32)
+        if self.contact.enabled:
+            c_rows = self.c_rows if self.friction else self.cf_rows
         kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_rows, self.hold)
         #: rows with a bond across a periodic boundary (their force: wrap_bond_forces)
         self.wrap_rows = kernels.wrap_rows(st.state, n) if self.lattice.periodic else None
@@ -569,8 +586,6 @@ class Simulation:
                 )  # fmt: skip
                 if len(rows):
                     self._add_contact_pairs(rows, js)
-                    if self.c_runs is not None:  # pairs the runs would not see
-                        self.c_other[rows] = 1
         self._ref_err = float(flags[1])
         self._limit2 = slack * slack
         self.n_refreshes += 1
@@ -645,8 +660,9 @@ class Simulation:
     def compute_forces(self, want_energy: bool = False, fuse: bool = False) -> float:
         """Ghost update (or rebuild) and forces at ``x_k``, breaking bonds; returns PE [J].
 
-        Forces are summed as: loads, then bonds (in the id order of
-        pmpar.kernels), then contact; the same on every row and rank. With
+        Forces are summed as: loads, then bonds and the contact of broken
+        bonds' pairs (in the id order of pmpar.kernels), then the contact lists'
+        pairs; the same on every row and rank. With
         ``fuse`` the rows that no other row needs later in this step are also
         advanced to ``x_{k+1}`` inside the bond kernel (bitwise what
         :meth:`integrate` would do; :meth:`integrate` then advances the rest),
@@ -693,10 +709,10 @@ class Simulation:
                      self.x_org, self.hold, self.contact.enabled, self._exact)  # fmt: skip
         out = kernels.bond_forces_push(
             st.x, st.mat, lo, hi, *common, pull_rows, self.backward, self.forward_slots,
-            self.opposite, runs=self.runs, fused=fused,
+            self.opposite, runs=self.runs, fused=fused, contact=self._slot_contact,
         )  # fmt: skip
-        pe, nb, eb, nslots = out[:4]
-        self._fused = out[4:] if fuse else None
+        pe, nb, eb, nslots, pe_slots = out[:5]
+        self._fused = out[5:] if fuse else None
         self._broke_now = nslots > 0
         if pending is not None:
             t3 = time.perf_counter()
@@ -707,10 +723,12 @@ class Simulation:
         # the rows next to the slab faces, every bond at this end
         for a, b in ((0, lo), (hi, st.n_owned)):
             if b > a:
-                p2, nb2, eb2, ns2 = kernels.bond_forces_pull(
-                    st.x, st.mat, a, b, *common, self.sum_order, self.forward
-                )
+                p2, nb2, eb2, ns2, pc2 = kernels.bond_forces_pull(
+                    st.x, st.mat, a, b, *common, self.sum_order, self.forward,
+                    contact=self._slot_contact,
+                )  # fmt: skip
                 pe += p2
+                pe_slots += pc2
                 nb += nb2
                 eb += eb2
                 nslots += ns2
@@ -734,15 +752,18 @@ class Simulation:
                 self._add_contact_pairs(rows, st.nbr[rows, slots])
         t_ct = time.perf_counter()
         tm["force"] += t_ct - t2
-        self.pe_contact_local = 0.0
-        if self.contact.enabled and (len(self.c_cand) or len(self.c_ex_row)):
-            self.pe_contact_local = kernels.contact_forces(
-                st.x, st.gid, st.mat, self.c_rows, self.c_start, self.c_cand, self.c_ex_row,
-                self.c_ex_j, self.pair_law, self.law_table, self.contact_distance,
-                self.contact.stiffness, self.f, want_energy, self.period, self.c_fwd,
-                self.c_pull, self.c_runs,
+        # (the broken bonds' contact was summed in their slots, above)
+        self.pe_contact_local = pe_slots
+        pe += pe_slots
+        if self.contact.enabled and (len(self.cf_cand) or len(self.cf_ex_row)):
+            pe_c = kernels.contact_forces(
+                st.x, st.gid, st.mat, self.cf_rows, self.cf_start, self.cf_cand,
+                self.cf_ex_row, self.cf_ex_j, self.pair_law, self.law_table,
+                self.contact_distance, self.contact.stiffness, self.f, want_energy,
+                self.period, self.c_fwd, self.c_pull,
             )  # fmt: skip
-            pe += self.pe_contact_local
+            self.pe_contact_local += pe_c
+            pe += pe_c
         if self.friction:
             t_ct += self._add_friction()  # (its halo exchange is timed as "halo")
         if self.damping:
@@ -804,23 +825,38 @@ class Simulation:
         """Add pairs (owned row, partner row) whose bond just broke to the contact lists.
 
         Called after the bond kernels and before the contact kernel of the step
-        in which the bond broke, so that the contact force takes over from the
-        bond at the same ``x_k`` (a step with neither force would let a crushed
-        pair close without resistance and create energy; see docs/deck.md).
-        The rows are not advanced by this step's fused push (a row whose bond
-        breaks is held for the break log, and rows bonded across the push
-        range are always held) and are held from fused updates from now on,
-        since contact forces are added after the bond kernel.
+        in which the bond broke (or a refresh found the pair). The bond kernels
+        sum a broken bond's contact in its slot from the step it breaks in (a
+        step with neither force would let a crushed pair close without
+        resistance and create energy; see docs/deck.md): those pairs join the
+        whole lists (friction, the stability bound) only. The others (a bond
+        across a periodic boundary, a refresh's pairs) also join the contact
+        kernel's, and their rows are held from fused updates from now on, since
+        that kernel adds its forces after the push (with friction, every row
+        with a pair is). The rows are not advanced by this step's fused push (a
+        row whose bond breaks is held for the break log, and rows bonded across
+        the push range are always held).
         """
-        self.hold[rows] = 1
-        gid = self.store.gid
+        st = self.store
+        gid = st.gid
         r = np.asarray(rows, dtype=np.int64)
         j = np.asarray(partners, dtype=np.int64)
-        self.c_pull[r[j >= self.store.n_owned]] = 1  # a ghost partner: the row pulls
         o = np.lexsort((gid[j], r))  # this step's pairs, then merged into the sorted lists
-        self.c_ex_row, self.c_ex_j = kernels.merge_pairs(
-            gid, self.c_ex_row, self.c_ex_j, r[o], j[o]
-        )
+        r, j = r[o], j[o]
+        if self.friction:  # the whole lists: every pair
+            self.hold[r] = 1
+            self.c_ex_row, self.c_ex_j = kernels.merge_pairs(gid, self.c_ex_row, self.c_ex_j, r, j)
+        # those the contact kernel computes (not a broken bond the bond kernels sum)
+        mine = ~kernels.pairs_in_slots(st.x, st.nbr, st.state, self.period, r, j)
+        r, j = r[mine], j[mine]
+        if len(r):
+            self.hold[r] = 1
+            self.c_pull[r[j >= st.n_owned]] = 1  # a ghost partner: the row pulls
+            self.cf_ex_row, self.cf_ex_j = kernels.merge_pairs(
+                gid, self.cf_ex_row, self.cf_ex_j, r, j
+            )
+            if not self.friction:  # (the same lists)
+                self.c_ex_row, self.c_ex_j = self.cf_ex_row, self.cf_ex_j
 
     def integrate(self, advance: bool = True) -> float:
         """Leapfrog from step k to k+1 (Eqs. 16-18); returns KE at step k [J].
@@ -956,15 +992,6 @@ class Simulation:
 
     #: steps between the checks of the body's stiffness (dt = "auto", dt_from = "body")
     DT_CHECK_EVERY = 20
-    #: the dimensions with vectorised contact runs (kernels.contact_runs); elsewhere
-    #: every contact row by itself (bitwise the same results). In 3D a run's pair
-    #: term costs 5.8-7.5 ns against 6-7 ns per candidate of the lists, most of which
-    #: are out of reach and cut short (the cracked 3D retrofit wall: 2.40 against
-    #: 2.44 ms), so 3D keeps the lists; in 2D the runs take half the time
-    CONTACT_RUNS = (2,)
-    #: and only with at least this many candidates per owned row: the scan costs about
-    #: 25 ns per row, more than the rows of the first cracks' few contacts cost
-    CONTACT_RUNS_MIN = 0.5
     #: the cheap bound may rise this much (relative to its value at the last estimate)
     #: before dt is estimated anew
     DT_RISE = 1.1

@@ -88,8 +88,9 @@ is 0.09-0.30 % above the Ritz value of a 460-500 step run (a lower bound).
 So the value is an upper bound *in practice*, tested, not proven; the proven
 bound is ``lambda_loc`` (9-39 % higher on those walls).
 
-Determinism: ``K u`` of a row is summed in a fixed order (bonds in the
-simulation's slot order, contacts in partner global-id order), and global
+Determinism: ``K u`` of a row is summed in a fixed order (bonds, and the
+contacts of broken bonds, in the simulation's slot order; then the contact
+lists' pairs in partner global-id order), and global
 dot products are exact integer sums of fixed-point products
 (:func:`_fixed_point_dot`), so every Lanczos coefficient, and the result,
 is bitwise the same on any number of ranks.
@@ -113,7 +114,7 @@ from .kernels.contact import merged_contact_lists
 from .kernels.laws import _G, _H, _KIND, _P, _Q, _R0, _RP, _RT, _S0, _force, _pow_neg
 from .kernels.rng import uniform
 from .kernels.separation import _half, _sep, _sep_into, _wrap
-from .kernels.state import INTACT, WRAP
+from .kernels.state import INTACT, WRAP, _broken
 
 #: counter-based random stream of the Lanczos start vector (pmpar.kernels.uniform)
 PURPOSE_START = 16
@@ -138,7 +139,7 @@ def _stiffness(law, r, laws):
 
 
 @njit(cache=True, error_model="numpy")
-def bond_list(x, mat, n_owned, nbr, state, order, pair_law, laws, per):
+def bond_list(x, mat, n_owned, nbr, state, order, pair_law, laws, per, distance=0.0, factor=0.0):
     """The intact bonds of the owned rows with their blocks' coefficients, as CSR.
 
     Row ``i``'s bonds (INTACT and WRAP, in the slot order ``order``) are
@@ -147,7 +148,11 @@ def bond_list(x, mat, n_owned, nbr, state, order, pair_law, laws, per):
     per_c)``) and ``coef[e] = (g, (k_n - g) / r^2)``, ``g = -F/r`` [N/m],
     [N/m^3]. The products then walk only the intact bonds (on the cracked 3D
     wall most slots are broken; walking them cost a branch each), 20 B per
-    bond and end while the estimate lives.
+    bond and end while the estimate lives. Broken bonds whose pair is closer
+    than ``distance`` [m] are entries too, with the contact's ``k_n = k``,
+    ``g = -k (d_c - r) / r`` (``k = factor * S0``): the contact the bond
+    kernels sum in their slots (the plain separation; a pair across a period
+    is the contact lists').
 
     Parameters
     ----------
@@ -174,11 +179,11 @@ def bond_list(x, mat, n_owned, nbr, state, order, pair_law, laws, per):
     """
     d = x.shape[1]
     z = state.shape[1]
+    dist2 = distance * distance
     m = 0
     for i in range(n_owned):
         for s in range(z):
-            st = state[i, s]
-            m += st == INTACT or st == WRAP
+            m += _slot_pair(x, i, nbr[i, s], state[i, s], dist2) != -1.0  # (NaN counts)
     start = np.empty(n_owned + 1, dtype=np.int64)
     part = np.empty(m, dtype=np.int32)
     coef = np.empty((m, 2))
@@ -188,22 +193,42 @@ def bond_list(x, mat, n_owned, nbr, state, order, pair_law, laws, per):
         for t in range(z):
             s = order[t]
             st = state[i, s]
-            if st != INTACT and st != WRAP:
-                continue
             j = nbr[i, s]
-            r2 = 0.0
-            for c in range(d):
-                a = _sep(x, i, j, c, per) if st == WRAP else x[i, c] - x[j, c]
-                r2 += a * a
+            r2 = _slot_pair(x, i, j, st, dist2)
+            if r2 == -1.0:  # (a NaN is listed, as the count above has it)
+                continue
+            if st == WRAP:
+                r2 = 0.0
+                for c in range(d):
+                    a = _sep(x, i, j, c, per)
+                    r2 += a * a
             r = math.sqrt(r2)
             law = pair_law[mat[i], mat[j]]
-            g = -_force(law, r, laws) / r
+            if _broken(st):  # the pair's contact
+                k = factor * laws[law, _S0]
+                kn, g = k, -k * (distance - r) / r
+            else:
+                kn, g = _stiffness(law, r, laws), -_force(law, r, laws) / r
             coef[e, 0] = g
-            coef[e, 1] = (_stiffness(law, r, laws) - g) / r2
-            part[e] = j if st == INTACT else -1 - j
+            coef[e, 1] = (kn - g) / r2
+            part[e] = j if st != WRAP else -1 - j
             e += 1
     start[n_owned] = e
     return start, part, coef
+
+
+@njit(cache=True, inline="always")
+def _slot_pair(x, i, j, st, dist2):
+    """``r^2`` of a slot's pair if it is a bond (INTACT; WRAP: 0.0, its separation is the
+    nearest image) or a broken bond in contact (plain separation closer than
+    ``sqrt(dist2)``, not zero); -1.0 if neither."""
+    if st == INTACT or (_broken(st) and j >= 0):
+        r2 = 0.0
+        for c in range(x.shape[1]):
+            a = x[i, c] - x[j, c]
+            r2 += a * a
+        return r2 if st == INTACT or (r2 < dist2 and r2 > 0.0) else -1.0
+    return 0.0 if st == WRAP else -1.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -446,10 +471,11 @@ def local_bound_rows(
 
     The per-particle bound of the module docstring in one pass: each row's
     block (its upper triangle, in registers) summed over its intact bonds
-    (INTACT and WRAP, the nearest image across a period), its active contacts
-    (the contact lists merged with the pairs broken since the build, as
-    :func:`pmpar.kernels.contact_forces` walks them; pairs closer than
-    ``distance``) and its rigid contacts (``rig_plus[t]`` for row
+    (INTACT and WRAP, the nearest image across a period) and broken bonds in
+    contact (in slot order, as the bond kernels sum them), its other active
+    contacts (the lists the contact kernel walks, merged with the pairs added
+    since the build, as :func:`pmpar.kernels.contact_forces` walks them; pairs
+    closer than ``distance``, 0 without contact) and its rigid contacts (``rig_plus[t]`` for row
     ``rig_rows[t]``, increasing), then its top eigenvalue (:func:`_sym_top`)
     over its mass. Contacts: ``k_n = k = factor * S0``, ``g = -k (d_c - r) / r``.
 
@@ -490,13 +516,14 @@ def local_bound_rows(
         # bonds, then contacts: one pair per pass of this loop
         t = 0
         while True:
-            if t < z:  # bond slot t
+            if t < z:  # bond slot t (or a broken bond's contact: the bond kernels')
                 s = t
                 t += 1
                 st = state[i, s]
-                if st != INTACT and st != WRAP:
-                    continue
                 j = nbr[i, s]
+                brk = _broken(st) and j >= 0 and dist2 > 0.0
+                if st != INTACT and st != WRAP and not brk:
+                    continue
                 d0 = xi0 - x[j, 0]
                 d1 = xi1 - x[j, 1]
                 d2 = xi2 - x[j, 2] if three else 0.0
@@ -507,10 +534,16 @@ def local_bound_rows(
                 r2 = 0.0 + d0 * d0 + d1 * d1
                 if three:
                     r2 += d2 * d2
+                if brk and (r2 >= dist2 or r2 == 0.0):
+                    continue
                 r = math.sqrt(r2)
                 law = pair_law[mi, mat[j]]
-                kn = _stiffness(law, r, laws)
-                g = -_force(law, r, laws) / r
+                if brk:
+                    kn = factor * laws[law, _S0]
+                    g = -kn * (distance - r) / r
+                else:
+                    kn = _stiffness(law, r, laws)
+                    g = -_force(law, r, laws) / r
             else:  # the next contact partner in global-id order
                 take_ex = q < n_ex and ex_row[q] == i
                 if not take_ex and p >= p_end:
@@ -794,19 +827,19 @@ class Tangent:
         #: the intact bonds with g and (k_n - g)/r^2 (:func:`bond_list`; 20 B per bond
         #: and end while the estimate lives)
         self.bonds = None  # (products=False: the local bound only, which does not need them)
-        if products:
+        self.factor = float(sim.contact.stiffness)
+        if products:  # (with the broken bonds' contacts, which the bond kernels sum)
             self.bonds = bond_list(
                 self.x, st.mat, n, st.nbr, st.state, self.order, sim.pair_law, sim.law_table,
-                self.per,
+                self.per, sim.contact_distance if sim.contact.enabled else 0.0, self.factor,
             )  # fmt: skip
         if sim.contact.enabled and products:  # (the local bound walks the lists itself)
             self.pi, self.pj = active_contacts(
-                self.x, st.gid, sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j,
-                sim.contact_distance, self.per,
+                self.x, st.gid, sim.cf_rows, sim.cf_start, sim.cf_cand, sim.cf_ex_row,
+                sim.cf_ex_j, sim.contact_distance, self.per,
             )  # fmt: skip
         else:
             self.pi = self.pj = np.zeros(0, dtype=np.int64)
-        self.factor = float(sim.contact.stiffness)
         self.c_sep = self.c_coef = None
         if len(self.pi):  # (m (d + 2) doubles while the estimate lives)
             self.c_sep, self.c_coef = contact_coefficients(
@@ -871,14 +904,16 @@ class Tangent:
             rig_rows, inv = np.unique(rig_rows, return_inverse=True)
             rig_plus = np.zeros((len(rig_rows), self.d, self.d))
             np.add.at(rig_plus, inv, self.r_plus)
-        if sim.contact.enabled:
-            lists = (sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j)
+        distance = 0.0
+        if sim.contact.enabled:  # (the broken bonds' pairs: in their slots)
+            lists = (sim.cf_rows, sim.cf_start, sim.cf_cand, sim.cf_ex_row, sim.cf_ex_j)
+            distance = sim.contact_distance
         else:  # (typed as the lists: one compiled kernel)
             none, none32 = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int32)
             lists = (none32, np.zeros(1, dtype=np.int64), none32, none, none)
         lam, bad = local_bound_rows(
             self.x, st.gid, st.mat, n, st.nbr, st.state, sim.pair_law, sim.law_table, self.per,
-            *lists, sim.contact_distance, self.factor, rig_rows, rig_plus, sim.mass_of_mat, free,
+            *lists, distance, self.factor, rig_rows, rig_plus, sim.mass_of_mat, free,
         )  # fmt: skip
         if sim.comm.allreduce(bad):
             return math.nan

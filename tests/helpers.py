@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 from mpi4py import MPI
 
 from pmpar import deck as deckmod
+from pmpar import kernels
 from pmpar.sim import Simulation
 
 
@@ -33,3 +35,17 @@ seed = 3
 steps = 100
 thermo_every = 1
 """
+
+
+def contact_pairs(sim: Simulation) -> int:
+    """Contacts of ``sim`` now: pairs in its contact lists (and those added since the
+    build) plus broken bonds closer than the contact distance, whose contact the bond
+    kernels sum in their slots (this rank's owned rows; each pair per owned end)."""
+    st = sim.store
+    n = st.n_owned
+    listed = len(sim.cf_cand) + len(sim.cf_ex_row) if sim.contact.enabled else 0
+    rows, slots = np.nonzero(st.state[:n] == kernels.BROKEN)
+    j = st.nbr[rows, slots]
+    rows, j = rows[j >= 0], j[j >= 0]
+    r = np.linalg.norm(st.x[rows] - st.x[j], axis=1)
+    return listed + int(np.count_nonzero(r < sim.contact_distance))

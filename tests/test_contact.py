@@ -407,89 +407,10 @@ def _crush_deck(kind, v=40.0, steps=300, periodic=False):
     return text.replace("steps = 1\n", f"steps = {steps}\n")
 
 
-def _crushed(kind, periodic, steps):
-    sim = make_sim(_crush_deck(kind, periodic=periodic))
-    sim.CONTACT_RUNS = (2, 3)
-    for _ in range(steps):
-        sim.step()
-    return sim
-
-
-@pytest.mark.parametrize("kind", ["triangular", "fcc"])
-@pytest.mark.parametrize("periodic", [False, True])
-def test_contact_runs_give_the_rows_sums_bitwise(kind, periodic):
-    """The vectorised runs over broken bonds add what the rows would, in their order."""
-    from pmpar.kernels import (
-        BROKEN,
-        BROKEN_NOW,
-        NO_BOND,
-        contact_forces,
-        contact_runs,
-        merge_pairs,
-    )
-
-    sim = _crushed(kind, periodic, 200)
-    st = sim.store
-    n, d = st.n_owned, sim.lattice.dim
-    rng = np.random.default_rng(7)
-    broken = (st.state == BROKEN) | (st.state == BROKEN_NOW)
-    assert broken.mean() > 0.3  # crushed
-    # and pressed together along x by 1 % (the pairs within reach of the lists are
-    # then in contact), with the lists built anew
-    c = st.x[:, 0].mean()
-    st.x[:, 0] = c + 0.99 * (st.x[:, 0] - c)
-    sim.rebuild()
-    fs = sim.forward_slots
-    # rows that pull (as those with a ghost partner do): partners of runs among them
-    pull = sim.c_pull.copy()
-    pull[rng.permutation(n)[: n // 10]] = 1
-    lo, hi, offs, dec, other = contact_runs(
-        st.nbr, st.state, fs, n, st.x.shape[0], st.mat, sim.c_rows, sim.c_start, sim.c_cand, pull
-    )
-    in_run = np.zeros(n, bool)
-    for b in range(len(lo)):
-        in_run[lo[b] : hi[b]] = True
-        for k in range(lo[b], hi[b]):  # every partner at its slot's offset, further on
-            assert pull[k] == 0 and other[k] == 0
-            for t, s in enumerate(fs):
-                j = st.nbr[k, s]
-                assert j < 0 and st.state[k, s] == NO_BOND or j == k + offs[b, t] > k
-    assert in_run.sum() > n // 4  # (the runs are not empty)
-    per = sim.period
-    args = (st.x, st.gid, st.mat, sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j,
-            sim.pair_law, sim.law_table, sim.contact_distance, sim.contact.stiffness)  # fmt: skip
-    runs = (st.state, fs, lo, hi, offs, dec, other)
-    f0 = rng.normal(size=(n, d))  # (no -0.0)
-    ex_row, ex_j = sim.c_ex_row, sim.c_ex_j
-    for case in ("built", "a run's rows pull now", "another partner now"):
-        if case == "a run's rows pull now":  # that run is computed by its rows
-            b = len(lo) // 2
-            pull[lo[b] : hi[b]] = 1
-        if case == "another partner now":  # (a refresh's pair: it marks the row)
-            b = len(lo) // 3
-            i = lo[b] + 1
-            j = int(np.flatnonzero(~in_run & (np.arange(n) > i))[-1])
-            assert j not in st.nbr[i]
-            st.x[j] = st.x[i] + 0.6 * sim.lattice.r0 * np.eye(d)[0]  # in contact
-            new_r, new_j = np.array([i, j]), np.array([j, i])
-            o = np.lexsort((st.gid[new_j], new_r))
-            ex_row, ex_j = merge_pairs(st.gid, ex_row, ex_j, new_r[o], new_j[o])
-            other[i] = 1
-        args = args[:6] + (ex_row, ex_j) + args[8:]
-        f_runs, f_rows = f0.copy(), f0.copy()
-        contact_forces(*args, f_runs, False, per, sim.c_fwd, pull, runs)
-        contact_forces(*args, f_rows, False, per, sim.c_fwd, pull)
-        assert f_runs.tobytes() == f_rows.tobytes(), case
-        assert not np.array_equal(f_runs, f0)
-        # and what every row computing every pair itself gives
-        f_all = f0.copy()
-        contact_forces(*args, f_all, False, per)
-        assert f_all.tobytes() == f_rows.tobytes(), case
-
-
 #: a 2D block periodic along x, shaken apart: the slabs go along y, so a bond across
-#: the period joins a row to one further on through a backward slot (found by review:
-#: the runs lost such a pair's contact once the bond broke after a build)
+#: the period joins a row to one further on through a backward slot (a review of the
+#: contact runs found them losing such a pair's contact once the bond broke after a
+#: build)
 SHAKEN_PERIODIC_X = """
 [lattice]
 kind = "triangular"
@@ -511,28 +432,72 @@ thermo_every = 1
 """
 
 
-@pytest.mark.parametrize("kind", ["triangular", "fcc", "shaken_periodic_x"])
-def test_a_crushing_run_is_bitwise_with_and_without_contact_runs(kind):
-    """Whole runs, fused steps, rebuilds and bonds breaking after them included."""
-    text = SHAKEN_PERIODIC_X if kind == "shaken_periodic_x" else _crush_deck(kind)
-    steps = 400 if kind == "shaken_periodic_x" else 300
-    a = make_sim(text)
-    b = make_sim(text)
-    a.CONTACT_RUNS = (2, 3)
-    b.CONTACT_RUNS = ()
-    used = 0
+def _reference_forces(sim):
+    """Bond and contact forces on the owned rows (one rank) by brute force, the contact
+    energy and the pairs in contact: every intact bond by its law (the nearest image
+    across a period), and every pair not joined by one and closer than the contact
+    distance, ``F = k (d_c - r)``, broken bond or not (the step's kernels sum the former
+    in the bond's slot, the others from the lists)."""
+    from pmpar.kernels import INTACT, WRAP, _force
+    from pmpar.kernels.laws import _S0
+
+    st = sim.store
+    n = st.n_owned
+    x = st.x[:n]
+    per = sim.period
+    d = x[:, None, :] - x[None, :, :]  # d[i, j] = x_i - x_j
+    for c in range(x.shape[1]):
+        if per[c] > 0.0:
+            d[..., c] -= per[c] * np.rint(d[..., c] / per[c])
+    r = np.sqrt((d * d).sum(-1))
+    bonded = np.zeros((n, n), bool)
+    f = np.zeros_like(x)
+    for i in range(n):
+        for s in range(st.nbr.shape[1]):
+            if st.state[i, s] in (INTACT, WRAP):
+                j = st.nbr[i, s]
+                bonded[i, j] = True
+                law = sim.pair_law[st.mat[i], st.mat[j]]
+                f[i] += _force(law, r[i, j], sim.law_table) / r[i, j] * d[i, j]
+    dc = sim.contact_distance
+    k = sim.contact.stiffness * sim.law_table[sim.pair_law[st.mat][:, st.mat], _S0]
+    touch = (r < dc) & ~bonded & ~np.eye(n, dtype=bool)
+    c = np.where(touch, k * (dc - r) / np.where(touch, r, 1.0), 0.0)
+    f += (c[..., None] * d).sum(1)
+    pe = 0.25 * np.sum(np.where(touch, k * (dc - r) ** 2, 0.0))  # (each pair twice)
+    return f, pe, int(np.count_nonzero(touch)) // 2
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc", "periodic", "shaken_periodic_x"])
+def test_contact_over_broken_bonds_is_the_brute_force_sum(kind):
+    """Every pair in reach is pushed apart once, and only once: the broken bonds' contact
+    in the bond kernels (vectorised runs and scalar rows, a bond across a period broken
+    since the build) and the lists' pairs together give the brute-force sum of bonds and
+    contacts, and its energy."""
+    if kind == "shaken_periodic_x":
+        text, steps = SHAKEN_PERIODIC_X, 400
+    else:
+        text = _crush_deck("fcc" if kind == "fcc" else "triangular", periodic=kind == "periodic")
+        steps = 300
+    sim = make_sim(text)
+    seen = 0
     for k in range(steps):
-        for s in (a, b):
-            s.step(want_energy=k % 25 == 0)
-        if a.c_runs is not None:
-            used = max(used, int(np.sum(a.c_runs[3] - a.c_runs[2])))
-    assert b.c_runs is None and used > a.store.n_owned // 4
-    assert a.store.x.tobytes() == b.store.x.tobytes()
-    assert a.store.v.tobytes() == b.store.v.tobytes()
-    assert a.broken_local == b.broken_local > 0
+        if k % 50 == 49:
+            sim.compute_forces(want_energy=True)
+            f_ref, pe_ref, pairs = _reference_forces(sim)
+            scale = np.abs(f_ref).max()
+            assert np.abs(sim.f - f_ref).max() <= 1e-9 * scale, k
+            assert sim.pe_contact_local == pytest.approx(pe_ref, rel=1e-9, abs=1e-30), k
+            seen = max(seen, pairs)
+            sim.integrate(True)
+        else:
+            sim.step()
+    n = sim.store.n_owned
+    assert sim.broken_local > n // 4 and seen > n // 10, (sim.broken_local, seen, n)  # crushed
 
 
 @pytest.mark.mpi
 def test_a_crushed_2d_block_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
-    """The contact runs (2D, on by default) with ghosts, pulling rows and slab faces."""
+    """Broken bonds in contact in the bond kernels' runs and rows, with ghosts, pulling rows
+    and slab faces."""
     _frames_on_1_2_3_ranks(tmp_path, _crush_deck("triangular", steps=400), 200)

@@ -8,7 +8,7 @@ import itertools
 
 import numpy as np
 import pytest
-from helpers import make_sim
+from helpers import contact_pairs, make_sim
 
 from pmpar import kernels
 from pmpar.comm import halo
@@ -76,7 +76,9 @@ def _sim(kind, law, extra=""):
 def _forces(sim, x, split, f_ext=None, want_energy=True, n_own=None):
     """Forces, states and counts with rows split as pull [0, lo), push [lo, hi), pull [hi, n).
 
-    The kernels add the bond forces to ``f_ext`` (external forces; zero if None).
+    The kernels add the bond forces to ``f_ext`` (external forces; zero if None),
+    and the contact of the broken bonds' pairs (the deck's contact distance and
+    stiffness, as a Simulation passes them).
     With ``n_own`` the runs vectorise rows bonded to the pull rows ``hi..n_own-1``
     (as a Simulation's do).
     """
@@ -86,7 +88,9 @@ def _forces(sim, x, split, f_ext=None, want_energy=True, n_own=None):
     f = np.zeros((n, x.shape[1])) if f_ext is None else f_ext.copy()
     common = (st.nbr, state, sim.pair_law, sim.law_table, f, want_energy)
     if split is None:
-        out = kernels.bond_forces_pull(x, st.mat, 0, n, *common, sim.sum_order, sim.forward)
+        out = kernels.bond_forces_pull(
+            x, st.mat, 0, n, *common, sim.sum_order, sim.forward, contact=sim._slot_contact
+        )
         return f, state, out
     lo, hi = split
     rows = kernels.rows_pulling_below(st.nbr, state, lo, hi, sim.backward)
@@ -106,11 +110,14 @@ def _forces(sim, x, split, f_ext=None, want_energy=True, n_own=None):
             sim.forward_slots,
             sim.opposite,
             runs=runs,
+            contact=sim._slot_contact,
         ),
         dtype=float,
     )
     for a, b in ((0, lo), (hi, n)):
-        tot += kernels.bond_forces_pull(x, st.mat, a, b, *common, sim.sum_order, sim.forward)
+        tot += kernels.bond_forces_pull(
+            x, st.mat, a, b, *common, sim.sum_order, sim.forward, contact=sim._slot_contact
+        )
     return f, state, tuple(tot)
 
 
@@ -244,7 +251,8 @@ def test_run_flags_follow_breaking_bonds(kind, want_energy):
 
 
 def test_bond_runs_partner_offsets():
-    """In a run, every intact forward partner sits at the run's offset; zero terms stay inside."""
+    """In a run, every intact or broken forward partner sits at the run's offset (the
+    run computes a broken bond's contact); zero terms stay inside."""
     sim = _sim("fcc", "one")
     sim.rebuild()
     st = sim.store
@@ -262,6 +270,7 @@ def test_bond_runs_partner_offsets():
     for b in range(len(vec)):
         rows = np.arange(starts[b], starts[b + 1])
         intact = st.state[rows][:, sim.forward_slots] == kernels.INTACT
+        broken = st.state[rows][:, sim.forward_slots] == kernels.BROKEN
         partner = st.nbr[rows][:, sim.forward_slots]
         if not vec[b]:
             continue
@@ -273,12 +282,14 @@ def test_bond_runs_partner_offsets():
             k0, k1 = span[b, t]
             if k0 >= 0:
                 assert np.array_equal(intact[:, t], (k >= k0) & (k < k1)), (b, t)
-            else:  # several blocks of intact rows
+                assert not broken[:, t].any(), (b, t)  # (whose contact needs the states)
+            else:  # several blocks of intact rows, or broken ones
                 edges = np.count_nonzero(np.diff(intact[:, t].astype(int)))
-                assert edges > 2 - int(intact[0, t]), (b, t)
-        assert np.all(intact[:, offs[b] == 0] == 0)  # offset 0: a slot never intact here
+                assert edges > 2 - int(intact[0, t]) or broken[:, t].any(), (b, t)
+        paired = intact | broken
+        assert np.all(paired[:, offs[b] == 0] == 0)  # offset 0: a slot never paired here
         for t in range(len(sim.forward_slots)):
-            ok = intact[:, t]
+            ok = paired[:, t]
             assert np.all(partner[ok, t] == rows[ok] + offs[b, t])
             assert np.all(rows + offs[b, t] < hi)
         assert np.all(np.diff(offs[b, order[b]]) <= 0)
@@ -361,7 +372,7 @@ def test_fused_step_is_bitwise_the_plain_step(kind, law):
                 sim.compute_forces(False, fuse=False)
                 sim.integrate(True)
         assert sim.n_rebuilds + sim.n_refreshes > 2  # list updates on the way
-        assert len(sim.c_cand) + len(sim.c_ex_row) > 0  # and contacts
+        assert contact_pairs(sim) > 0  # and contacts
         assert law != "one" or sim.runs[3].any()  # vectorised runs
         runs.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), sim.broken_local))
     (x0, v0, s0, b0), (x1, v1, s1, b1) = runs

@@ -36,7 +36,7 @@ def _two_particle_force(law_table, pair, r, d=2, push=False):
         out = kernels.bond_forces_pull(
             x, mat, 0, 2, *common, np.concatenate([backward, fwd]), forward
         )
-    pe, nb, eb, ns = out
+    pe, nb, eb, ns, _ = out
     return f, pe, state, nb, eb
 
 

@@ -16,7 +16,7 @@ import hashlib
 import numpy as np
 import pytest
 from conftest import SCRIPTS, run_mpi
-from helpers import make_sim
+from helpers import contact_pairs, make_sim
 
 from pmpar import kernels
 from pmpar.kernels.state import _bonded
@@ -117,7 +117,10 @@ def unlisted_contacts(sim, x=None) -> int:
     listed = np.zeros_like(near)
     for t, i in enumerate(visit):
         listed[i, partner[vstart[t] : vstart[t + 1]]] = True
-    return int(np.count_nonzero(near & ~listed))
+    # and the broken bonds' pairs, whose contact the bond kernels sum in the slot
+    i, j = np.nonzero(near & ~listed)
+    slots = kernels.pairs_in_slots(x, st.nbr, st.state, sim.period, i, j)
+    return int(np.count_nonzero(~slots))
 
 
 @pytest.mark.parametrize("kind", ["fcc", "triangular"])
@@ -132,30 +135,8 @@ def test_no_contact_is_missed_between_refreshes(kind):
             continue  # (the lists are brought up to date at the next step's start)
         missed += unlisted_contacts(sim)
     assert sim.n_refreshes > 20
-    assert sim.broken_local > 0 and len(sim.c_cand) + len(sim.c_ex_row) > 0
+    assert sim.broken_local > 0 and contact_pairs(sim) > 0
     assert missed == 0
-
-
-def foreign_pairs_in_runs(sim) -> int:
-    """Pairs of the lists (refreshed ones too) that no slot names, held by a row that a
-    contact run would compute (its rows still push and are not marked as having other
-    partners): the runs compute slot pairs only, so this must be 0."""
-    if sim.c_runs is None:
-        return 0
-    st = sim.store
-    _, _, lo, hi, _, _, other = sim.c_runs
-    visit, vstart, partner = kernels.merged_contact_lists(
-        st.gid, sim.c_rows, sim.c_start, sim.c_cand, sim.c_ex_row, sim.c_ex_j
-    )
-    bad = 0
-    for b in range(len(lo)):
-        rows = np.arange(lo[b], hi[b])
-        if np.any(sim.c_pull[rows]) or np.any(other[rows]):
-            continue  # (computed by its rows)
-        for t in np.flatnonzero(np.isin(visit, rows)):
-            i = visit[t]
-            bad += int(np.sum(~np.isin(partner[vstart[t] : vstart[t + 1]], st.nbr[i])))
-    return bad
 
 
 @pytest.mark.parametrize("kind", ["fcc", "triangular"])
@@ -164,19 +145,11 @@ def test_refreshes_leave_the_run_bitwise_unchanged(kind):
     for refresh in (False, True):
         sim = make_sim(pellets_deck(kind))
         sim.refresh_lists = refresh
-        # the contact runs too (kernels.contact_runs), whatever the dimension and the
-        # count of candidates: a refresh's pairs must take their rows out of them
-        sim.CONTACT_RUNS, sim.CONTACT_RUNS_MIN = (2, 3), 0.0
-        in_runs = 0
         for _ in range(sim.n_steps):
             sim.step(want_energy=sim.step_index % 50 == 0)
-            if sim.c_runs is not None:
-                in_runs = max(in_runs, int(np.sum(sim.c_runs[3] - sim.c_runs[2])))
-                assert foreign_pairs_in_runs(sim) == 0
-        out.append((_final(sim), sim.n_rebuilds, sim.n_refreshes, sim.broken_local, in_runs))
-    (a, rb0, rf0, b0, r0), (b, rb1, rf1, b1, r1) = out
+        out.append((_final(sim), sim.n_rebuilds, sim.n_refreshes, sim.broken_local))
+    (a, rb0, rf0, b0), (b, rb1, rf1, b1) = out
     assert rf0 == 0 and rf1 > 20 and rb1 < rb0 / 3  # most requests met by a refresh
-    assert r0 > 0 and (r1 > 0 or kind == "triangular")  # (2D: runs at the later builds only)
     assert b0 == b1 > 0
     for u, w in zip(a, b, strict=True):
         assert np.array_equal(u, w)

@@ -18,7 +18,7 @@ import math
 import numpy as np
 import pytest
 from conftest import ROOT, SCRIPTS, run_mpi
-from helpers import make_sim
+from helpers import contact_pairs, make_sim
 
 from pmpar import kernels, stability
 
@@ -321,8 +321,9 @@ def test_local_bound_is_the_per_row_blocks(case):
     kind, size, periodic, extra, prep = CASES[case]
     sim = make_sim(_deck(kind, size, periodic, extra))
     broken = set(_prepare(sim, **prep))
+    n_broken = len(broken)
     broken = _break_after_the_build(sim, broken)
-    assert len(sim.c_ex_row) > 0
+    assert len(broken) > n_broken  # (their pairs' contact: the bond kernels', in the slots)
     want = dense_local_bound(sim, broken)
     n = sim.store.n_owned
     op = stability.Tangent(sim, products=False)
@@ -376,7 +377,7 @@ def test_tangent_apply_is_the_dense_matrix():
     u = np.random.default_rng(1).normal(size=(n, d)) * R0
     out = np.empty((n, d))
     op.apply(u, out)
-    assert len(op.pi) > 0 and len(op.r_rows) > 0
+    assert contact_pairs(sim) > 0 and len(op.r_rows) > 0
     K, _, _ = dense_K(sim, _broken_pairs(sim))
     np.testing.assert_allclose(out.ravel(), K @ u.ravel(), rtol=1e-9, atol=1e-9 * np.abs(out).max())
 

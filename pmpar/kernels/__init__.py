@@ -36,8 +36,9 @@ module                              what it holds
                                     :func:`gather_rows`
 :mod:`~pmpar.kernels.contact`       Verlet lists (:func:`contact_candidates`),
                                     :func:`contact_forces` (each pair once where
-                                    :func:`contact_push_plan` allows; vectorised
-                                    over the broken bonds of :func:`contact_runs`),
+                                    :func:`contact_push_plan` allows), the pairs it
+                                    leaves to the bond kernels (:func:`force_lists`,
+                                    :func:`pairs_in_slots`),
                                     :func:`merged_contact_lists`, a refresh's
                                     :func:`refresh_pairs`
 :mod:`~pmpar.kernels.graph`         fragments: :func:`local_components` (union-find),
@@ -55,7 +56,9 @@ take the same breaking decision — on whichever rank each of them lives.
 Reductions (energies, counts) count a bond once, at its endpoint with the
 smaller global id.
 
-Contact forces follow the same order: each row's partners in increasing
+A broken bond's pair is in contact in the bond kernels, in its slot's place
+in that order (``F = k (d_c - r)`` where closer than the contact distance).
+The other contacts follow the bonds: each row's partners in increasing
 global id, a pair computed once at its smaller-id end where neither end has
 a ghost partner, and at each end otherwise (:func:`contact_forces`).
 
@@ -85,9 +88,10 @@ from .contact import (
     contact_candidates,
     contact_forces,
     contact_push_plan,
-    contact_runs,
+    force_lists,
     merge_pairs,
     merged_contact_lists,
+    pairs_in_slots,
     refresh_pairs,
 )
 from .graph import local_components, min_label_per_root
@@ -159,7 +163,8 @@ __all__ = [
     "contact_candidates",
     "contact_forces",
     "contact_push_plan",
-    "contact_runs",
+    "force_lists",
+    "pairs_in_slots",
     "merge_pairs",
     "merged_contact_lists",
     "refresh_pairs",

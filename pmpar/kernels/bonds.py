@@ -9,9 +9,12 @@
   slots, :func:`wrap_rows`), added last.
 
 Forces are Eq. 15, Eq. 1 or the softening law (:mod:`pmpar.kernels.laws`)
-along the bond (Eq. 5). Both give bitwise the same force on every row
-whichever rows push and which pull: see the comment on the order of the sum
-above :func:`_make_bond_kernels`.
+along the bond (Eq. 5). A broken bond's slot still names the pair: with
+``contact`` the kernels sum its contact ``F = k (d_c - r)`` there, where the
+pair is closer than ``d_c`` (from the step the bond breaks in on; the
+contact lists hold the other pairs). Both give bitwise the same force on
+every row whichever rows push and which pull: see the comment on the order
+of the sum above :func:`_make_bond_kernels`.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from .runs import (
     bond_runs,
 )
 from .separation import _sep_into
-from .state import BROKEN_NOW, INTACT, WRAP
+from .state import BROKEN_NOW, INTACT, WRAP, _broken
 
 # Order of the sum: each bond once ("push"), or at both endpoints ("pull").
 # The force on particle i is summed over its bonds in a fixed order: first
@@ -58,7 +61,9 @@ from .state import BROKEN_NOW, INTACT, WRAP
 #
 # The term a bond adds to its two endpoints is c*(x_i - x_j) and
 # c*(x_j - x_i) with the same c (r^2 is the same sum of the same squares), so
-# push and pull give bitwise the same force. (The separation is written out in
+# push and pull give bitwise the same force. A broken bond adds its pair's
+# contact term in the same place and the same way (c = k (d_c - r) / r, zero
+# beyond d_c), so that holds for it too. (The separation is written out in
 # each loop: a tuple-returning helper made numba's loops 3x slower.) That is
 # what lets a rank push over the rows that need no ghost (while ghost
 # positions are in flight) and pull over the rest, and still get what one rank
@@ -71,15 +76,18 @@ def _make_bond_kernels(D):
     ZH = Z // 2  # backward or forward slots
 
     @njit(cache=True, error_model="numpy")
-    def pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward):
+    def pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward, dc,
+             cfac):  # fmt: skip
         d = D  # a compile-time constant: no dimension tests in the loops
         # one material: the law's constants in registers (the table could alias f)
         single = pair_law.shape[0] == 1
         rt1, rc1 = laws[0, _RT], laws[0, _RC]
         linear1 = single and laws[0, _KIND] == 0.0
         S01, r01 = laws[0, _S0], laws[0, _R0]
+        dc2 = dc * dc  # contact over broken bonds (dc = 0: none)
         z = Z
         pe = 0.0
+        pe_c = 0.0
         e_broken = 0.0
         n_broken = 0
         n_slots = 0
@@ -95,9 +103,13 @@ def _make_bond_kernels(D):
             xi2 = x[i, 2] if d == 3 else 0.0
             for t in range(z):
                 s = order[t]
-                if state[i, s] != INTACT:
+                st = state[i, s]
+                intact = st == INTACT
+                if not (intact or (_broken(st) and dc2 > 0.0)):
                     continue
                 j = nbr[i, s]
+                if j < 0:
+                    continue  # a broken bond whose partner is beyond the halo
                 law = 0 if single else pair_law[mi, mat[j]]
                 d0 = xi0 - x[j, 0]
                 d1 = xi1 - x[j, 1]
@@ -109,12 +121,22 @@ def _make_bond_kernels(D):
                 r = math.sqrt(r2)
                 rt = rt1 if single else laws[law, _RT]
                 rc = rc1 if single else laws[law, _RC]
-                if r > rt or r < rc:
+                if intact and (r > rt or r < rc):
                     state[i, s] = BROKEN_NOW
                     n_slots += 1
                     if forward[s]:
                         n_broken += 1
                         e_broken += _fail_energy(law, r, laws)
+                    intact = False  # contact takes the pair over in this step
+                if not intact:
+                    if r2 < dc2 and r2 > 0.0:  # contact (docs/deck.md, [contact])
+                        k = cfac * laws[law, _S0]
+                        c = k * (dc - r) / r
+                        fi0 += c * d0
+                        fi1 += c * d1
+                        fi2 += c * d2
+                        if want_energy and forward[s]:
+                            pe_c += 0.5 * k * (dc - r) * (dc - r)
                     continue
                 if linear1:
                     c = -S01 * (r - r01) / r  # Eq. 15, Eq. 5: F along r_ij / r_ij
@@ -129,13 +151,13 @@ def _make_bond_kernels(D):
             f[i, 1] = fi1
             if d == 3:
                 f[i, 2] = fi2
-        return pe, n_broken, e_broken, n_slots
+        return pe, n_broken, e_broken, n_slots, pe_c
 
     @njit(cache=True, error_model="numpy")
     def push(
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
         opposite, starts, offs, order, vec, span, run_law, T, X_ORG, D2, fuse, v, mass_of_mat, dt,
-        bc, bc_vel, x_ref, x_org, hold, everyone, exact,
+        bc, bc_vel, x_ref, x_org, hold, everyone, exact, dc, cfac,
     ):  # fmt: skip
         d = D
         max_disp2 = 0.0
@@ -145,7 +167,10 @@ def _make_bond_kernels(D):
         rt1, rc1 = laws[0, _RT], laws[0, _RC]
         linear1 = single and laws[0, _KIND] == 0.0
         S01, r01 = laws[0, _S0], laws[0, _R0]
+        dc2 = dc * dc  # contact over broken bonds (dc = 0: none)
+        n_own = nbr.shape[0]
         pe = 0.0
+        pe_c = 0.0
         e_broken = 0.0
         n_broken = 0
         n_slots = 0
@@ -160,11 +185,13 @@ def _make_bond_kernels(D):
             xi2 = x[i, 2] if d == 3 else 0.0
             for t in range(ZH):
                 s = backward[t]
-                if state[i, s] != INTACT:
+                st = state[i, s]
+                intact = st == INTACT
+                if not (intact or (_broken(st) and dc2 > 0.0)):
                     continue
                 j = nbr[i, s]
-                if j >= lo:
-                    continue  # pushed below, later in the order
+                if j >= lo or j < 0:
+                    continue  # pushed below, later in the order (or no partner here)
                 law = 0 if single else pair_law[mat[i], mat[j]]
                 d0 = xi0 - x[j, 0]
                 d1 = xi1 - x[j, 1]
@@ -177,9 +204,17 @@ def _make_bond_kernels(D):
                 # (a bond that breaks here is counted by row j, its smaller-id end)
                 rt = rt1 if single else laws[law, _RT]
                 rc = rc1 if single else laws[law, _RC]
-                if r > rt or r < rc:
+                if intact and (r > rt or r < rc):
                     state[i, s] = BROKEN_NOW
                     n_slots += 1
+                    intact = False  # contact takes the pair over in this step
+                if not intact:
+                    if r2 < dc2 and r2 > 0.0:  # contact (its energy: row j's)
+                        k = cfac * laws[law, _S0]
+                        c = k * (dc - r) / r
+                        fi0 += c * d0
+                        fi1 += c * d1
+                        fi2 += c * d2
                     continue
                 if linear1:
                     c = -S01 * (r - r01) / r  # Eq. 15, Eq. 5: F along r_ij / r_ij
@@ -214,25 +249,26 @@ def _make_bond_kernels(D):
                 softb, rpb = laws[lw, _KIND] == 2.0, laws[lw, _RP]
                 Gb, Hb = laws[lw, _G], laws[lw, _H]
                 ipb, iqb = int(laws[lw, _P]), int(laws[lw, _Q])
+                kb = cfac * S0b  # its contact over broken bonds, as the scalar rows
                 # (D and the kind compile-time constants: numba prunes the other loops)
                 if D == 3 and ljb:
                     whole = _run_terms3_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                           rcb, Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
+                                           rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 elif D == 3 and softb:
                     whole = _run_terms3_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                             rcb, Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
+                                             rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 elif D == 3:
                     whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
-                                        Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
+                                        Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 elif ljb:
                     whole = _run_terms2_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                           rcb, Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
+                                           rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 elif softb:
                     whole = _run_terms2_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                             rcb, Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
+                                             rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 else:
                     whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
-                                        Gb, Hb, ipb, iqb, rpb, T)  # fmt: skip
+                                        Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 if whole:
                     if D == 3:
                         _run_sum3(ff, a, m, offs, order, b, T)
@@ -332,9 +368,16 @@ def _make_bond_kernels(D):
                 broke = False
                 for t in range(ZH):
                     s = fwd[t]
-                    if state[i, s] != INTACT:
+                    st = state[i, s]
+                    intact = st == INTACT
+                    if not (intact or (_broken(st) and dc2 > 0.0)):
                         continue
                     j = nbr[i, s]
+                    if j < 0 or j >= n_own:
+                        # a broken bond whose partner is beyond the halo, or a ghost
+                        # (a bond across a period broken since the build: its contact
+                        # is the lists', at the nearest image)
+                        continue
                     law = 0 if single else pair_law[mi, mat[j]]
                     d0 = xi0 - x[j, 0]
                     d1 = xi1 - x[j, 1]
@@ -346,7 +389,7 @@ def _make_bond_kernels(D):
                     r = math.sqrt(r2)
                     rt = rt1 if single else laws[law, _RT]
                     rc = rc1 if single else laws[law, _RC]
-                    if r > rt or r < rc:
+                    if intact and (r > rt or r < rc):
                         state[i, s] = BROKEN_NOW
                         n_slots += 1
                         n_broken += 1
@@ -357,6 +400,24 @@ def _make_bond_kernels(D):
                             n_slots += 1
                             if fuse and hold[j] == 0:
                                 hold[j] = 2  # keep x_k until the break is logged
+                        intact = False  # contact takes the pair over in this step
+                    if not intact:
+                        if r2 < dc2 and r2 > 0.0:  # contact (docs/deck.md, [contact])
+                            k = cfac * laws[law, _S0]
+                            c = k * (dc - r) / r
+                            t0 = c * d0
+                            t1 = c * d1
+                            t2 = c * d2
+                            fi0 += t0
+                            fi1 += t1
+                            fi2 += t2
+                            if j < hi:  # Newton's third law; rows >= hi pull their own
+                                f[j, 0] -= t0
+                                f[j, 1] -= t1
+                                if d == 3:
+                                    f[j, 2] -= t2
+                            if want_energy:
+                                pe_c += 0.5 * k * (dc - r) * (dc - r)
                         continue
                     if linear1:
                         c = -S01 * (r - r01) / r
@@ -407,7 +468,7 @@ def _make_bond_kernels(D):
                     w_ext += w
                     if disp2 > max_disp2 and _watched(state, i, everyone, Z):
                         max_disp2 = disp2
-        return pe, n_broken, e_broken, n_slots, max_disp2, w_ext
+        return pe, n_broken, e_broken, n_slots, pe_c, max_disp2, w_ext
 
     return pull, push
 
@@ -438,8 +499,13 @@ def _check_slots(x, nbr):
         raise ValueError(f"{x.shape[1]}D bond kernels need 6 or 12 slots, got {nbr.shape[1]}")
 
 
-def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward):
+def bond_forces_pull(
+    x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward, contact=None
+):  # fmt: skip
     """Bond forces on owned rows ``lo..hi-1``, every bond computed at this end.
+
+    And the contact of the pairs whose bond broke (``contact``), in the broken
+    bond's place in the sum.
 
     Parameters
     ----------
@@ -465,6 +531,14 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
         Slots in summation order (backward by partner id, then forward).
     forward : (z,) bool
         Slot's partner has the larger id: the bond is counted at this end.
+    contact : tuple or None
+        ``(d_c, factor)``: the contact distance [m] and stiffness factor
+        (``k = factor * S0`` of the pair's law) of the pairs whose bond broke
+        (slots BROKEN or BROKEN_NOW with a partner here, a bond that breaks in
+        this call included): ``F = k (d_c - r)`` where ``r < d_c``, summed in
+        the slot's place. None: no contact over broken bonds. (Pairs across a
+        periodic boundary are the contact lists': their separation here is not
+        the nearest image, and a plain one is longer than ``d_c``.)
 
     Returns
     -------
@@ -476,16 +550,21 @@ def bond_forces_pull(x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy,
         Energy those bonds took out of the system (the jump to contact, :func:`_fail_energy`) [J].
     n_slots : int
         Slots of these rows that broke now.
+    pe_contact : float
+        Contact energy ``k (d_c - r)^2 / 2`` of the broken bonds' pairs, counted at their
+        smaller-id end [J].
     """
     _check_slots(x, nbr)
+    dc, cfac = (0.0, 0.0) if contact is None else contact
     return _BOND_KERNELS[x.shape[1]][0](
-        x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward
-    )
+        x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, order, forward,
+        float(dc), float(cfac),
+    )  # fmt: skip
 
 
 def bond_forces_push(
     x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd, opposite,
-    runs=None, fused=None,
+    runs=None, fused=None, contact=None,
 ):  # fmt: skip
     """Bond forces on owned rows ``lo..hi-1``, each bond among them computed once.
 
@@ -523,10 +602,13 @@ def bond_forces_push(
         caller resets after :func:`leapfrog`), so that the broken-bond log sees
         every endpoint at ``x_k``. Only for steps after the first that need no
         whole-step velocities or energies.
+    contact : tuple or None
+        ``(d_c, factor)``, as :func:`bond_forces_pull` (the vectorised runs
+        compute it too, bitwise).
 
     Returns
     -------
-    pe, n_broken, e_broken, n_slots
+    pe, n_broken, e_broken, n_slots, pe_contact
         As :func:`bond_forces_pull`; with ``fused`` also ``max_disp2`` and
         ``w_ext`` of the advanced rows (see :func:`leapfrog`).
     """
@@ -541,11 +623,12 @@ def bond_forces_push(
         fused = (x,) + _NOT_FUSED[d]
     else:
         _SCRATCH[d][0].reshape(RUN_MAX, d)[:] = fused[6]  # x_org per interleaved component
+    dc, cfac = (0.0, 0.0) if contact is None else contact
     out = _BOND_KERNELS[d][1](
         x, mat, lo, hi, nbr, state, pair_law, laws, f, want_energy, pull_rows, backward, fwd,
-        opposite, *runs, _TERMS[d], *_SCRATCH[d], fuse, *fused,
+        opposite, *runs, _TERMS[d], *_SCRATCH[d], fuse, *fused, float(dc), float(cfac),
     )  # fmt: skip
-    return out if fuse else out[:4]
+    return out if fuse else out[:5]
 
 
 @njit(cache=True)

@@ -1,10 +1,13 @@
 """Contact between particles that are not (or no longer) bonded.
 
 * :func:`contact_candidates`: Verlet lists built on a cell grid at a rebuild
-  (pairs joined by an intact bond left out), each sorted by global id;
+  (pairs joined by an intact bond left out, and optionally those of a broken
+  bond, whose contact the bond kernels sum in its slot), each sorted by global
+  id; :func:`force_lists` and :func:`pairs_in_slots` tell the two kinds apart;
 * :func:`contact_forces`: the repulsion ``F = k (distance - r)`` over those
-  lists merged with the pairs whose bond broke since, in increasing global id,
-  so the sum does not depend on the rank count;
+  lists merged with the pairs added since (bonds across a period broken since,
+  a refresh's pairs), in increasing global id, so the sum does not depend on
+  the rank count;
 * :func:`merged_contact_lists`: the same merge as CSR, for the walks after the
   forces (friction, the stability estimate);
 * :func:`merge_pairs`: the pairs whose bond broke this step, merged into the
@@ -21,9 +24,8 @@ import numpy as np
 from numba import njit
 
 from .laws import _S0
-from .runs import _TERMS, RUN_MAX, _decreasing
 from .separation import _half, _wrap
-from .state import BROKEN, BROKEN_NOW, NO_BOND, _bonded
+from .state import _bonded, _broken
 
 
 @njit(cache=True, inline="always")
@@ -52,7 +54,7 @@ def _grown(a, m, cap):
 
 
 @njit(cache=True)
-def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
+def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per, skip_slots=False):
     """Verlet lists: for each owned particle, every unbonded particle closer than ``reach``.
 
     Built on a cell grid over owned and ghost particles, each pair measured
@@ -73,6 +75,10 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
     Along a periodic axis (``per[c] > 0``, the period [m], at least twice
     ``reach``) the grid covers one period, positions are binned modulo it,
     neighbour cells wrap around and separations are the nearest image.
+
+    With ``skip_slots`` the pairs of broken bonds whose contact the bond
+    kernels sum are left out too (:func:`force_lists`: a slot names the
+    partner, broken, and the separation is not across a period).
 
     Returns
     -------
@@ -224,6 +230,7 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
                                     # |x_i - x_j|^2 in axis order, the nearest image
                                     s0 = _wrap(xi0 - xs[q, 0], L0, H0)
                                     s1 = _wrap(xi1 - xs[q, 1], L1, H1)
+                                    s2 = 0.0
                                     r2 = 0.0 + s0 * s0 + s1 * s1
                                     if three:
                                         s2 = _wrap(xi2 - xs[q, 2], L2, H2)
@@ -235,16 +242,28 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per):
                                     if not (i_owned or j_owned):
                                         continue  # two ghosts
                                     # each owned end, unless its own slots bond the two
+                                    # (or, skip_slots, name them in a broken bond that
+                                    # is not across a period: the bond kernels' contact)
+                                    plain = skip_slots and s0 == xi0 - xs[q, 0]
+                                    plain = plain and s1 == xi1 - xs[q, 1]
+                                    if three:
+                                        plain = plain and s2 == xi2 - xs[q, 2]
                                     to_i = i_owned
                                     if to_i and i < n_nbr:
                                         for s in range(z_slots):
-                                            if nbr[i, s] == j and _bonded(state[i, s]):
+                                            if nbr[i, s] == j and (
+                                                _bonded(state[i, s])
+                                                or (plain and _broken(state[i, s]))
+                                            ):
                                                 to_i = False
                                                 break
                                     to_j = j_owned
                                     if to_j and j < n_nbr:
                                         for s in range(z_slots):
-                                            if nbr[j, s] == i and _bonded(state[j, s]):
+                                            if nbr[j, s] == i and (
+                                                _bonded(state[j, s])
+                                                or (plain and _broken(state[j, s]))
+                                            ):
                                                 to_j = False
                                                 break
                                     if not (to_i or to_j):
@@ -461,109 +480,6 @@ def merged_contact_lists(gid, rows, start, cand, ex_row, ex_j):
     return visit[:t], vstart[: t + 1], partner[:m]
 
 
-@njit(cache=True, inline="always")
-def _first_at_least(v, a, x):
-    """The first index ``p >= a`` of the increasing ``v`` with ``v[p] >= x`` (``len(v)``: none)."""
-    lo_ = a
-    hi_ = v.shape[0]
-    while lo_ < hi_:
-        mid = (lo_ + hi_) // 2
-        if v[mid] < x:
-            lo_ = mid + 1
-        else:
-            hi_ = mid
-    return lo_
-
-
-def _make_slot_terms(D):
-    """Compile the term loops of the contact runs for dimension ``D`` (see :func:`contact_forces`).
-
-    A module-level function per dimension, called by the contact kernel (not
-    a closure of it: a compiled function referenced from a closure cell would
-    change numba's cache key in every process).
-    """
-    Z = 6 if D == 2 else 12  # slots
-    ZH = Z // 2  # forward slots
-
-    @njit(cache=True, error_model="numpy")
-    def slot_terms(xf, sf, lo, m, fslots, cr_offs, b, kb, distance, L0, L1, L2, T):
-        """Pair terms of the forward slots of contact run ``b`` (rows ``lo..lo+m-1``) into ``T``.
-
-        A function of its own, not inlined: inside the contact kernel LLVM
-        vectorised the same loops about half as well (1.2-1.6 against 0.75 ms
-        for the cracked 2D wall's 98 000 rows), and its call costs little
-        against a run's rows.
-        """
-        three = D == 3
-        dd = np.uint64(D)
-        dist2 = distance * distance
-        H0, H1, H2 = _half(L0), _half(L1), _half(L2)
-        periodic = L0 > 0.0 or L1 > 0.0 or L2 > 0.0
-        for t in range(ZH):
-            s = np.uint64(fslots[t])
-            o = cr_offs[b, t]
-            # the pair term of the rows below, with a zero where the slot is not
-            # a broken bond or the pair is out of reach (chosen after the
-            # products: a position that is not a partner's does not leak in).
-            # Written twice: without a periodic axis the plain separation; with
-            # one, the nearest image as _wrap gives it (the same formula where
-            # |d| > L/2, else d itself), as a select that vectorises
-            if periodic:
-                for k in range(m):
-                    pi = np.uint64(lo + k) * dd
-                    pj = np.uint64(lo + k + o) * dd
-                    d0 = xf[pi] - xf[pj]
-                    w0 = d0 - L0 * np.rint(d0 / L0)
-                    d0 = w0 if (d0 > H0) | (d0 < -H0) else d0
-                    d1 = xf[pi + np.uint64(1)] - xf[pj + np.uint64(1)]
-                    w1 = d1 - L1 * np.rint(d1 / L1)
-                    d1 = w1 if (d1 > H1) | (d1 < -H1) else d1
-                    d2 = 0.0
-                    if three:
-                        d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
-                        w2 = d2 - L2 * np.rint(d2 / L2)
-                        d2 = w2 if (d2 > H2) | (d2 < -H2) else d2
-                    r2 = 0.0 + d0 * d0 + d1 * d1
-                    if three:
-                        r2 += d2 * d2
-                    r = math.sqrt(r2)
-                    c0 = kb * (distance - r) / r
-                    sv = sf[np.uint64(lo + k) * np.uint64(Z) + s]
-                    act = ((sv == BROKEN) | (sv == BROKEN_NOW)) & (r2 < dist2) & (r > 0.0)
-                    kk = np.uint64(k) * dd
-                    T[t, kk] = c0 * d0 if act else 0.0
-                    T[t, kk + np.uint64(1)] = c0 * d1 if act else 0.0
-                    if three:
-                        T[t, kk + np.uint64(2)] = c0 * d2 if act else 0.0
-                continue
-            for k in range(m):
-                pi = np.uint64(lo + k) * dd
-                pj = np.uint64(lo + k + o) * dd
-                d0 = xf[pi] - xf[pj]
-                d1 = xf[pi + np.uint64(1)] - xf[pj + np.uint64(1)]
-                d2 = 0.0
-                if three:
-                    d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
-                r2 = 0.0 + d0 * d0 + d1 * d1
-                if three:
-                    r2 += d2 * d2
-                r = math.sqrt(r2)
-                c0 = kb * (distance - r) / r
-                sv = sf[np.uint64(lo + k) * np.uint64(Z) + s]
-                act = ((sv == BROKEN) | (sv == BROKEN_NOW)) & (r2 < dist2) & (r > 0.0)
-                kk = np.uint64(k) * dd
-                T[t, kk] = c0 * d0 if act else 0.0
-                T[t, kk + np.uint64(1)] = c0 * d1 if act else 0.0
-                if three:
-                    T[t, kk + np.uint64(2)] = c0 * d2 if act else 0.0
-
-    return slot_terms
-
-
-_slot_terms2 = _make_slot_terms(2)
-_slot_terms3 = _make_slot_terms(3)
-
-
 def _make_contact_forces(D):
     """Compile :func:`contact_forces` for dimension ``D`` (2 or 3).
 
@@ -572,13 +488,9 @@ def _make_contact_forces(D):
     on a cracked periodic 3D wall than the same loops with ``x.shape[1]``).
     """
 
-    Z = 6 if D == 2 else 12  # slots
-    ZH = Z // 2  # forward slots
-
     @njit(cache=True, error_model="numpy")
     def kernel(x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor,
-               f, want_energy, per, fwd, pull, state, fslots, cr_lo, cr_hi, cr_offs, cr_dec,
-               other, T):  # fmt: skip
+               f, want_energy, per, fwd, pull):  # fmt: skip
         three = D == 3
         xf = x.reshape(-1)  # flat, at the compile-time stride D
         ff = f.reshape(-1)
@@ -593,63 +505,12 @@ def _make_contact_forces(D):
         big = np.iinfo(np.int64).max
         n_rows = rows.shape[0]
         n_ex = ex_row.shape[0]
-        sf = state.reshape(-1)
-        # the contact runs (contact_runs), vectorised: not with energies (pe is summed
-        # in row order by the rows below)
-        n_runs = 0 if want_energy else cr_lo.shape[0]
-        b = 0  # next contact run
         a = 0  # next entry of rows
         q = 0  # next entry of ex_row
-        while a < n_rows or q < n_ex or b < n_runs:
+        while a < n_rows or q < n_ex:
             ra = rows[a] if a < n_rows else big
             rq = ex_row[q] if q < n_ex else big
             i = min(ra, rq)
-            if b < n_runs and cr_lo[b] <= i:
-                # rows lo..hi-1 before row i, in the order of the rows (see contact_runs)
-                lo = cr_lo[b]
-                hi = cr_hi[b]
-                m = hi - lo
-                flags = np.uint8(0)  # (pull and other may have changed since the build)
-                for k in range(lo, hi):
-                    flags |= pull[k] | other[k]
-                ok = flags == 0
-                kb = factor * laws[pair_law[mat[lo], mat[lo]], _S0]
-                if ok and three:
-                    _slot_terms3(xf, sf, lo, m, fslots, cr_offs, b, kb, distance, L0, L1, L2, T)
-                elif ok:
-                    _slot_terms2(xf, sf, lo, m, fslots, cr_offs, b, kb, distance, L0, L1, L2, T)
-                if ok:
-                    # -T to the partners that push, slot by slot in decreasing offset
-                    # (a partner receives its backward terms in increasing id), then
-                    # each row's own terms in increasing offset (partner id): the
-                    # additions of the rows below, in their order
-                    for u in range(ZH):
-                        t = cr_dec[b, u]
-                        if t < 0:
-                            continue
-                        o = cr_offs[b, t]
-                        for k in range(m):
-                            keep = pull[lo + k + o] == 0  # (a pulling partner sums its own)
-                            g = np.uint64(lo + k + o) * dd
-                            kk = np.uint64(k) * dd
-                            ff[g] -= T[t, kk] if keep else 0.0
-                            ff[g + np.uint64(1)] -= T[t, kk + np.uint64(1)] if keep else 0.0
-                            if three:
-                                ff[g + np.uint64(2)] -= T[t, kk + np.uint64(2)] if keep else 0.0
-                    base = np.uint64(lo) * dd
-                    for qq in range(D * m):
-                        g = base + np.uint64(qq)
-                        fq = ff[g]
-                        for u in range(ZH - 1, -1, -1):
-                            t = cr_dec[b, u]
-                            if t >= 0:
-                                fq += T[t, np.uint64(qq)]
-                        ff[g] = fq
-                    # the rows below skip the run (binary searches: a run is long)
-                    a = _first_at_least(rows, a, hi)
-                    q = _first_at_least(ex_row, q, hi)
-                b += 1
-                continue
             pushing = pull[i] == 0  # its backward pairs were pushed into f[i] already
             p, p_end = 0, 0
             if ra == i:
@@ -749,6 +610,82 @@ def _make_contact_forces(D):
     return kernel
 
 
+@njit(cache=True, inline="always")
+def _in_slots(x, nbr, state, per, i, j):
+    """Is the pair ``(i, j)`` a broken bond of row ``i`` whose contact the bond kernels
+    compute (a slot of ``i`` names ``j``, broken, and ``x_i - x_j`` is the nearest
+    image: not across a periodic boundary)?"""
+    if i >= nbr.shape[0]:
+        return False
+    for s in range(nbr.shape[1]):
+        if nbr[i, s] == j and _broken(state[i, s]):
+            for c in range(x.shape[1]):
+                dd = x[i, c] - x[j, c]
+                if _wrap(dd, per[c], _half(per[c])) != dd:
+                    return False
+            return True
+    return False
+
+
+@njit(cache=True)
+def pairs_in_slots(x, nbr, state, per, row, j):
+    """Per pair ``(row[k], j[k])``: is its contact the bond kernels' (see :func:`force_lists`)?"""
+    out = np.zeros(row.shape[0], dtype=np.bool_)
+    for k in range(row.shape[0]):
+        out[k] = _in_slots(x, nbr, state, per, row[k], j[k])
+    return out
+
+
+@njit(cache=True)
+def force_lists(x, nbr, state, per, rows, start, cand):
+    """The contact lists without the pairs of broken bonds that the bond kernels compute.
+
+    The bond kernels (:func:`pmpar.kernels.bond_forces_push`, ``_pull``) sum a
+    broken bond's contact in the slot's place (a slot of row ``i`` names
+    ``j``, BROKEN or BROKEN_NOW); the contact kernel takes every other pair:
+    between particles that were never bonded, and bonds across a periodic
+    boundary, whose separation in the slot is not the nearest image (and
+    longer than the contact distance: a period is at least twice the lists'
+    reach). Which side of that line a pair is on does not change before the
+    next build (its ends move less than a skin).
+
+    Returns
+    -------
+    rows, start, cand
+        As :func:`contact_candidates`, rows with no pair left dropped.
+    """
+    n_rows = rows.shape[0]
+    keep = np.zeros(cand.shape[0], dtype=np.bool_)
+    m = 0
+    r = 0
+    for a in range(n_rows):
+        i = rows[a]
+        k = 0
+        for p in range(start[a], start[a + 1]):
+            if not _in_slots(x, nbr, state, per, i, cand[p]):
+                keep[p] = True
+                k += 1
+        m += k
+        r += k > 0
+    out_rows = np.empty(r, dtype=rows.dtype)
+    out_start = np.empty(r + 1, dtype=start.dtype)
+    out_cand = np.empty(m, dtype=cand.dtype)
+    out_start[0] = 0
+    r = 0
+    m = 0
+    for a in range(n_rows):
+        m0 = m
+        for p in range(start[a], start[a + 1]):
+            if keep[p]:
+                out_cand[m] = cand[p]
+                m += 1
+        if m > m0:
+            out_rows[r] = rows[a]
+            r += 1
+            out_start[r] = m
+    return out_rows, out_start, out_cand
+
+
 @njit(cache=True)
 def contact_push_plan(gid, n_owned, rows, start, cand):
     """Which rows push their contact pairs, and where each list's forward partners start.
@@ -779,171 +716,12 @@ def contact_push_plan(gid, n_owned, rows, start, cand):
     return fwd, pull
 
 
-@njit(cache=True)
-def _other_partners(nbr, n_owned, rows, start, cand, other):
-    """Mark (``other[i] = 1``, ``other`` zero on entry) the owned rows whose lists hold a
-    partner that no slot names.
-
-    A pair of lattice neighbours whose bond broke is named by a slot of both
-    ends (``nbr[i, s] == j``); anything else in a row's list (debris from
-    elsewhere, or, after the next build, a broken bond across a periodic
-    boundary, whose partner no slot maps then) is another partner, which the
-    runs of :func:`contact_runs` do not see.
-    """
-    z = nbr.shape[1]
-    for t in range(rows.shape[0]):
-        i = rows[t]
-        for p in range(start[t], start[t + 1]):
-            j = cand[p]
-            named = False
-            for s in range(z):
-                if nbr[i, s] == j:
-                    named = True
-                    break
-            if not named:
-                other[i] = 1
-                break
-
-
-@njit(cache=True)
-def _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, hi, offs, skip,
-                       fill):  # fmt: skip
-    """Cut the owned rows into contact runs (see :func:`contact_runs`); count or fill them."""
-    zh = fwd.shape[0]
-    z = nbr.shape[1]
-    is_fwd = np.zeros(z, np.bool_)
-    for t in range(zh):
-        is_fwd[fwd[t]] = True
-    cur = np.full(zh, -1, np.int64)  # partner offset per slot in the open run (-1: none yet)
-    side = np.zeros(zh, np.bool_)  # the slot's partners are ghosts (rows >= n_owned)
-    nr = 0
-    a = 0
-    open_run = False
-    for i in range(n_owned + 1):
-        ok = i < n_owned and pull[i] == 0 and other[i] == 0
-        broken = False  # a broken forward bond: else the row has no term to add
-        for s in range(z if ok else 0):
-            j = nbr[i, s]
-            st = state[i, s]
-            if not is_fwd[s]:
-                # a backward slot's partner further on (a bond across a periodic
-                # boundary along an axis other than the decomposition's: the id order
-                # is not the slot's there): that pair is the row's to compute by id,
-                # which a run, computing its forward slots only, would not do
-                if i < j < n_owned:
-                    ok = False
-                continue
-            broken = broken or st == BROKEN or st == BROKEN_NOW
-            if j < 0 and st != NO_BOND:
-                ok = False  # a broken bond whose partner no row holds: not at an offset
-            elif j >= 0 and mat[j] != mat[i]:
-                ok = False  # an interface: the pair's law is looked up per pair
-            elif j >= 0 and j <= i:
-                ok = False  # (a partner that is not further on: across a periodic boundary)
-        ok = ok and broken
-        join = ok and open_run and i - a < RUN_MAX and mat[i] == mat[a]
-        for t in range(zh if join else 0):
-            j = nbr[i, fwd[t]]
-            if j >= 0 and cur[t] >= 0:
-                join = join and j - i == cur[t] and (j >= n_owned) == side[t]
-            elif j < 0 and cur[t] >= 0:  # the zero term still loads row i + cur[t]
-                join = join and i + cur[t] < (n_rows if side[t] else n_owned)
-        if open_run and not join:
-            if i - a >= 2:  # close [a, i)
-                if fill:
-                    lo[nr] = a
-                    hi[nr] = i
-                    for t in range(zh):
-                        offs[nr, t] = max(cur[t], 0)  # offset 0: no partner, zero terms
-                        skip[nr, t] = cur[t] < 0 or side[t]  # no partner, or ghosts
-                nr += 1
-            open_run = False
-        if ok and not open_run:
-            a = i
-            open_run = True
-            cur[:] = -1
-        if ok:
-            for t in range(zh):
-                j = nbr[i, fwd[t]]
-                if cur[t] < 0 and j >= 0:
-                    cur[t] = j - i
-                    side[t] = j >= n_owned
-                    # (the run's earlier rows k load row k + cur[t] < j: in range)
-    return nr
-
-
-def contact_runs(nbr, state, fwd, n_owned, n_rows, mat, rows, start, cand, pull):
-    """Runs of rows whose contact pairs are their broken bonds, for vectorised contact forces.
-
-    In crushed or cracked material almost every contact pair is a pair of
-    lattice neighbours whose bond broke (on the cracked 2D and 3D walls, 99.9
-    and 95 % of the candidates). Such a pair is named by a slot, and in a run
-    of consecutive rows the partner in forward slot ``fwd[t]`` is always the
-    row ``offs[b, t]`` further on, as in the bond runs
-    (:func:`pmpar.kernels.runs.bond_runs`): the pair terms of one slot are a
-    loop over contiguous rows (:func:`contact_forces`). A row can be in a run
-    if it pushes (``pull[i] == 0``), its lists hold no partner other than its
-    slots' (:func:`_other_partners`), a forward bond of it is broken (intact
-    rows have nothing to add; a bond that breaks after the build is one of
-    the pairs the rows add by themselves), every forward slot with a partner
-    has it further on and of its own material, no backward slot has an owned
-    partner further on (across a periodic boundary along an axis other than
-    the decomposition's), and no broken slot has lost its partner. Runs
-    are of one material and at least two rows; the slots, intact ones
-    included (they may break before the next build), all keep their offset.
-
-    Returns
-    -------
-    lo, hi : (n_runs,) int64
-        Run ``b`` is rows ``lo[b]..hi[b]-1`` (increasing, disjoint).
-    offs : (n_runs, len(fwd)) int64
-        Row offset of the partner per forward slot (0 where no row of the run
-        has one).
-    dec : (n_runs, len(fwd)) int64
-        Forward slots by decreasing offset, the order partners receive their
-        terms in; -1 for a slot without partners or whose partners are ghosts
-        (their terms are zero: a ghost in reach would make the row pull).
-    other : (n_owned,) uint8
-        1 for rows whose lists hold another partner (:func:`_other_partners`);
-        a refresh that adds pairs to a row sets it too.
-    """
-    other = np.zeros(n_owned, np.uint8)
-    _other_partners(nbr, n_owned, rows, start, cand, other)
-    z = np.zeros(0, np.int64)
-    nr = _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, z, z,
-                            z.reshape(0, 0), np.zeros((0, 0), np.bool_), False)  # fmt: skip
-    lo = np.empty(nr, np.int64)
-    hi = np.empty(nr, np.int64)
-    offs = np.empty((nr, len(fwd)), np.int64)
-    skip = np.empty((nr, len(fwd)), np.bool_)
-    _scan_contact_runs(nbr, state, fwd, n_owned, n_rows, mat, pull, other, lo, hi, offs, skip,
-                       True)  # fmt: skip
-    # slots by decreasing offset, as the bond runs order theirs; -1 where a slot has no
-    # partner in the run or its partners are ghosts
-    dec = _decreasing(offs)
-    dec[np.take_along_axis(skip, dec, axis=1)] = -1
-    return lo, hi, offs, dec, other
-
-
 _CONTACT_FORCES = {D: _make_contact_forces(D) for D in (2, 3)}
-#: no contact runs (typed as real ones, so both calls use one compiled kernel)
-_NO_RUNS = {
-    d: (
-        np.zeros((0, 6 if d == 2 else 12), np.int8),
-        np.zeros(3 if d == 2 else 6, np.int64),
-        np.zeros(0, np.int64),
-        np.zeros(0, np.int64),
-        np.zeros((0, 3 if d == 2 else 6), np.int64),
-        np.zeros((0, 3 if d == 2 else 6), np.int64),
-        np.zeros(0, np.uint8),
-    )
-    for d in (2, 3)
-}
 
 
 def contact_forces(
     x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
-    want_energy, per, fwd=None, pull=None, runs=None,
+    want_energy, per, fwd=None, pull=None,
 ):  # fmt: skip
     """Repulsion between unbonded particles closer than ``distance``, added to ``f``.
 
@@ -971,38 +749,19 @@ def contact_forces(
     without, bitwise, in half the pair terms. Without them, every row computes
     every pair (``pull`` all ones).
 
-    With ``runs`` (``(state, fslots, lo, hi, offs, dec, other)``: the bond
-    states, the forward slots, and :func:`contact_runs` of the lists), the
-    rows of a contact run whose rows all still push and have no other
-    partner are computed by loops over the run's rows slot by slot, which
-    the compiler vectorises (as the bond runs, :mod:`pmpar.kernels.runs`):
-    each broken forward slot's pair term, +0.0 where the slot is not broken
-    or the pair out of reach; then minus the terms to the partners that
-    push, slot by slot in decreasing offset, and each row's own terms in
-    increasing partner id. Those are the additions the rows would make, in
-    the same order (a +0.0 changes no bit of ``f``, which holds no -0.0), so
-    the result is bitwise the same. Not with ``want_energy`` (the energy is
-    summed in row order by the rows).
     """
     if not x.flags.c_contiguous:
         raise ValueError("contact_forces: x must be C-contiguous (it is read flat)")
     if not f.flags.c_contiguous:
         raise ValueError("contact_forces: f must be C-contiguous (it is written flat)")
     if pull is None:
-        if runs is not None:
-            raise ValueError("contact_forces: runs need fwd and pull")
         fwd = np.zeros(len(rows), dtype=np.int64)
         pull = np.ones(f.shape[0], dtype=np.uint8)
     if len(pull) != f.shape[0] or len(fwd) != len(rows):  # (the kernel reads them unchecked)
         raise ValueError("contact_forces: pull needs a flag per row of f, fwd an entry per row")
-    d = x.shape[1]
-    if runs is None:
-        runs = _NO_RUNS[d]
-    elif len(runs[6]) != f.shape[0] or not runs[0].flags.c_contiguous:
-        raise ValueError("contact_forces: runs need other a flag per row of f, state C-contiguous")
-    return _CONTACT_FORCES[d](
+    return _CONTACT_FORCES[x.shape[1]](
         x, gid, mat, rows, start, cand, ex_row, ex_j, pair_law, laws, distance, factor, f,
-        want_energy, per, fwd, pull, *runs, _TERMS[d],
+        want_energy, per, fwd, pull,
     )  # fmt: skip
 
 

@@ -13,7 +13,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .state import INTACT, WRAP
+from .state import INTACT, WRAP, _broken
+
+
+@njit(cache=True, inline="always")
+def _paired(st):
+    """Does the slot name a partner whose position the row needs: an intact bond, or a
+    broken one (the pair's contact)?"""
+    return st == INTACT or _broken(st)
 
 
 @njit(cache=True)
@@ -21,10 +28,10 @@ def bond_plan(nbr, state, n_owned, backward):
     """Split the owned rows for the overlapped force computation.
 
     Returns ``(lo, hi, pull_rows)``: ``lo..hi-1`` is the longest run of rows
-    without an intact bond to a ghost (computed by push while ghost positions
-    travel), ``pull_rows`` those of its rows with an intact bond to a row
-    ``< lo``. Bonds only ever break, so the plan stays valid until the next
-    rebuild.
+    without an intact or broken bond to a ghost (computed by push while ghost
+    positions travel; a broken bond's pair is in contact there), ``pull_rows``
+    those of its rows with such a bond to a row ``< lo``. Bonds only ever
+    break, so the plan stays valid until the next rebuild.
     """
     z = nbr.shape[1]
     best_lo = 0
@@ -34,7 +41,7 @@ def bond_plan(nbr, state, n_owned, backward):
         ghost = False
         if i < n_owned:
             for s in range(z):
-                if state[i, s] == INTACT and nbr[i, s] >= n_owned:
+                if _paired(state[i, s]) and nbr[i, s] >= n_owned:
                     ghost = True
                     break
         if i == n_owned or ghost:
@@ -49,14 +56,14 @@ def bond_plan(nbr, state, n_owned, backward):
 def _pulls_below(nbr, state, i, lo, backward):
     for t in range(backward.shape[0]):
         s = backward[t]
-        if state[i, s] == INTACT and nbr[i, s] < lo:
+        if _paired(state[i, s]) and 0 <= nbr[i, s] < lo:
             return 1
     return 0
 
 
 @njit(cache=True)
 def rows_pulling_below(nbr, state, lo, hi, backward):
-    """Rows in ``lo..hi-1`` with an intact backward bond to a row ``< lo``, increasing."""
+    """Rows in ``lo..hi-1`` with an intact or broken backward bond to a row ``< lo``, increasing."""
     m = 0
     for i in range(lo, hi):  # count first: no row-sized temporary
         m += _pulls_below(nbr, state, i, lo, backward)
@@ -73,18 +80,18 @@ def rows_pulling_below(nbr, state, lo, hi, backward):
 def hold_rows(nbr, state, lo, hi, contact_rows, hold):
     """Mark (1) rows of ``lo..hi-1`` that a fused push must not advance.
 
-    A row is held if it has an intact bond to a row outside ``lo..hi-1`` (that
-    row reads its position after the push), a bond across a periodic
-    boundary (WRAP: added after the push), or contact candidates
-    (``contact_rows``; contact forces are added after the push). ``hold`` is
-    reset first.
+    A row is held if it has an intact or broken bond to a row outside
+    ``lo..hi-1`` (that row reads its position after the push), a bond across
+    a periodic boundary (WRAP: added after the push), or pairs in the contact
+    lists (``contact_rows``; their forces are added after the push). ``hold``
+    is reset first.
     """
     hold[:] = 0
     for i in range(lo, hi):
         for s in range(nbr.shape[1]):
             j = nbr[i, s]
             # a WRAP bond's force is added after the push (wrap_bond_forces)
-            if (state[i, s] == INTACT and (j < lo or j >= hi)) or state[i, s] == WRAP:
+            if (_paired(state[i, s]) and j >= 0 and (j < lo or j >= hi)) or state[i, s] == WRAP:
                 hold[i] = 1
                 break
     for k in range(contact_rows.shape[0]):

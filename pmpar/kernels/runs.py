@@ -20,7 +20,7 @@ from numba import njit
 
 from .laws import _KIND, _P, _Q, IPOW_MAX, _ipow
 from .leapfrog import _advance, _watched
-from .state import INTACT, NO_BOND
+from .state import BROKEN, BROKEN_NOW, INTACT, NO_BOND, WRAP, _broken
 
 #: rows per run of the vectorised push at most (its term buffer, ZH x D x
 #: RUN_MAX doubles, is 12 kB in 2D and at most 36 kB in 3D, where lattice
@@ -37,10 +37,12 @@ RUN_MIN_3D = 8
 # from the partners slot by slot in decreasing offset (a partner gets its
 # backward terms in increasing id: smaller ids sit further back) and adds each
 # row's own terms in slot order: per row, the same operations in the same
-# order as the scalar push. Slots that are not intact contribute +0.0 (chosen
-# after the product: a non-finite position of a row that is not a partner
-# does not leak in), which changes no bit of a sum as long as f holds no -0.0
-# (in a Simulation it cannot: f starts at +0.0 and only accumulates).
+# order as the scalar push. A broken bond contributes its pair's contact
+# term, as the scalar push computes it; other slots, and broken bonds out of
+# reach, contribute +0.0 (chosen after the product: a non-finite position of
+# a row that is not a partner does not leak in), which changes no bit of a sum
+# as long as f holds no -0.0 (in a Simulation it cannot: f starts at +0.0 and
+# only accumulates).
 # (The order itself, and the scalar push: above _make_bond_kernels in
 # pmpar.kernels.bonds.)
 
@@ -68,7 +70,7 @@ def _make_run_kernels(D, KIND=0):
     SOFT = KIND == 2
 
     @njit(cache=True, error_model="numpy", inline="always")
-    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, G, H, ip, iq, rp, T):
+    def run_terms(xf, sf, a, m, fwd, offs, span, b, S0, r0, rt, rc, G, H, ip, iq, rp, dc, kb, T):
         """Terms of the forward bonds of rows ``a..a+m-1`` (one run, one law), into ``T``.
 
         The law is the compiled kind's: Eq. 15 (``S0``, ``r0``), Eq. 1 with
@@ -80,15 +82,19 @@ def _make_run_kernels(D, KIND=0):
         Rows of run ``b`` find the partner in slot ``fwd[t]`` at the row
         ``offs[b, t]`` further on (:func:`bond_runs`), so every slot is a loop over
         contiguous rows that the compiler vectorises (sqrt and divide included).
-        Slots that are not intact get a zero term. Where slot ``t`` is intact
-        exactly in rows ``span[b, t, 0]..span[b, t, 1]-1`` of the run (a lattice
-        line: all rows but those at its ends, :func:`bond_runs`), the states
-        are not read: read from ``state[i, s]``, ``Z`` bytes apart, they cost
-        a scalar load and insert per row. Returns False if a bond of the run
-        breaks now (``T`` is then incomplete; nothing else is written).
+        A broken bond's slot gets the contact term ``kb (dc - r) / r`` of the
+        pair (``kb = contact.stiffness * S0``, ``dc`` the contact distance)
+        where it is closer than ``dc``; other slots get a zero term. Where slot
+        ``t`` is intact exactly in rows ``span[b, t, 0]..span[b, t, 1]-1`` of
+        the run and broken in none (a lattice line: all rows but those at its
+        ends, :func:`bond_runs`), the states are not read: read from
+        ``state[i, s]``, ``Z`` bytes apart, they cost a scalar load and insert
+        per row. Returns False if a bond of the run breaks now (``T`` is then
+        incomplete; nothing else is written).
         """
         d = D
         n_break = 0
+        dc2 = dc * dc
         # xf, sf: x and state flat, indexed with compile-time strides (with x[i, c]
         # the row stride is the runtime x.shape[1], LLVM versions the loop on
         # "stride == 1", which never holds, and the vector loop never runs)
@@ -154,15 +160,20 @@ def _make_run_kernels(D, KIND=0):
                     c = -S0 * (rp - r0) * (rt - r) / (rt - rp) / r
                 else:
                     c = -S0 * (r - r0) / r
-                intact = sf[np.uint64(Z) * i + s] == INTACT
+                sv = sf[np.uint64(Z) * i + s]
+                intact = sv == INTACT
                 n_break += intact & ((r > rt) | (r < rc))
+                # a broken bond: the pair's contact where it is in reach, as the
+                # scalar rows compute it (bitwise)
+                touch = ((sv == BROKEN) | (sv == BROKEN_NOW)) & (r2 < dc2) & (r2 > 0.0)
+                cc = kb * (dc - r) / r
                 # zero chosen after the product, so that a non-finite position of a
                 # row that is not a partner cannot leak in (0 * nan = nan)
                 kk = np.uint64(d * k)
-                T[t, kk] = c * d0 if intact else 0.0
-                T[t, kk + 1] = c * d1 if intact else 0.0
+                T[t, kk] = c * d0 if intact else (cc * d0 if touch else 0.0)
+                T[t, kk + 1] = c * d1 if intact else (cc * d1 if touch else 0.0)
                 if d == 3:
-                    T[t, kk + 2] = c * d2 if intact else 0.0
+                    T[t, kk + 2] = c * d2 if intact else (cc * d2 if touch else 0.0)
         return n_break == 0
 
     @njit(cache=True, error_model="numpy", inline="always")
@@ -257,6 +268,10 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
     last = np.zeros(zh, np.int64)
     count = np.zeros(zh, np.int64)
     nobond = np.zeros(zh, np.bool_)
+    # and its broken rows (their contact is computed in the run): how many, and the
+    # last+1 row with a partner (intact or broken)
+    n_brk = np.zeros(zh, np.int64)
+    last_any = np.zeros(zh, np.int64)
     nr = 0
     a = lo
     regular = True  # the open run [a, i) is regular
@@ -264,12 +279,17 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
         # can row i be in a regular run at all (no intact bond leaving lo..hi-1)?
         # (and no intact bond to another material: a material interface is
         # computed by the scalar rows, which look the pair's law up per bond)
+        # A broken bond counts as one: the run computes its pair's contact (and a
+        # bond across a period, WRAP, is computed after the push: its row is scalar)
         ok_row = i < hi
         for t in range(zh if i < hi else 0):
             s = fwd[t]
-            if state[i, s] == INTACT and not i < nbr[i, s] < n_own:
+            st = state[i, s]
+            if st == WRAP:
                 ok_row = False
-            elif state[i, s] == INTACT and mat[nbr[i, s]] != mat[i]:
+            elif (st == INTACT or _broken(st)) and not i < nbr[i, s] < n_own:
+                ok_row = False
+            elif (st == INTACT or _broken(st)) and mat[nbr[i, s]] != mat[i]:
                 ok_row = False
         # can it join the open run?
         join = i < hi and ok_row == regular
@@ -280,17 +300,17 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
                 s = fwd[t]
                 if cur[t] < 0:
                     continue
-                if state[i, s] == INTACT:
+                if state[i, s] == INTACT or _broken(state[i, s]):
                     join = join and nbr[i, s] - i == cur[t]
                     # the partners of a slot are all push rows or all pull rows (>= hi,
                     # which sum their own bonds: their terms are not pushed to them)
                     join = join and (nbr[i, s] >= hi) == side[t]
                     # a lattice line ends where a slot had no bond at all (NO_BOND rows
-                    # since its last intact row): the run ends there too, so that the
-                    # intact rows of a pristine line are one range; broken bonds in
-                    # between do not cut it (damaged material keeps long runs, with
-                    # the states read)
-                    join = join and not (last[t] < i and nobond[t])
+                    # since its last intact or broken one): the run ends there too, so
+                    # that the intact rows of a pristine line are one range; broken
+                    # bonds in between do not cut it (damaged material keeps long
+                    # runs, with the states read)
+                    join = join and not (last_any[t] < i and nobond[t])
                 else:  # the zero term still loads (and, if pushed, stores) row i + cur[t]
                     join = join and i + cur[t] < (n_own if side[t] else hi)
         if not join:
@@ -303,7 +323,8 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
                         # the slot's intact rows when they are one range (or none), else -1
                         k0 = first[t] - a if count[t] > 0 else 0
                         k1 = last[t] - a if count[t] > 0 else 0
-                        span[nr, t, 0] = k0 if count[t] == k1 - k0 else -1
+                        one = count[t] == k1 - k0 and n_brk[t] == 0
+                        span[nr, t, 0] = k0 if one else -1
                         span[nr, t, 1] = k1
                         pulled[nr, t] = cur[t] >= 0 and side[t]
                 nr += 1
@@ -312,18 +333,26 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
             cur[:] = -1
             count[:] = 0
             nobond[:] = False
+            n_brk[:] = 0
+            last_any[:] = 0
         if i < hi and regular:
             for t in range(zh):
-                if cur[t] < 0 and state[i, fwd[t]] == INTACT:
+                st = state[i, fwd[t]]
+                if cur[t] < 0 and (st == INTACT or _broken(st)):
                     cur[t] = nbr[i, fwd[t]] - i
                     side[t] = nbr[i, fwd[t]] >= hi
-                if state[i, fwd[t]] == INTACT:
+                if st == INTACT:
                     if count[t] == 0:
                         first[t] = i
                     last[t] = i + 1
                     count[t] += 1
                     nobond[t] = False
-                elif state[i, fwd[t]] == NO_BOND and count[t] > 0:
+                    last_any[t] = i + 1
+                elif _broken(st):
+                    n_brk[t] += 1
+                    nobond[t] = False
+                    last_any[t] = i + 1
+                elif st == NO_BOND and (count[t] > 0 or n_brk[t] > 0):
                     nobond[t] = True
     if fill:
         starts[nr] = hi
@@ -375,8 +404,11 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None):
 
     In a run ``b`` of consecutive rows, the partner in forward slot ``fwd[t]``
     is always the row ``offs[b, t]`` further on (a line of the lattice: its partners
-    are the same line in the next plane or layer); slots that are not intact
-    may point anywhere inside ``0..hi-1`` (their terms are zero). A run ends
+    are the same line in the next plane or layer), for intact and broken bonds
+    alike (the run computes a broken bond's contact); slots with no bond may
+    point anywhere inside ``0..hi-1`` (their terms are zero). Rows with a bond
+    across a periodic boundary, or a broken bond without its partner here, are
+    scalar. A run ends
     where a lattice line does (a slot with no bond at all), so that in a
     pristine line the intact rows of each slot are one range, which the kernel
     knows without reading the states, and where the material changes. Rows
@@ -402,10 +434,11 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None):
     span : (n_runs, z_f, 2) int64
         For a vectorised run with ``span[b, t, 0] >= 0``: the slot is intact
         exactly in rows ``span[b, t, 0]..span[b, t, 1]-1`` of the run (counted
-        from its start); -1: the intact rows are not one range (broken bonds),
-        the kernel reads the states. The push kernel changes it in place: it
-        sets ``span[b, :, 0] = -1`` when a bond of run ``b`` breaks. Anything
-        else that changes bond states must build the runs anew.
+        from its start) and broken in none; -1: the intact rows are not one
+        range, or some are broken: the kernel reads the states. The push kernel
+        changes it in place: it sets ``span[b, :, 0] = -1`` when a bond of run
+        ``b`` breaks. Anything else that changes bond states must build the
+        runs anew.
     law : (n_runs,) int32
         For a vectorised run (one material, no intact bond to another): its
         material's law if linear (Eq. 15; the vectorised loops take its

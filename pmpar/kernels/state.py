@@ -77,3 +77,9 @@ def take_broken_now(state):
                 slots[m] = k % z
                 m += 1
     return rows, slots
+
+
+@njit(cache=True, inline="always")
+def _broken(st):
+    """Is a slot in state ``st`` a broken bond (BROKEN, or BROKEN_NOW in this step)?"""
+    return st == BROKEN or st == BROKEN_NOW
