@@ -468,18 +468,24 @@ def _reference_forces(sim):
     return f, pe, int(np.count_nonzero(touch)) // 2
 
 
-@pytest.mark.parametrize("kind", ["triangular", "fcc", "periodic", "shaken_periodic_x"])
+@pytest.mark.parametrize(
+    "kind", ["triangular", "fcc", "periodic", "shaken_periodic_x", "with_friction"]
+)
 def test_contact_over_broken_bonds_is_the_brute_force_sum(kind):
     """Every pair in reach is pushed apart once, and only once: the broken bonds' contact
     in the bond kernels (vectorised runs and scalar rows, a bond across a period broken
     since the build) and the lists' pairs together give the brute-force sum of bonds and
-    contacts, and its energy."""
+    contacts, and its energy. (With friction the lists hold every pair, and the contact
+    kernel takes its share of them: a friction of 1e-12 adds nothing measurable.)"""
     if kind == "shaken_periodic_x":
         text, steps = SHAKEN_PERIODIC_X, 400
     else:
         text = _crush_deck("fcc" if kind == "fcc" else "triangular", periodic=kind == "periodic")
         steps = 300
+    if kind == "with_friction":
+        text += "[contact]\nfriction = 1e-12\n"
     sim = make_sim(text)
+    assert bool(sim.friction) == (kind == "with_friction")
     seen = 0
     for k in range(steps):
         if k % 50 == 49:
