@@ -402,24 +402,13 @@ def _make_bond_kernels(D):
                                 hold[j] = 2  # keep x_k until the break is logged
                         intact = False  # contact takes the pair over in this step
                     if not intact:
-                        if r2 < dc2 and r2 > 0.0:  # contact (docs/deck.md, [contact])
-                            k = cfac * laws[law, _S0]
-                            c = k * (dc - r) / r
-                            t0 = c * d0
-                            t1 = c * d1
-                            t2 = c * d2
-                            fi0 += t0
-                            fi1 += t1
-                            fi2 += t2
-                            if j < hi:  # Newton's third law; rows >= hi pull their own
-                                f[j, 0] -= t0
-                                f[j, 1] -= t1
-                                if d == 3:
-                                    f[j, 2] -= t2
-                            if want_energy:
-                                pe_c += 0.5 * k * (dc - r) * (dc - r)
-                        continue
-                    if linear1:
+                        if not (r2 < dc2 and r2 > 0.0):
+                            continue
+                        k = cfac * laws[law, _S0]  # contact (docs/deck.md, [contact])
+                        c = k * (dc - r) / r
+                        if want_energy:
+                            pe_c += 0.5 * k * (dc - r) * (dc - r)
+                    elif linear1:
                         c = -S01 * (r - r01) / r
                     else:
                         c = _force(law, r, laws) / r
@@ -434,7 +423,7 @@ def _make_bond_kernels(D):
                         f[j, 1] -= t1
                         if d == 3:
                             f[j, 2] -= t2
-                    if want_energy:
+                    if want_energy and intact:
                         pe += _phi(law, r, laws)
                 f[i, 0] = fi0
                 f[i, 1] = fi1
