@@ -465,11 +465,12 @@ class Simulation:
                 friction.mobility(st.mat, self.mass_of_mat, st.bc, n, self._w)
                 self.halo.exchange(self._w)
         self._set_reference(st.x[:n])
-        self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward)
+        on = self.contact.enabled  # (without contact a broken bond needs nothing)
+        self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward, on)
         self.runs = None  # free the old runs first
         self.runs = kernels.bond_runs(
             st.nbr, st.state, self.forward_slots, self.plan[0], self.plan[1], st.mat,
-            self.pair_law, self.law_table, n_own=n,
+            self.pair_law, self.law_table, n_own=n, contact=on,
         )  # fmt: skip
         if self.hold.shape[0] != n:
             self.hold = np.zeros(n, dtype=np.uint8)
@@ -477,7 +478,7 @@ class Simulation:
         c_rows = np.zeros(0, dtype=np.int32)
         if self.contact.enabled:
             c_rows = self.c_rows if self.friction else self.cf_rows
-        kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_rows, self.hold)
+        kernels.hold_rows(st.nbr, st.state, self.plan[0], self.plan[1], c_rows, self.hold, on)
         #: rows with a bond across a periodic boundary (their force: wrap_bond_forces)
         self.wrap_rows = kernels.wrap_rows(st.state, n) if self.lattice.periodic else None
         self.n_rebuilds += 1

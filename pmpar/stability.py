@@ -472,7 +472,8 @@ def local_bound_rows(
     The per-particle bound of the module docstring in one pass: each row's
     block (its upper triangle, in registers) summed over its intact bonds
     (INTACT and WRAP, the nearest image across a period) and broken bonds in
-    contact (in slot order, as the bond kernels sum them), its other active
+    contact (slot by slot, as :func:`bond_list` and the bond kernels take
+    them), its other active
     contacts (the lists the contact kernel walks, merged with the pairs added
     since the build, as :func:`pmpar.kernels.contact_forces` walks them; pairs
     closer than ``distance``, 0 without contact) and its rigid contacts (``rig_plus[t]`` for row

@@ -489,9 +489,14 @@ def test_contact_over_broken_bonds_is_the_brute_force_sum(kind):
     seen = 0
     for k in range(steps):
         if k % 50 == 49:
+            # without energies (the vectorised runs), then with (the scalar rows; the
+            # bonds that broke in the first call are broken bonds in contact now)
+            sim.compute_forces(want_energy=False)
+            f_runs = sim.f.copy()
             sim.compute_forces(want_energy=True)
             f_ref, pe_ref, pairs = _reference_forces(sim)
             scale = np.abs(f_ref).max()
+            assert np.abs(f_runs - f_ref).max() <= 1e-9 * scale, k
             assert np.abs(sim.f - f_ref).max() <= 1e-9 * scale, k
             assert sim.pe_contact_local == pytest.approx(pe_ref, rel=1e-9, abs=1e-30), k
             seen = max(seen, pairs)

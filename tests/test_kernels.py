@@ -250,6 +250,42 @@ def test_run_flags_follow_breaking_bonds(kind, want_energy):
         assert np.array_equal(f.view(np.int64), ref.view(np.int64)) == same
 
 
+@pytest.mark.parametrize("law", ["one", "one_lj", "one_soft"])
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_vectorised_push_is_bitwise_the_scalar_rows_in_crushed_material(kind, law):
+    """A third of the bonds broken (both ends) before the runs are built, the body then
+    pressed together by 1.5 % and shaken: the vectorised runs sum the broken bonds'
+    contact as the scalar rows do, bit for bit, for any split of the rows."""
+    sim = _sim(kind, law)
+    sim.rebuild()
+    st = sim.store
+    n = st.n_owned
+    rng = np.random.default_rng(11)
+    for i, s in zip(*np.nonzero(st.state[:n] == kernels.INTACT), strict=True):
+        j = st.nbr[i, s]
+        if sim.forward[s] and j < n and rng.random() < 0.3:
+            st.state[i, s] = st.state[j, sim.opposite[s]] = kernels.BROKEN
+    c = st.x.mean(axis=0)
+    x = c + 0.985 * (st.x - c) + rng.normal(scale=0.003 * sim.lattice.r0, size=st.x.shape)
+    rows, slots = np.nonzero(st.state[:n] == kernels.BROKEN)
+    r = np.linalg.norm(x[rows] - x[st.nbr[rows, slots]], axis=1)
+    assert np.count_nonzero(r < sim.contact_distance) > n // 4  # broken pairs in contact
+    f_ext = rng.normal(size=(n, x.shape[1]))
+    ref = _forces(sim, x, None, f_ext, want_energy=False)
+    for split in [(0, n), (n // 3, 2 * n // 3), (5, n - 7)]:
+        starts, offs, order, vec, span, run_law = kernels.bond_runs(
+            st.nbr, st.state, sim.forward_slots, *split, st.mat, sim.pair_law, sim.law_table
+        )
+        # most rows in vectorised runs, which read the states (broken bonds in them)
+        assert np.diff(starts)[vec].sum() > 0.5 * (split[1] - split[0]), split
+        assert np.mean(span[vec, :, 0] < 0) > 0.5, split
+        for own in (None, n):
+            f, s2, cnt = _forces(sim, x, split, f_ext, want_energy=False, n_own=own)
+            assert np.array_equal(f.view(np.int64), ref[0].view(np.int64)), (split, own)
+            assert np.array_equal(s2, ref[1]), (split, own)
+            assert (cnt[1], cnt[3]) == (ref[2][1], ref[2][3]), (split, own)
+
+
 def test_bond_runs_partner_offsets():
     """In a run, every intact or broken forward partner sits at the run's offset (the
     run computes a broken bond's contact); zero terms stay inside."""

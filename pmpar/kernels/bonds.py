@@ -658,7 +658,8 @@ def wrap_bond_forces(x, gid, mat, rows, nbr, state, pair_law, laws, f, want_ener
     Returns
     -------
     pe, n_broken, e_broken, n_slots
-        As :func:`bond_forces_pull`.
+        As :func:`bond_forces_pull` (no contact: a bond across a period that
+        breaks is the contact lists' pair, at the nearest image).
     """
     d = x.shape[1]
     z = state.shape[1]

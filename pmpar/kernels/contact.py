@@ -62,8 +62,10 @@ def contact_candidates(x, gid, n_owned, reach, nbr, state, scratch, per, skip_sl
     ends; 1.6-2.5x faster than a search per row (3D dart plate, 2D rubble, the
     cracked 3D wall: 61 -> 32, 7.4 -> 4.3, 99 -> 64 ms). Pairs joined by an
     intact bond are left out (the bond acts instead; in an unbroken solid the
-    lists are empty); bonds that break before the next build are added by the
-    caller (:func:`contact_forces`' ``ex_row``/``ex_j``). Each list is sorted by
+    lists are empty); pairs that come into reach before the next build (a
+    refresh's, and bonds that break: with ``skip_slots`` only those across a
+    period) are added by the caller (:func:`contact_forces`'
+    ``ex_row``/``ex_j``). Each list is sorted by
     global id, so the contact forces summed over it do not depend on which
     rank holds which particle (or on when the lists were built: pairs beyond
     the contact distance contribute nothing). The positions are copied in cell

@@ -17,21 +17,22 @@ from .state import INTACT, WRAP, _broken
 
 
 @njit(cache=True, inline="always")
-def _paired(st):
-    """Does the slot name a partner whose position the row needs: an intact bond, or a
-    broken one (the pair's contact)?"""
-    return st == INTACT or _broken(st)
+def _paired(st, contact):
+    """Does the slot name a partner whose position the row needs: an intact bond, or
+    (with ``contact``) a broken one, the pair's contact?"""
+    return st == INTACT or (contact and _broken(st))
 
 
 @njit(cache=True)
-def bond_plan(nbr, state, n_owned, backward):
+def bond_plan(nbr, state, n_owned, backward, contact=True):
     """Split the owned rows for the overlapped force computation.
 
     Returns ``(lo, hi, pull_rows)``: ``lo..hi-1`` is the longest run of rows
     without an intact or broken bond to a ghost (computed by push while ghost
     positions travel; a broken bond's pair is in contact there), ``pull_rows``
-    those of its rows with such a bond to a row ``< lo``. Bonds only ever
-    break, so the plan stays valid until the next rebuild.
+    those of its rows with such a bond to a row ``< lo`` (without ``contact``
+    broken bonds need nothing). Bonds only ever break, so the plan stays valid
+    until the next rebuild.
     """
     z = nbr.shape[1]
     best_lo = 0
@@ -41,7 +42,7 @@ def bond_plan(nbr, state, n_owned, backward):
         ghost = False
         if i < n_owned:
             for s in range(z):
-                if _paired(state[i, s]) and nbr[i, s] >= n_owned:
+                if _paired(state[i, s], contact) and nbr[i, s] >= n_owned:
                     ghost = True
                     break
         if i == n_owned or ghost:
@@ -49,39 +50,39 @@ def bond_plan(nbr, state, n_owned, backward):
                 best_lo = run_lo
                 best_hi = i
             run_lo = i + 1
-    return best_lo, best_hi, rows_pulling_below(nbr, state, best_lo, best_hi, backward)
+    return best_lo, best_hi, rows_pulling_below(nbr, state, best_lo, best_hi, backward, contact)
 
 
 @njit(cache=True, inline="always")
-def _pulls_below(nbr, state, i, lo, backward):
+def _pulls_below(nbr, state, i, lo, backward, contact):
     for t in range(backward.shape[0]):
         s = backward[t]
-        if _paired(state[i, s]) and 0 <= nbr[i, s] < lo:
+        if _paired(state[i, s], contact) and 0 <= nbr[i, s] < lo:
             return 1
     return 0
 
 
 @njit(cache=True)
-def rows_pulling_below(nbr, state, lo, hi, backward):
+def rows_pulling_below(nbr, state, lo, hi, backward, contact=True):
     """Rows in ``lo..hi-1`` with an intact or broken backward bond to a row ``< lo``, increasing."""
     m = 0
     for i in range(lo, hi):  # count first: no row-sized temporary
-        m += _pulls_below(nbr, state, i, lo, backward)
+        m += _pulls_below(nbr, state, i, lo, backward, contact)
     rows = np.empty(m, dtype=np.int64)
     m = 0
     for i in range(lo, hi):
-        if _pulls_below(nbr, state, i, lo, backward):
+        if _pulls_below(nbr, state, i, lo, backward, contact):
             rows[m] = i
             m += 1
     return rows
 
 
 @njit(cache=True)
-def hold_rows(nbr, state, lo, hi, contact_rows, hold):
+def hold_rows(nbr, state, lo, hi, contact_rows, hold, contact=True):
     """Mark (1) rows of ``lo..hi-1`` that a fused push must not advance.
 
-    A row is held if it has an intact or broken bond to a row outside
-    ``lo..hi-1`` (that row reads its position after the push), a bond across
+    A row is held if it has an intact or (with ``contact``) broken bond to a
+    row outside ``lo..hi-1`` (that row reads its position after the push), a bond across
     a periodic boundary (WRAP: added after the push), or pairs in the contact
     lists (``contact_rows``; their forces are added after the push). ``hold``
     is reset first.
@@ -91,7 +92,8 @@ def hold_rows(nbr, state, lo, hi, contact_rows, hold):
         for s in range(nbr.shape[1]):
             j = nbr[i, s]
             # a WRAP bond's force is added after the push (wrap_bond_forces)
-            if (_paired(state[i, s]) and j >= 0 and (j < lo or j >= hi)) or state[i, s] == WRAP:
+            paired = _paired(state[i, s], contact) and j >= 0
+            if (paired and (j < lo or j >= hi)) or state[i, s] == WRAP:
                 hold[i] = 1
                 break
     for k in range(contact_rows.shape[0]):

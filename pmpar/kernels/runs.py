@@ -257,7 +257,8 @@ _SCRATCH = {d: (np.zeros(d * RUN_MAX), np.zeros(d * RUN_MAX + 1)) for d in (2, 3
 
 
 @njit(cache=True)
-def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pulled, fill):
+def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pulled, fill,
+               contact):  # fmt: skip
     """Cut ``lo..hi-1`` into runs (see :func:`bond_runs`); count them, or also fill the arrays."""
     zh = fwd.shape[0]
     cur = np.full(zh, -1, np.int64)  # partner offset per slot in the open run (-1: none yet)
@@ -287,9 +288,9 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
             st = state[i, s]
             if st == WRAP:
                 ok_row = False
-            elif (st == INTACT or _broken(st)) and not i < nbr[i, s] < n_own:
+            elif (st == INTACT or (contact and _broken(st))) and not i < nbr[i, s] < n_own:
                 ok_row = False
-            elif (st == INTACT or _broken(st)) and mat[nbr[i, s]] != mat[i]:
+            elif (st == INTACT or (contact and _broken(st))) and mat[nbr[i, s]] != mat[i]:
                 ok_row = False
         # can it join the open run?
         join = i < hi and ok_row == regular
@@ -300,7 +301,7 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
                 s = fwd[t]
                 if cur[t] < 0:
                     continue
-                if state[i, s] == INTACT or _broken(state[i, s]):
+                if state[i, s] == INTACT or (contact and _broken(state[i, s])):
                     join = join and nbr[i, s] - i == cur[t]
                     # the partners of a slot are all push rows or all pull rows (>= hi,
                     # which sum their own bonds: their terms are not pushed to them)
@@ -338,7 +339,7 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
         if i < hi and regular:
             for t in range(zh):
                 st = state[i, fwd[t]]
-                if cur[t] < 0 and (st == INTACT or _broken(st)):
+                if cur[t] < 0 and (st == INTACT or (contact and _broken(st))):
                     cur[t] = nbr[i, fwd[t]] - i
                     side[t] = nbr[i, fwd[t]] >= hi
                 if st == INTACT:
@@ -348,7 +349,7 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
                     count[t] += 1
                     nobond[t] = False
                     last_any[t] = i + 1
-                elif _broken(st):
+                elif contact and _broken(st):
                     n_brk[t] += 1
                     nobond[t] = False
                     last_any[t] = i + 1
@@ -399,7 +400,7 @@ def _decreasing(offs):
     return order
 
 
-def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None):
+def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None, contact=True):
     """Cut the push rows ``lo..hi-1`` into runs for the vectorised bond kernel.
 
     In a run ``b`` of consecutive rows, the partner in forward slot ``fwd[t]``
@@ -407,8 +408,10 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None):
     are the same line in the next plane or layer), for intact and broken bonds
     alike (the run computes a broken bond's contact); slots with no bond may
     point anywhere inside ``0..hi-1`` (their terms are zero). Rows with a bond
-    across a periodic boundary, or a broken bond without its partner here, are
-    scalar. A run ends
+    across a periodic boundary in a forward slot, or a broken bond without its
+    partner here, are scalar; without ``contact`` (no contact over broken
+    bonds: their terms are zero) broken bonds are as slots with no bond. A run
+    ends
     where a lattice line does (a slot with no bond at all), so that in a
     pristine line the intact rows of each slot are one range, which the kernel
     knows without reading the states, and where the material changes. Rows
@@ -448,13 +451,14 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None):
     e = np.zeros(0, np.int64)
     e2 = e.reshape(0, 0)
     nr = _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, e, e2, np.zeros(0, np.bool_),
-                    e.reshape(0, 0, 2), np.zeros((0, 0), np.bool_), False)  # fmt: skip
+                    e.reshape(0, 0, 2), np.zeros((0, 0), np.bool_), False, contact)  # fmt: skip
     starts = np.empty(nr + 1, np.int64)
     offs = np.empty((nr, len(fwd)), np.int64)
     vec = np.empty(nr, np.bool_)
     span = np.empty((nr, len(fwd), 2), np.int64)
     pulled = np.zeros((nr, len(fwd)), np.bool_)
-    _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pulled, True)
+    _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pulled, True,
+               contact)  # fmt: skip
     if nr == 0:
         starts[0] = hi
     law = _run_laws(starts, vec, mat, pair_law, laws)

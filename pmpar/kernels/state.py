@@ -9,7 +9,8 @@ is the local row of the partner in slot ``s`` and ``state[i, s]`` one of
   turns it into ``BROKEN``, :func:`take_broken_now`),
 * ``BROKEN`` (2): broken for good,
 * ``WRAP`` (4): intact, across a periodic boundary (``lattice.periodic``).
-  The bond kernels skip it (they compute ``INTACT`` slots only);
+  The bond kernels skip it (they compute ``INTACT`` slots, and broken ones
+  for their pair's contact);
   :func:`pmpar.kernels.bonds.wrap_bond_forces` adds these bonds after all
   others, each endpoint its own term from the nearest-image separation
   (exactly antisymmetric, so both ends still take the same breaking decision).
