@@ -339,8 +339,8 @@ class Simulation:
         #: others are broken bonds, whose contact the bond kernels sum in their slots),
         #: and of the pairs added since the build (c_ex_row, c_ex_j) those. Without
         #: friction, the same arrays as c_rows, c_start, c_cand, c_ex_row, c_ex_j (which
-        #: then hold no broken bond's pair either); with it, the c_ lists hold every
-        #: pair (friction walks them all)
+        #: then hold no broken bond's pair either; c_ex_row and c_ex_j are properties);
+        #: with it, the c_ lists hold every pair (friction walks them all)
         self.cf_rows = self.cf_start = self.cf_cand = None
         self.cf_ex_row = self.cf_ex_j = None
         self._want_ke = True  # does the next integrate() sum the kinetic energy?
@@ -454,8 +454,6 @@ class Simulation:
             self.c_ex_j = np.zeros(0, dtype=np.int64)
             self.cf_ex_row = np.zeros(0, dtype=np.int64)
             self.cf_ex_j = np.zeros(0, dtype=np.int64)
-            if not self.friction:
-                self.c_ex_row, self.c_ex_j = self.cf_ex_row, self.cf_ex_j
             if self.friction:
                 if self._vs.shape[0] != rows:
                     self._vs = self._w = None  # free the old ones first
@@ -844,7 +842,7 @@ class Simulation:
         j = np.asarray(partners, dtype=np.int64)
         o = np.lexsort((gid[j], r))  # this step's pairs, then merged into the sorted lists
         r, j = r[o], j[o]
-        if self.friction:  # the whole lists: every pair
+        if self.friction:  # the whole lists: every pair (its rows held, friction reads them)
             self.hold[r] = 1
             self.c_ex_row, self.c_ex_j = kernels.merge_pairs(gid, self.c_ex_row, self.c_ex_j, r, j)
         # those the contact kernel computes (not a broken bond the bond kernels sum)
@@ -856,8 +854,24 @@ class Simulation:
             self.cf_ex_row, self.cf_ex_j = kernels.merge_pairs(
                 gid, self.cf_ex_row, self.cf_ex_j, r, j
             )
-            if not self.friction:  # (the same lists)
-                self.c_ex_row, self.c_ex_j = self.cf_ex_row, self.cf_ex_j
+
+    # The pairs added to the whole lists since the build: their own arrays with
+    # friction, else the contact kernel's (the whole lists are its lists then)
+    @property
+    def c_ex_row(self) -> np.ndarray:
+        return self._c_ex_row if self.friction else self.cf_ex_row
+
+    @c_ex_row.setter
+    def c_ex_row(self, value: np.ndarray) -> None:
+        self._c_ex_row = value
+
+    @property
+    def c_ex_j(self) -> np.ndarray:
+        return self._c_ex_j if self.friction else self.cf_ex_j
+
+    @c_ex_j.setter
+    def c_ex_j(self, value: np.ndarray) -> None:
+        self._c_ex_j = value
 
     def integrate(self, advance: bool = True) -> float:
         """Leapfrog from step k to k+1 (Eqs. 16-18); returns KE at step k [J].
