@@ -253,9 +253,11 @@ def test_run_flags_follow_breaking_bonds(kind, want_energy):
 @pytest.mark.parametrize("law", ["one", "one_lj", "one_soft"])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
 def test_vectorised_push_is_bitwise_the_scalar_rows_in_crushed_material(kind, law):
-    """A third of the bonds broken (both ends) before the runs are built, the body then
-    pressed together by 1.5 % and shaken: the vectorised runs sum the broken bonds'
-    contact as the scalar rows do, bit for bit, for any split of the rows."""
+    """A third of the bonds broken (both ends) before the runs are built, and every bond
+    of the rows in the first fifth of the ids (rubble: slots of a run with broken rows
+    only, which the runs compute without the states), the body then pressed together
+    by 1.5 % and shaken: the vectorised runs sum the broken bonds' contact as the
+    scalar rows do, bit for bit, for any split of the rows."""
     sim = _sim(kind, law)
     sim.rebuild()
     st = sim.store
@@ -263,7 +265,7 @@ def test_vectorised_push_is_bitwise_the_scalar_rows_in_crushed_material(kind, la
     rng = np.random.default_rng(11)
     for i, s in zip(*np.nonzero(st.state[:n] == kernels.INTACT), strict=True):
         j = st.nbr[i, s]
-        if sim.forward[s] and j < n and rng.random() < 0.3:
+        if sim.forward[s] and j < n and (rng.random() < 0.3 or i < n // 5):
             st.state[i, s] = st.state[j, sim.opposite[s]] = kernels.BROKEN
     c = st.x.mean(axis=0)
     x = c + 0.985 * (st.x - c) + rng.normal(scale=0.003 * sim.lattice.r0, size=st.x.shape)
@@ -279,6 +281,17 @@ def test_vectorised_push_is_bitwise_the_scalar_rows_in_crushed_material(kind, la
         # most rows in vectorised runs, which read the states (broken bonds in them)
         assert np.diff(starts)[vec].sum() > 0.5 * (split[1] - split[0]), split
         assert np.mean(span[vec, :, 0] < 0) > 0.5, split
+        # and slots of broken rows only: exactly those rows broken, none intact
+        rubble = 0
+        for b, t in zip(*np.nonzero(vec[:, None] & (span[:, :, 0] <= -2)), strict=True):
+            rows = np.arange(starts[b], starts[b + 1])
+            k = np.arange(len(rows))
+            sv = st.state[rows, sim.forward_slots[t]]
+            inside = (k >= -2 - span[b, t, 0]) & (k < span[b, t, 1])
+            assert np.array_equal(sv == kernels.BROKEN, inside), (split, b, t)
+            assert not np.any(sv == kernels.INTACT), (split, b, t)
+            rubble += len(rows)
+        assert rubble > n // 20 or split[0] > n // 5, split  # (rubble: the first ids)
         for own in (None, n):
             f, s2, cnt = _forces(sim, x, split, f_ext, want_energy=False, n_own=own)
             assert np.array_equal(f.view(np.int64), ref[0].view(np.int64)), (split, own)

@@ -430,8 +430,11 @@ def _make_bond_kernels(D):
                 if d == 3:
                     f[i, 2] = fi2
                 if broke:
-                    # the intact rows of the run's slots are no longer a known range
-                    span[b, :, 0] = -1
+                    # the intact rows of the run's slots are no longer a known range (a
+                    # slot of broken rows only, <= -2, had no bond to break)
+                    for t in range(ZH):
+                        if span[b, t, 0] >= 0:
+                            span[b, t, 0] = -1
                 if fuse and hold[i] == 0 and broke:
                     hold[i] = 2  # a bond broke: the log wants x_k; leapfrog() advances it
                 elif fuse and hold[i] == 0:

@@ -89,7 +89,10 @@ def _make_run_kernels(D, KIND=0):
         the run and broken in none (a lattice line: all rows but those at its
         ends, :func:`bond_runs`), the states are not read: read from
         ``state[i, s]``, ``Z`` bytes apart, they cost a scalar load and insert
-        per row. Returns False if a bond of the run breaks now (``T`` is then
+        per row. Nor are they where the slot has no intact row and is broken
+        exactly in rows ``-2 - span[b, t, 0]..span[b, t, 1]-1`` (rubble): the
+        loop computes the contact terms alone, without the law's or the
+        masks. Returns False if a bond of the run breaks now (``T`` is then
         incomplete; nothing else is written).
         """
         d = D
@@ -137,10 +140,38 @@ def _make_run_kernels(D, KIND=0):
                 for q in range(d * k1, d * m):
                     T[t, q] = 0.0
                 continue
+            if k0 <= -2:  # rubble: no intact row, the broken ones known: contact terms only
+                k0 = -2 - k0
+                k1 = span[b, t, 1]
+                for q in range(d * k0):
+                    T[t, q] = 0.0
+                for k in range(k0, k1):
+                    pi = np.uint64(d) * np.uint64(a + k)
+                    pj = np.uint64(d) * np.uint64(a + k + o)
+                    d0 = xf[pi] - xf[pj]
+                    d1 = xf[pi + np.uint64(1)] - xf[pj + np.uint64(1)]
+                    r2 = d0 * d0 + d1 * d1
+                    d2 = 0.0
+                    if d == 3:
+                        d2 = xf[pi + np.uint64(2)] - xf[pj + np.uint64(2)]
+                        r2 += d2 * d2
+                    r = math.sqrt(r2)
+                    # the pair's contact where it is in reach, as in the loop below (bitwise)
+                    touch = (r2 < dc2) & (r2 > 0.0)
+                    cc = kb * (dc - r) / r
+                    kk = np.uint64(d) * np.uint64(k)
+                    T[t, kk] = cc * d0 if touch else 0.0
+                    T[t, kk + np.uint64(1)] = cc * d1 if touch else 0.0
+                    if d == 3:
+                        T[t, kk + np.uint64(2)] = cc * d2 if touch else 0.0
+                for q in range(d * k1, d * m):
+                    T[t, q] = 0.0
+                continue
             # the intact rows not one range: the same arithmetic with the states read
-            # (written out twice on purpose, so that each loop vectorises on its own;
-            # the scalar rows' copies are explained above _make_bond_kernels in
-            # pmpar.kernels.bonds)
+            # (written out three times on purpose, with the two loops above, so that each
+            # loop vectorises on its own: an inlined helper passed xf would incref and
+            # decref it at every row; the scalar rows' copies are explained above
+            # _make_bond_kernels in pmpar.kernels.bonds)
             for k in range(m):
                 i = np.uint64(a + k)
                 pi = np.uint64(d) * i
@@ -269,9 +300,11 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
     last = np.zeros(zh, np.int64)
     count = np.zeros(zh, np.int64)
     nobond = np.zeros(zh, np.bool_)
-    # and its broken rows (their contact is computed in the run): how many, and the
-    # last+1 row with a partner (intact or broken)
+    # and its broken rows (their contact is computed in the run): how many, the first
+    # and last+1 of them, and the last+1 row with a partner (intact or broken)
     n_brk = np.zeros(zh, np.int64)
+    first_brk = np.zeros(zh, np.int64)
+    last_brk = np.zeros(zh, np.int64)
     last_any = np.zeros(zh, np.int64)
     nr = 0
     a = lo
@@ -321,12 +354,16 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
                     vec[nr] = regular and i - a >= (RUN_MIN_2D if zh == 3 else RUN_MIN_3D)
                     for t in range(zh):
                         offs[nr, t] = max(cur[t], 0)  # offset 0: the row itself, zero terms
-                        # the slot's intact rows when they are one range (or none), else -1
+                        # the slot's intact rows when they are one range (or none); else
+                        # its broken rows when it has no intact one and they are one range
+                        # (-2 - their first row); else -1
                         k0 = first[t] - a if count[t] > 0 else 0
                         k1 = last[t] - a if count[t] > 0 else 0
                         one = count[t] == k1 - k0 and n_brk[t] == 0
-                        span[nr, t, 0] = k0 if one else -1
-                        span[nr, t, 1] = k1
+                        b0, b1 = first_brk[t] - a, last_brk[t] - a
+                        rubble = count[t] == 0 and n_brk[t] > 0 and n_brk[t] == b1 - b0
+                        span[nr, t, 0] = k0 if one else (-2 - b0 if rubble else -1)
+                        span[nr, t, 1] = k1 if one or not rubble else b1
                         pulled[nr, t] = cur[t] >= 0 and side[t]
                 nr += 1
             a = i
@@ -350,6 +387,9 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
                     nobond[t] = False
                     last_any[t] = i + 1
                 elif contact and _broken(st):
+                    if n_brk[t] == 0:
+                        first_brk[t] = i
+                    last_brk[t] = i + 1
                     n_brk[t] += 1
                     nobond[t] = False
                     last_any[t] = i + 1
@@ -437,11 +477,13 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None, contact=
     span : (n_runs, z_f, 2) int64
         For a vectorised run with ``span[b, t, 0] >= 0``: the slot is intact
         exactly in rows ``span[b, t, 0]..span[b, t, 1]-1`` of the run (counted
-        from its start) and broken in none; -1: the intact rows are not one
-        range, or some are broken: the kernel reads the states. The push kernel
-        changes it in place: it sets ``span[b, :, 0] = -1`` when a bond of run
-        ``b`` breaks. Anything else that changes bond states must build the
-        runs anew.
+        from its start) and broken in none; ``span[b, t, 0] <= -2`` (with
+        ``contact``): the slot has no intact row and is broken exactly in rows
+        ``-2 - span[b, t, 0]..span[b, t, 1]-1`` (rubble: bonds never heal, so
+        that stays true); -1: neither, the kernel reads the states. The push
+        kernel changes it in place: it sets ``span[b, t, 0] = -1`` for the
+        slots with ``span[b, t, 0] >= 0`` when a bond of run ``b`` breaks.
+        Anything else that changes bond states must build the runs anew.
     law : (n_runs,) int32
         For a vectorised run (one material, no intact bond to another): its
         material's law if linear (Eq. 15; the vectorised loops take its
