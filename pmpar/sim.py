@@ -352,6 +352,10 @@ class Simulation:
         self.n_dt_products = 0  # products K u of those estimates
         self.n_rebalances = 0
         self.n_migrated = 0
+        #: rebuilds that kept the bond plan and runs (no particle migrated, the same slot
+        #: classes: Simulation.rebuild), and the slot classes of the last plan
+        self.n_plans_kept = 0
+        self._slot_cls = None
         self._need_rebuild = True
         #: the pending rebuild was asked for by the rebuild check (a refresh may meet it)
         self._refresh_ok = False
@@ -391,13 +395,29 @@ class Simulation:
         """Migrate, rebuild ghosts and partner rows (collective)."""
         st = self.store
         self._maybe_rebalance()
-        self.n_migrated += migrate(self.comm, self.decomp, st)
+        sent, moved = migrate(self.comm, self.decomp, st)
+        self.n_migrated += sent
         self.halo.build(st)
         missing = map_partners(st)
         _release_freed_memory(st.x.shape[0])  # its sort temporaries, before the contact search
-        bad = kernels.check_slot_order(st.gid, st.nbr, self.forward, st.state)
-        # the push kernel and the fused step need the owned rows in increasing id
-        unsorted = kernels.unsorted_rows(st.gid, st.n_owned)
+        n = st.n_owned
+        on = self.contact.enabled  # (without contact a broken bond needs nothing)
+        # The bond plan, the runs' cuts and the order checks read of the slots only the
+        # partners' owned rows and ids and the classes (kernels.slot_classes): with no
+        # particle migrated (the same owned rows) and the same classes, the last build's
+        # hold, and the runs need only their spans found again from the states
+        cls = kernels.slot_classes(st.nbr, st.state, n, on)
+        keep = (
+            moved == 0
+            and self._slot_cls is not None
+            and self.runs is not None
+            and np.array_equal(cls, self._slot_cls)
+        )
+        bad = unsorted = 0
+        if not keep:
+            bad = kernels.check_slot_order(st.gid, st.nbr, self.forward, st.state)
+            # the push kernel and the fused step need the owned rows in increasing id
+            unsorted = kernels.unsorted_rows(st.gid, n)
         counts = np.array([missing, bad, unsorted], dtype=np.int64)
         self.comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
         missing, bad, unsorted = (int(c) for c in counts)
@@ -414,7 +434,6 @@ class Simulation:
                 f"halo: {missing} intact bonds lost their partner; a bond stretched past "
                 f"the halo width {self.halo_width:.3g} m (increase decomposition.skin)"
             )
-        n = st.n_owned
         # f is a view of the first n rows of a buffer with room for the ghost rows
         # too. From the end of integrate() until the next force call zeroes it, f
         # holds nothing; rebuild() runs in that window (only compute_forces calls
@@ -463,13 +482,18 @@ class Simulation:
                 friction.mobility(st.mat, self.mass_of_mat, st.bc, n, self._w)
                 self.halo.exchange(self._w)
         self._set_reference(st.x[:n])
-        on = self.contact.enabled  # (without contact a broken bond needs nothing)
-        self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward, on)
-        self.runs = None  # free the old runs first
-        self.runs = kernels.bond_runs(
-            st.nbr, st.state, self.forward_slots, self.plan[0], self.plan[1], st.mat,
-            self.pair_law, self.law_table, n_own=n, contact=on,
-        )  # fmt: skip
+        if keep:
+            starts, _, _, vec, span, _ = self.runs
+            kernels.refresh_spans(st.state, self.forward_slots, starts, vec, span, on)
+            self.n_plans_kept += 1
+        else:
+            self.plan = kernels.bond_plan(st.nbr, st.state, n, self.backward, on)
+            self.runs = None  # free the old runs first
+            self.runs = kernels.bond_runs(
+                st.nbr, st.state, self.forward_slots, self.plan[0], self.plan[1], st.mat,
+                self.pair_law, self.law_table, n_own=n, contact=on,
+            )  # fmt: skip
+        self._slot_cls = cls
         if self.hold.shape[0] != n:
             self.hold = np.zeros(n, dtype=np.uint8)
         # rows whose contact is added after the push (friction reads every pair's x_k)

@@ -9,6 +9,8 @@ import pytest
 from conftest import run_pmpar
 from helpers import make_sim
 
+from pmpar import kernels
+
 TWO_BLOCKS = """
 [lattice]
 kind = "{kind}"
@@ -505,6 +507,51 @@ def test_contact_over_broken_bonds_is_the_brute_force_sum(kind):
             sim.step()
     n = sim.store.n_owned
     assert sim.broken_local > n // 4 and seen > n // 10, (sim.broken_local, seen, n)  # crushed
+
+
+@pytest.mark.parametrize("kind", ["triangular", "fcc"])
+def test_a_rebuild_keeps_the_bond_plan_only_as_a_new_one_would_be(kind):
+    """Crushing blocks on one rank (no particle migrates): at every rebuild the bond
+    plan, the runs' cuts and their spans (found again from the states) are those a new
+    plan and new runs give; the kept spans do follow the bonds broken since."""
+    sim = make_sim(_crush_deck(kind))
+    st = sim.store
+    on = sim.contact.enabled
+    seen = {"kept": 0, "refreshed": 0}
+    rebuild = sim.rebuild
+
+    def checked_rebuild():
+        kept = sim.n_plans_kept
+        old = sim.runs[4].copy() if getattr(sim, "runs", None) is not None else None
+        rebuild()
+        n = st.n_owned
+        plan = kernels.bond_plan(st.nbr, st.state, n, sim.backward, on)
+        runs = kernels.bond_runs(st.nbr, st.state, sim.forward_slots, plan[0], plan[1], st.mat,
+                                 sim.pair_law, sim.law_table, n_own=n, contact=on)  # fmt: skip
+        assert sim.plan[:2] == plan[:2] and np.array_equal(sim.plan[2], plan[2])
+        for a, b in zip(sim.runs, runs, strict=True):
+            if a.ndim < 3:  # starts, offs, order, vec, law
+                assert np.array_equal(a, b)
+        vec = runs[3]
+        assert np.array_equal(sim.runs[4][vec], runs[4][vec])
+        if sim.n_plans_kept > kept:
+            seen["kept"] += 1
+            seen["refreshed"] += not np.array_equal(old[vec], runs[4][vec])
+
+    sim.rebuild = checked_rebuild
+    for _ in range(300):
+        sim.step()
+    assert sim.broken_local > st.n_owned // 4  # crushed
+    assert seen["kept"] > 2 and seen["refreshed"] > 0, (seen, sim.n_rebuilds)
+    kept = sim.n_plans_kept
+    sim.rebuild()
+    assert sim.n_plans_kept == kept + 1
+    # a slot whose class changes (a bond the lattice never had, marked broken: a partner
+    # the row would need, and that is not here) makes a new plan
+    i, s = np.argwhere(st.state[: st.n_owned] == kernels.NO_BOND)[0]
+    st.state[i, s] = kernels.BROKEN
+    sim.rebuild()
+    assert sim.n_plans_kept == kept + 1
 
 
 @pytest.mark.mpi

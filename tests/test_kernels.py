@@ -645,3 +645,23 @@ def test_leapfrog_blocks_are_the_rows_bitwise(d):
         assert got[1:] == want[1:]
         if want_ke:
             assert got[0] == want[0]
+
+
+def test_slot_classes_name_what_the_plan_reads_of_each_slot():
+    """Against a plain reference: a bond across a period, a slot without a partner the row
+    needs, and a needed partner owned, a ghost or not here (with and without contact)."""
+    rng = np.random.default_rng(5)
+    n, z, n_ghost = 200, 6, 40
+    nbr = rng.integers(-1, n + n_ghost, size=(n, z)).astype(np.int32)
+    states = [kernels.NO_BOND, kernels.INTACT, kernels.BROKEN, kernels.BROKEN_NOW, kernels.WRAP]
+    state = rng.choice(np.array(states, dtype=np.int8), size=(n, z))
+    for contact in (True, False):
+        cls = kernels.slot_classes(nbr, state, n, contact)
+        paired = (state == kernels.INTACT) | (
+            contact & ((state == kernels.BROKEN) | (state == kernels.BROKEN_NOW))
+        )
+        ref = np.where(nbr < 0, 3, np.where(nbr >= n, 2, 1))
+        ref = np.where(paired, ref, 0)
+        ref = np.where(state == kernels.WRAP, 4, ref)
+        assert np.array_equal(cls, ref.astype(np.int8)), contact
+        assert {0, 1, 2, 3, 4} <= set(np.unique(cls).tolist()) or not contact

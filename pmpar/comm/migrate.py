@@ -15,10 +15,11 @@ from mpi4py import MPI
 from .store import TRAVEL
 
 
-def migrate(comm, decomp, store) -> int:
+def migrate(comm, decomp, store) -> tuple[int, int]:
     """Move owned particles to their owners; leaves owned-only arrays sorted by gid.
 
-    Returns the number of particles this rank sent away.
+    Returns the number of particles this rank sent away, and how many all
+    ranks sent (0: every rank owns the same rows as before, in the same order).
     """
     n = store.n_owned
     owned = {k: getattr(store, k)[:n] for k in TRAVEL}
@@ -31,7 +32,7 @@ def migrate(comm, decomp, store) -> int:
         # nobody moves: the owned rows are already sorted by id; drop the ghosts
         # without copying (views into the arrays the halo build will extend)
         store.set_owned(owned)
-        return 0
+        return 0, 0
     order = np.nonzero(leaving)[0]
     order = order[np.argsort(dest[order], kind="stable")]
     send_counts = np.bincount(dest[order], minlength=size).astype(np.int64)
@@ -67,4 +68,4 @@ def migrate(comm, decomp, store) -> int:
         out[at] = new[k][arrive]
         merged[k] = out
     store.set_owned(merged)
-    return n_out
+    return n_out, total

@@ -124,9 +124,16 @@ from .leapfrog import (
     reset_reference,
     set_reference,
 )
-from .plan import bond_plan, check_slot_order, hold_rows, rows_pulling_below, unsorted_rows
+from .plan import (
+    bond_plan,
+    check_slot_order,
+    hold_rows,
+    rows_pulling_below,
+    slot_classes,
+    unsorted_rows,
+)
 from .rng import uniform
-from .runs import _SCRATCH, _TERMS, RUN_MAX, RUN_MIN_2D, RUN_MIN_3D, bond_runs
+from .runs import _SCRATCH, _TERMS, RUN_MAX, RUN_MIN_2D, RUN_MIN_3D, bond_runs, refresh_spans
 from .separation import _half, _sep, _sep_into, _wrap
 from .state import BROKEN, BROKEN_NOW, INTACT, NO_BOND, WRAP, take_broken_now
 
@@ -152,6 +159,8 @@ __all__ = [
     "hold_rows",
     "check_slot_order",
     "unsorted_rows",
+    "slot_classes",
+    "refresh_spans",
     # leapfrog and the rebuild check
     "leapfrog",
     "set_reference",

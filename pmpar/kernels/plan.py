@@ -5,7 +5,9 @@
   (pulled after), with :func:`rows_pulling_below`;
 * :func:`hold_rows`: the rows a fused push must not advance;
 * :func:`check_slot_order`, :func:`unsorted_rows`: that the slots and rows are
-  in the order the sums assume (see :mod:`pmpar.kernels.bonds`).
+  in the order the sums assume (see :mod:`pmpar.kernels.bonds`);
+* :func:`slot_classes`: what the plan, the runs and those checks read of the
+  slots, to tell when a rebuild can keep them.
 """
 
 from __future__ import annotations
@@ -124,3 +126,41 @@ def unsorted_rows(gid, n):
         if gid[i] <= gid[i - 1]:
             bad += 1
     return bad
+
+
+#: slot classes of :func:`slot_classes`
+SLOT_NONE, SLOT_OWNED, SLOT_GHOST, SLOT_ABSENT, SLOT_WRAP = 0, 1, 2, 3, 4
+
+
+@njit(cache=True)
+def slot_classes(nbr, state, n_owned, contact=True):
+    """Per slot of the owned rows, what a plan and the runs see of it (int8, in place of state).
+
+    ``SLOT_WRAP`` for a bond across a periodic boundary; for a slot whose
+    partner the row needs (an intact bond, or with ``contact`` a broken one:
+    :func:`_paired`) ``SLOT_OWNED``, ``SLOT_GHOST`` or ``SLOT_ABSENT`` (the
+    partner is not here: a broken bond's, gone beyond the halo); else
+    ``SLOT_NONE``. :func:`bond_plan`, :func:`check_slot_order` and the run
+    cuts of :func:`pmpar.kernels.runs.bond_runs` read nothing else of the
+    slots but the partners' owned rows and ids: with the same owned rows (no
+    particle migrated) and the same classes they come out the same, and only
+    the runs' spans (:func:`pmpar.kernels.runs.refresh_spans`) follow the
+    states.
+    """
+    z = state.shape[1]
+    out = np.empty((n_owned, z), dtype=np.int8)
+    for i in range(n_owned):
+        for s in range(z):
+            st = state[i, s]
+            j = nbr[i, s]
+            if st == WRAP:
+                out[i, s] = SLOT_WRAP
+            elif not _paired(st, contact):
+                out[i, s] = SLOT_NONE
+            elif j < 0:
+                out[i, s] = SLOT_ABSENT
+            elif j >= n_owned:
+                out[i, s] = SLOT_GHOST
+            else:
+                out[i, s] = SLOT_OWNED
+    return out

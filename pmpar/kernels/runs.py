@@ -354,16 +354,9 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
                     vec[nr] = regular and i - a >= (RUN_MIN_2D if zh == 3 else RUN_MIN_3D)
                     for t in range(zh):
                         offs[nr, t] = max(cur[t], 0)  # offset 0: the row itself, zero terms
-                        # the slot's intact rows when they are one range (or none); else
-                        # its broken rows when it has no intact one and they are one range
-                        # (-2 - their first row); else -1
-                        k0 = first[t] - a if count[t] > 0 else 0
-                        k1 = last[t] - a if count[t] > 0 else 0
-                        one = count[t] == k1 - k0 and n_brk[t] == 0
-                        b0, b1 = first_brk[t] - a, last_brk[t] - a
-                        rubble = count[t] == 0 and n_brk[t] > 0 and n_brk[t] == b1 - b0
-                        span[nr, t, 0] = k0 if one else (-2 - b0 if rubble else -1)
-                        span[nr, t, 1] = k1 if one or not rubble else b1
+                        span[nr, t, 0], span[nr, t, 1] = _span(
+                            a, first[t], last[t], count[t], first_brk[t], last_brk[t], n_brk[t]
+                        )
                         pulled[nr, t] = cur[t] >= 0 and side[t]
                 nr += 1
             a = i
@@ -398,6 +391,59 @@ def _scan_runs(nbr, state, fwd, lo, hi, n_own, mat, starts, offs, vec, span, pul
     if fill:
         starts[nr] = hi
     return nr
+
+
+@njit(cache=True, inline="always")
+def _span(a, first, last, count, first_brk, last_brk, n_brk):
+    """A slot's span in the run starting at row ``a`` (:func:`bond_runs`) from its intact
+    rows (``count`` of them, the first at ``first``, the last at ``last - 1``) and
+    broken ones (likewise).
+
+    The intact rows when they are one range (or none) and none is broken; else
+    the broken rows, as ``-2 -`` the first of them, when there is no intact one
+    and they are one range (rubble); else -1.
+    """
+    k0 = first - a if count > 0 else 0
+    k1 = last - a if count > 0 else 0
+    if count == k1 - k0 and n_brk == 0:
+        return k0, k1
+    b0, b1 = first_brk - a, last_brk - a
+    if count == 0 and n_brk > 0 and n_brk == b1 - b0:
+        return -2 - b0, b1
+    return -1, k1
+
+
+@njit(cache=True)
+def refresh_spans(state, fwd, starts, vec, span, contact=True):
+    """The spans of the vectorised runs from the bond states now, in place.
+
+    What :func:`bond_runs` would find for these runs (the same cut: see
+    :func:`pmpar.kernels.plan.slot_classes`): bonds only break, so between two
+    rebuilds a run's slots go from intact rows to mixed ones and on to rubble,
+    and the spans the push kernel voided (``-1``) are found again.
+    """
+    zh = fwd.shape[0]
+    for b in range(starts.shape[0] - 1):
+        if not vec[b]:
+            continue
+        a = starts[b]
+        e = starts[b + 1]
+        for t in range(zh):
+            s = fwd[t]
+            first = last = count = first_brk = last_brk = n_brk = 0
+            for i in range(a, e):
+                st = state[i, s]
+                if st == INTACT:
+                    if count == 0:
+                        first = i
+                    last = i + 1
+                    count += 1
+                elif contact and _broken(st):
+                    if n_brk == 0:
+                        first_brk = i
+                    last_brk = i + 1
+                    n_brk += 1
+            span[b, t, 0], span[b, t, 1] = _span(a, first, last, count, first_brk, last_brk, n_brk)
 
 
 @njit(cache=True)
