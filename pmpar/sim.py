@@ -411,7 +411,7 @@ class Simulation:
             moved == 0
             and self._slot_cls is not None
             and self.runs is not None
-            and np.array_equal(cls, self._slot_cls)
+            and all(np.array_equal(a, b) for a, b in zip(cls, self._slot_cls, strict=True))
         )
         bad = unsorted = 0
         if not keep:

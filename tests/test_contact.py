@@ -552,6 +552,12 @@ def test_a_rebuild_keeps_the_bond_plan_only_as_a_new_one_would_be(kind):
     st.state[i, s] = kernels.BROKEN
     sim.rebuild()
     assert sim.n_plans_kept == kept + 1
+    # and so does a partner the row needed and no longer does (an intact bond taken out,
+    # both ends)
+    i, s = np.argwhere(st.state[: st.n_owned] == kernels.INTACT)[0]
+    st.state[i, s] = st.state[st.nbr[i, s], sim.opposite[s]] = kernels.NO_BOND
+    sim.rebuild()
+    assert sim.n_plans_kept == kept + 1
 
 
 @pytest.mark.mpi

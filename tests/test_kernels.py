@@ -656,12 +656,14 @@ def test_slot_classes_name_what_the_plan_reads_of_each_slot():
     states = [kernels.NO_BOND, kernels.INTACT, kernels.BROKEN, kernels.BROKEN_NOW, kernels.WRAP]
     state = rng.choice(np.array(states, dtype=np.int8), size=(n, z))
     for contact in (True, False):
-        cls = kernels.slot_classes(nbr, state, n, contact)
+        bits, other = kernels.slot_classes(nbr, state, n, contact)
         paired = (state == kernels.INTACT) | (
             contact & ((state == kernels.BROKEN) | (state == kernels.BROKEN_NOW))
         )
         ref = np.where(nbr < 0, 3, np.where(nbr >= n, 2, 1))
         ref = np.where(paired, ref, 0)
-        ref = np.where(state == kernels.WRAP, 4, ref)
-        assert np.array_equal(cls, ref.astype(np.int8)), contact
-        assert {0, 1, 2, 3, 4} <= set(np.unique(cls).tolist()) or not contact
+        ref = np.where(state == kernels.WRAP, 4, ref).reshape(-1)
+        assert np.array_equal(np.unpackbits(bits, bitorder="little")[: n * z], ref == 1)
+        k = np.nonzero(ref > 1)[0]
+        assert np.array_equal(other, 8 * k + ref[k]), contact
+        assert {0, 1, 2, 3, 4} <= set(np.unique(ref).tolist()) or not contact

@@ -132,35 +132,55 @@ def unsorted_rows(gid, n):
 SLOT_NONE, SLOT_OWNED, SLOT_GHOST, SLOT_ABSENT, SLOT_WRAP = 0, 1, 2, 3, 4
 
 
+@njit(cache=True, inline="always")
+def _slot_class(st, j, n_owned, contact):
+    if st == WRAP:
+        return SLOT_WRAP
+    if not _paired(st, contact):
+        return SLOT_NONE
+    if j < 0:
+        return SLOT_ABSENT
+    return SLOT_GHOST if j >= n_owned else SLOT_OWNED
+
+
 @njit(cache=True)
 def slot_classes(nbr, state, n_owned, contact=True):
-    """Per slot of the owned rows, what a plan and the runs see of it (int8, in place of state).
+    """Per slot of the owned rows, what a plan and the runs see of it, compactly.
 
-    ``SLOT_WRAP`` for a bond across a periodic boundary; for a slot whose
-    partner the row needs (an intact bond, or with ``contact`` a broken one:
-    :func:`_paired`) ``SLOT_OWNED``, ``SLOT_GHOST`` or ``SLOT_ABSENT`` (the
-    partner is not here: a broken bond's, gone beyond the halo); else
-    ``SLOT_NONE``. :func:`bond_plan`, :func:`check_slot_order` and the run
-    cuts of :func:`pmpar.kernels.runs.bond_runs` read nothing else of the
-    slots but the partners' owned rows and ids: with the same owned rows (no
-    particle migrated) and the same classes they come out the same, and only
-    the runs' spans (:func:`pmpar.kernels.runs.refresh_spans`) follow the
-    states.
+    A slot's class is ``SLOT_WRAP`` for a bond across a periodic boundary; for
+    a slot whose partner the row needs (an intact bond, or with ``contact`` a
+    broken one: :func:`_paired`) ``SLOT_OWNED``, ``SLOT_GHOST`` or
+    ``SLOT_ABSENT`` (the partner is not here: a broken bond's, gone beyond the
+    halo); else ``SLOT_NONE``. :func:`bond_plan`, :func:`check_slot_order` and
+    the run cuts of :func:`pmpar.kernels.runs.bond_runs` read nothing else of
+    the slots but the partners' owned rows and ids: with the same owned rows
+    (no particle migrated) and the same classes they come out the same, and
+    only the runs' spans (:func:`pmpar.kernels.runs.refresh_spans`) follow
+    the states.
+
+    Returns the classes as two arrays, equal for equal classes: a bitmap of
+    the ``SLOT_OWNED`` slots (uint8, slot ``k = i z + s`` in bit ``k % 8`` of
+    byte ``k // 8``) and, increasing, ``8 k + class`` of every other slot
+    that is not ``SLOT_NONE`` (int64; few: the partners across the slab
+    faces and the period, and broken bonds' partners gone far). So they cost
+    an eighth of a byte per slot instead of a byte.
     """
     z = state.shape[1]
-    out = np.empty((n_owned, z), dtype=np.int8)
+    bits = np.zeros((n_owned * z + 7) // 8, dtype=np.uint8)
+    m = 0
     for i in range(n_owned):
         for s in range(z):
-            st = state[i, s]
-            j = nbr[i, s]
-            if st == WRAP:
-                out[i, s] = SLOT_WRAP
-            elif not _paired(st, contact):
-                out[i, s] = SLOT_NONE
-            elif j < 0:
-                out[i, s] = SLOT_ABSENT
-            elif j >= n_owned:
-                out[i, s] = SLOT_GHOST
-            else:
-                out[i, s] = SLOT_OWNED
-    return out
+            c = _slot_class(state[i, s], nbr[i, s], n_owned, contact)
+            m += c != SLOT_NONE and c != SLOT_OWNED
+    other = np.empty(m, dtype=np.int64)
+    m = 0
+    for i in range(n_owned):
+        for s in range(z):
+            c = _slot_class(state[i, s], nbr[i, s], n_owned, contact)
+            k = i * z + s
+            if c == SLOT_OWNED:
+                bits[k // 8] |= np.uint8(1 << (k % 8))
+            elif c != SLOT_NONE:
+                other[m] = 8 * k + c
+                m += 1
+    return bits, other
