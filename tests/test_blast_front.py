@@ -111,12 +111,25 @@ def test_the_fronts_searched_within_a_limit_are_those_over_every_row(case, monke
 
     limits = []
     search = Blast._search
+    rows_for = Blast._rows_for
+    lists = []  # the lengths of the row lists made for the searches within a limit
 
     def spy(self, sim, x, n, limit):
         limits.append(limit)
         return search(self, sim, x, n, limit)
 
+    def spy_rows(self, sim, x, n, limit):
+        key = self._rows_key, self._rows_reach
+        rows = rows_for(self, sim, x, n, limit)
+        if (self._rows_key, self._rows_reach) != key:
+            lists.append(len(rows))
+        # every row within the limit is among them
+        within = np.flatnonzero(~(self.sign * x[:n, self.axis] > limit))
+        assert np.all(np.isin(within, rows)), (limit, self._rows_reach)
+        return rows
+
     monkeypatch.setattr(Blast, "_search", spy)
+    monkeypatch.setattr(Blast, "_rows_for", spy_rows)
     fast = make_sim(_crumbling(case))
     every = make_sim(_crumbling(case))
     every.loads[0]._margin = math.inf  # its limit is always inf: every row is searched
@@ -157,3 +170,35 @@ def test_the_fronts_searched_within_a_limit_are_those_over_every_row(case, monke
     pairs = zip(limits[:-1], limits[1:], strict=True)
     redone = sum(a != math.inf and b == math.inf for a, b in pairs)
     assert redone > 0
+    # the searches within a limit read lists of the rows near the face, made again as
+    # the front went deeper (and after rebuilds)
+    assert len(lists) > 3 and min(lists) < n, (lists, n)
+
+
+def test_the_rows_a_search_within_a_limit_reads_hold_every_row_within_it():
+    """The blast's list of rows near the face: every row no deeper than the limit is in it,
+    it is made once while the limit moves less than a skin, and made again past that and
+    after a rebuild; beyond the current positions, or a limit of inf, every row."""
+    import math
+
+    sim = make_sim(PLATE.format(**CASES["tri-xmin"]))
+    sim.step()
+    blast, st = sim.loads[0], sim.store
+    n, skin = st.n_owned, sim.skin
+    c = blast.sign * st.x[:n, blast.axis]
+    limit = blast._rows_reach + 2.0 * skin  # past the list the step made
+
+    def check(lim):
+        rows = blast._rows_for(sim, st.x, n, lim)
+        assert np.all(np.isin(np.flatnonzero(c <= lim), rows)), lim
+        assert len(rows) < n
+        return rows
+
+    first = check(limit)
+    assert check(limit + 0.5 * skin) is first  # the same list
+    again = check(limit + 3.0 * skin)  # past what the list was made for
+    assert again is not first and len(again) > len(first)
+    sim.rebuild()
+    assert check(limit + 3.0 * skin) is not again
+    assert len(blast._rows_for(sim, st.x, n, math.inf)) == n
+    assert len(blast._rows_for(sim, st.x.copy(), n, limit)) == n

@@ -140,23 +140,40 @@ def line_index(x, n, axis, origin, unit, imax, period, out):
 
 
 @njit(cache=True)
+def rows_within(x, n, axis, sign, reach):
+    """The rows of ``0..n-1`` with ``sign * x[axis] <= reach`` [m] (or NaN), increasing."""
+    m = 0
+    for i in range(n):
+        m += not sign * x[i, axis] > reach
+    out = np.empty(m, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        if not sign * x[i, axis] > reach:
+            out[m] = i
+            m += 1
+    return out
+
+
+@njit(cache=True)
 def local_fronts(
-    x, gid, n, axis, sign, origin, unit, imax, period, loaded, limit, best, best_gid, best_row
+    x, gid, rows, axis, sign, origin, unit, imax, period, loaded, limit, best, best_gid, best_row
 ):  # fmt: skip
     """This rank's front of every loaded line: smallest ``sign * x[axis]``, then smallest id.
 
-    Only rows with ``sign * x[axis] <= limit`` [m] are looked at (``inf``:
-    every row): where a line's front found so is finite it is the line's
-    front over all rows, since every row left out lies behind it (see
-    :meth:`Blast._fronts`). ``best``, ``best_gid``, ``best_row`` (one entry
-    per line) are reset here.
+    Only the rows of ``rows`` (increasing) with ``sign * x[axis] <= limit`` [m]
+    are looked at (``inf``: every one): where a line's front found so is
+    finite it is the line's front over all rows, since every row left out
+    lies behind it (see :meth:`Blast._fronts`; ``rows`` must hold every row
+    within ``limit``). ``best``, ``best_gid``, ``best_row`` (one entry per
+    line) are reset here.
     """
     best[:] = np.inf
     best_gid[:] = np.iinfo(np.int64).max
     best_row[:] = -1
     o, u, im, per = _grid(origin, unit, imax, period)
     d = x.shape[1]
-    for i in range(n):
+    for q in range(rows.shape[0]):
+        i = rows[q]
         if sign * x[i, axis] > limit:  # (a NaN coordinate goes on, as before)
             continue
         k = _line_of(x[i, 0], x[i, 1], x[i, 2] if d == 3 else 0.0, d, axis, o, u, im, per)
@@ -228,6 +245,11 @@ class Blast:
         self._limit = math.inf
         self._margin = 2.0 * line_spacing(lat, self.axis)
         self._deepest = -math.inf  # the deepest finite front of the last search [m]
+        #: the rows a search within a limit looks at (_rows_for), all within _rows_reach
+        #: when made at (sim.n_rebuilds, sim.n_refreshes, rows) _rows_key; every row
+        self._rows = self._every = np.zeros(0, dtype=np.int64)
+        self._rows_key = None
+        self._rows_reach = -math.inf
         _, _, rows = self._fronts(sim, x0, n)
         rows = rows[deck.shape.contains(x0[rows])]
         inside = np.zeros(nl, dtype=np.int8)
@@ -278,10 +300,39 @@ class Blast:
         mine = (b["gid"] == b["fgid"]) & (b["fgid"] != _BIG)
         return front, b["fgid"], np.sort(b["row"][mine])
 
+    #: a list of _rows_for holds the rows within limit + ROWS_SKINS skins
+    ROWS_SKINS = 2.0
+
+    def _rows_for(self, sim, x, n, limit):
+        """Rows among which are all those no deeper than ``limit`` (increasing).
+
+        With contact the rebuild check watches every particle, and none moves
+        a skin between two updates of the lists (a rebuild or a refresh; see
+        :meth:`pmpar.loads.rigid.Rigid._candidates`). So the rows within
+        ``limit + 2 skin`` when the list was made, after the last update,
+        hold every row within ``limit`` while ``limit`` has not grown by more
+        than 0.99 skin since (the rest: rounding); then the list is made again.
+        The search then reads a few rows near the face instead of every row
+        (a 2D wall at 1e5 particles per rank, crushed: 1 400 rows). Without
+        contact (loose particles unwatched), and beyond ``sim.store.x``,
+        every row.
+        """
+        if len(self._every) != n:
+            self._every = np.arange(n, dtype=np.int64)
+        if not (math.isfinite(limit) and sim.contact.enabled and x is sim.store.x):
+            return self._every
+        key = (sim.n_rebuilds, sim.n_refreshes, n)
+        if key != self._rows_key or not limit <= self._rows_reach - 1.01 * sim.skin:
+            reach = limit + self.ROWS_SKINS * sim.skin
+            self._rows = rows_within(x, n, self.axis, self.sign, reach)
+            self._rows_key, self._rows_reach = key, reach
+        return self._rows
+
     def _search(self, sim, x, n, limit):
         """The reduced fronts of the loaded lines over the rows no deeper than ``limit``."""
         b = self._buf
-        local_fronts(x, sim.store.gid, n, self.axis, self.sign, self._origin, self._unit,
+        rows = self._rows_for(sim, x, n, limit)
+        local_fronts(x, sim.store.gid, rows, self.axis, self.sign, self._origin, self._unit,
                      self._imax, self._period, self.loaded, limit, b["best"], b["gid"],
                      b["row"])  # fmt: skip
         sim.comm.Allreduce(b["best"], b["front"], op=MPI.MIN)
