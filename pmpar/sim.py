@@ -404,8 +404,10 @@ class Simulation:
         on = self.contact.enabled  # (without contact a broken bond needs nothing)
         # The bond plan, the runs' cuts and the order checks read of the slots only the
         # partners' owned rows and ids and the classes (kernels.slot_classes): with no
-        # particle migrated (the same owned rows) and the same classes, the last build's
-        # hold, and the runs need only their spans found again from the states
+        # particle migrated (the same owned rows: only migrate and a checkpoint read,
+        # which forgets the classes, change them) and the same classes, the last
+        # build's plan and checks still hold, and its runs need only their spans found
+        # again from the states
         cls = kernels.slot_classes(st.nbr, st.state, n, on)
         keep = (
             moved == 0

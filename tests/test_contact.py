@@ -560,6 +560,26 @@ def test_a_rebuild_keeps_the_bond_plan_only_as_a_new_one_would_be(kind):
     assert sim.n_plans_kept == kept + 1
 
 
+def test_a_checkpoint_read_makes_a_new_bond_plan(tmp_path):
+    """The rows a checkpoint brings are not those the kept plan was made for: the next
+    rebuild makes a new one."""
+    from pmpar.io import checkpoint
+
+    a = make_sim(_crush_deck("triangular"))
+    for _ in range(100):
+        a.step()
+    ck = tmp_path / "ck.h5"
+    checkpoint.write(a, ck, {"frames": 0, "observations": 0, "broken_rows": 0})
+    b = make_sim(_crush_deck("triangular"))
+    for _ in range(20):
+        b.step()
+    assert b._slot_cls is not None
+    checkpoint.read(b, ck)
+    kept = b.n_plans_kept
+    b.step()
+    assert b.n_plans_kept == kept and b.n_rebuilds > 0
+
+
 @pytest.mark.mpi
 def test_a_crushed_2d_block_is_bitwise_the_same_on_1_2_3_ranks(tmp_path):
     """Broken bonds in contact in the bond kernels' runs and rows, with ghosts, pulling rows

@@ -170,6 +170,7 @@ def read(sim, path: Path) -> dict:
     sim._ledger.peak_work = float(a["peak_work"])
     sim._need_rebuild = True
     sim._refresh_ok = False  # new rows: a rebuild, not a refresh of the old ones
+    sim._slot_cls = None  # and a new bond plan (the kept one is for the old rows)
     return {
         "frames": int(a["output_frames"]),
         "observations": int(a["output_observations"]),
