@@ -356,6 +356,8 @@ class Simulation:
         #: classes: Simulation.rebuild), and the slot classes of the last plan
         self.n_plans_kept = 0
         self._slot_cls = None
+        #: False: every rebuild makes a new bond plan and new runs (the same results)
+        self.keep_plans = True
         self._need_rebuild = True
         #: the pending rebuild was asked for by the rebuild check (a refresh may meet it)
         self._refresh_ok = False
@@ -392,7 +394,12 @@ class Simulation:
 
     # ------------------------------------------------------------------
     def rebuild(self) -> None:
-        """Migrate, rebuild ghosts and partner rows (collective)."""
+        """Migrate, rebuild ghosts and partner rows (collective).
+
+        The bond plan and the runs are made anew, or kept (their spans found
+        again from the states) where no particle migrated and no slot changed
+        class (``keep_plans``, :func:`pmpar.kernels.slot_classes`).
+        """
         st = self.store
         self._maybe_rebalance()
         sent, moved = migrate(self.comm, self.decomp, st)
@@ -410,7 +417,8 @@ class Simulation:
         # again from the states
         cls = kernels.slot_classes(st.nbr, st.state, n, on)
         keep = (
-            moved == 0
+            self.keep_plans
+            and moved == 0
             and self._slot_cls is not None
             and self.runs is not None
             and all(np.array_equal(a, b) for a, b in zip(cls, self._slot_cls, strict=True))

@@ -560,6 +560,28 @@ def test_a_rebuild_keeps_the_bond_plan_only_as_a_new_one_would_be(kind):
     assert sim.n_plans_kept == kept + 1
 
 
+@pytest.mark.mpi
+def test_kept_bond_plans_are_new_ones_on_1_2_3_ranks():
+    """Crushing blocks periodic across their width, slabs across the blocks, on 1, 2
+    and 3 ranks: at every rebuild that keeps its bond plan (ghost partners, broken bonds
+    across the period and the slab faces) it is the one a new plan gives, and the run
+    is bitwise the run that makes a new plan at every rebuild
+    (tests/mpi_scripts/keep_plans_ranks.py)."""
+    from conftest import SCRIPTS, run_mpi
+
+    states = []
+    for n in (1, 2, 3):
+        r = run_mpi(n, [str(SCRIPTS / "keep_plans_ranks.py")], timeout=240)
+        assert r.returncode == 0, r.stderr[-3000:]
+        lines = r.stdout.splitlines()
+        got = [ln for ln in lines if ln.startswith("state ")]
+        assert len(got) == 2 and got[0] == got[1], r.stdout
+        states.append(got[0])
+        kept = [ln.split() for ln in lines if ln.startswith("kept ")][0]
+        assert int(kept[1]) > 2 * n and int(kept[3]) > 200, r.stdout  # kept; bonds broke
+    assert states[0] == states[1] == states[2], states
+
+
 def test_a_checkpoint_read_makes_a_new_bond_plan(tmp_path):
     """The rows a checkpoint brings are not those the kept plan was made for: the next
     rebuild makes a new one."""

@@ -151,12 +151,15 @@ def slot_classes(nbr, state, n_owned, contact=True):
     a slot whose partner the row needs (an intact bond, or with ``contact`` a
     broken one: :func:`_paired`) ``SLOT_OWNED``, ``SLOT_GHOST`` or
     ``SLOT_ABSENT`` (the partner is not here: a broken bond's, gone beyond the
-    halo); else ``SLOT_NONE``. :func:`bond_plan`, :func:`check_slot_order` and
-    the run cuts of :func:`pmpar.kernels.runs.bond_runs` read nothing else of
-    the slots but the partners' owned rows and ids: with the same owned rows
-    (no particle migrated) and the same classes they come out the same, and
-    only the runs' spans (:func:`pmpar.kernels.runs.refresh_spans`) follow
-    the states.
+    halo); else ``SLOT_NONE``. :func:`bond_plan` and the run cuts of
+    :func:`pmpar.kernels.runs.bond_runs` read nothing else of the slots but
+    the partners' owned rows and whether a ``SLOT_NONE`` slot is ``NO_BOND``
+    (which no run changes: a bond is never made, and without contact
+    ``BROKEN`` and ``NO_BOND`` differ only where a state is set by hand);
+    :func:`check_slot_order` reads the partners' ids, which the lattice
+    fixes. With the same owned rows (no particle migrated) and the same
+    classes they come out the same, and only the runs' spans
+    (:func:`pmpar.kernels.runs.refresh_spans`) follow the states.
 
     Returns the classes as two arrays, equal for equal classes: a bitmap of
     the ``SLOT_OWNED`` slots (uint8, slot ``k = i z + s`` in bit ``k % 8`` of

@@ -1,6 +1,7 @@
 """The vectorised push: runs of rows whose bonds the compiler can vectorise.
 
-A run (:func:`bond_runs`, cut at a rebuild by :func:`_scan_runs`) is a range
+A run (:func:`bond_runs`, cut at a rebuild by :func:`_scan_runs`, or kept by
+one, with its spans found again by :func:`refresh_spans`) is a range
 of consecutive rows of one material in which the partner in each forward
 slot is a fixed number of rows further on (a line of the lattice). The push
 kernel (:mod:`pmpar.kernels.bonds`) computes such a run with the loops of
@@ -528,8 +529,9 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None, contact=
         ``-2 - span[b, t, 0]..span[b, t, 1]-1`` (rubble: bonds never heal, so
         that stays true); -1: neither, the kernel reads the states. The push
         kernel changes it in place: it sets ``span[b, t, 0] = -1`` for the
-        slots with ``span[b, t, 0] >= 0`` when a bond of run ``b`` breaks.
-        Anything else that changes bond states must build the runs anew.
+        slots with ``span[b, t, 0] >= 0`` when a bond of run ``b`` breaks;
+        :func:`refresh_spans` finds them again. Anything else that changes
+        bond states must build the runs anew.
     law : (n_runs,) int32
         For a vectorised run (one material, no intact bond to another): its
         material's law if linear (Eq. 15; the vectorised loops take its

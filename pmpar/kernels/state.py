@@ -17,7 +17,7 @@ is the local row of the partner in slot ``s`` and ``state[i, s]`` one of
 
 States only ever go from intact to broken between rebuilds: the plans and runs
 built at a rebuild (:mod:`pmpar.kernels.plan`, :mod:`pmpar.kernels.runs`) stay
-valid until the next.
+valid until the next (which may keep them: :func:`pmpar.kernels.plan.slot_classes`).
 """
 
 from __future__ import annotations

@@ -315,7 +315,8 @@ class Blast:
         The search then reads a few rows near the face instead of every row
         (a 2D wall at 1e5 particles per rank, crushed: 1 400 rows). Without
         contact (loose particles unwatched), and beyond ``sim.store.x``,
-        every row.
+        every row. (A row with a NaN coordinate is one the rebuild check no
+        longer measures; the run has failed by then.)
         """
         if len(self._every) != n:
             self._every = np.arange(n, dtype=np.int64)
