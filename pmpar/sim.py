@@ -415,12 +415,12 @@ class Simulation:
         # which forgets the classes, change them) and the same classes, the last
         # build's plan and checks still hold, and its runs need only their spans found
         # again from the states
-        cls = kernels.slot_classes(st.nbr, st.state, n, on)
+        # (the classes are set with the plan: none before the first, or after a read)
+        cls = kernels.slot_classes(st.nbr, st.state, n, on) if self.keep_plans else None
         keep = (
-            self.keep_plans
+            cls is not None
             and moved == 0
             and self._slot_cls is not None
-            and self.runs is not None
             and all(np.array_equal(a, b) for a, b in zip(cls, self._slot_cls, strict=True))
         )
         bad = unsorted = 0
