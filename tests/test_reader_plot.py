@@ -299,6 +299,76 @@ def test_two_ranks_give_the_same_arrays(tmp_path, run_dir):
         assert len(ua) == len(ub) and set(ua.tolist()) == set(ub.tolist())
 
 
+def _punch_sim(steps, sets=()):
+    from mpi4py import MPI
+
+    from pmpar.sim import Simulation
+
+    text = (ROOT / "jobs" / "punch.toml").read_text().replace("t_end = 4.0e-4", f"steps = {steps}")
+    d = deckmod.loads(text, sets=["lattice.spacing=0.01", *sets])
+    return Simulation(d, MPI.COMM_SELF, log=None)
+
+
+def test_series_at_the_same_steps_share_one_step_and_one_time(tmp_path):
+    # H5MD hard links: every thermo series has the thermo rows' step and time, every
+    # field and fragment series the frames'; a reader sees each series whole
+    from pmpar.io.writer import FRAGMENT_SERIES, H5MDWriter
+
+    sim = _punch_sim(30, ["run.thermo_every=4", "output.every=10"])
+    w = H5MDWriter(sim, tmp_path / "o")
+    sim.run(w)
+    w.close()
+    with h5py.File(tmp_path / "o" / "particles.h5", "r") as f:
+        obs, part = f["observables"], f["particles/all"]
+        thermo = [n for n in obs if n not in {name for name, _, _ in FRAGMENT_SERIES}]
+        framed = [part[n] for n in ("position", "velocity", "fracture_density", "fragment")]
+        framed += [obs[name] for name, _, _ in FRAGMENT_SERIES]
+        assert len(thermo) > 10
+        for key in ("step", "time"):
+            assert len({obs[n][key].id for n in thermo}) == 1, key
+            assert len({g[key].id for g in framed}) == 1, key
+            assert obs["total"][key].id != part["position"][key].id
+        assert np.array_equal(obs["total/step"][()], [*range(0, 30, 4), 30])
+        assert np.array_equal(part["position/step"][()], [0, 10, 20, 30])
+        for n in thermo:
+            assert obs[n]["value"].shape[0] == 9, n
+        for g in framed:
+            assert g["value"].shape[0] == 4
+        assert obs["total/time"].attrs["unit"] == "s"
+    run = open_run(tmp_path / "o")
+    t, v = run.series("fragments")
+    assert np.array_equal(t, run.times) and len(v) == 4
+
+
+@pytest.mark.parametrize("seconds", [0.0, 1e9])
+def test_thermo_rows_go_with_a_frame_once_the_last_batch_is_old(tmp_path, monkeypatch, seconds):
+    # a frame writes the kept rows only when the last batch written is OBS_SECONDS old
+    # (0: with every frame, as before; the rows still all reach the file at the end)
+    from pmpar.io import writer
+
+    monkeypatch.setattr(writer, "OBS_SECONDS", seconds)
+    sim = _punch_sim(30, ["run.thermo_every=1", "output.every=10"])
+    w = writer.H5MDWriter(sim, tmp_path / "o")
+    seen = []
+    frame = w.frame
+
+    def spy(s):
+        frame(s)
+        seen.append((s.step_index, w.n_observations, w.n_frames))
+
+    w.frame = spy
+    sim.run(w)
+    w.close()
+    if seconds == 0.0:  # the rows up to each frame, the frame's own among them
+        assert seen == [(0, 0, 1), (10, 10, 2), (20, 20, 3), (30, 30, 4)]
+    else:  # none until the end
+        assert seen == [(0, 0, 1), (10, 0, 2), (20, 0, 3), (30, 0, 4)]
+    with h5py.File(tmp_path / "o" / "particles.h5", "r") as f:
+        assert np.array_equal(f["observables/total/step"][()], np.arange(31))
+        total = f["observables/total/value"][()]
+    assert np.array_equal(total, [r["total"] for r in sim.thermo_rows])
+
+
 def test_thermo_rows_written_in_batches_are_all_in_the_file(tmp_path):
     # rows are kept and written in batches (OBS_BATCH), with frames and at the end:
     # the file holds every row the run printed, in order, with its values

@@ -312,9 +312,10 @@ def test_wall_clock_checkpoints(reference, tmp_path):
 
 @pytest.mark.mpi
 def test_restart_of_a_file_without_a_newer_series_adds_it(tmp_path):
-    # a file written before NAME_contacts (or friction_work) existed: the restart adds
-    # the series, NaN for the rows before the checkpoint and from it on the values of
-    # the run without a restart
+    # a file written before NAME_contacts (or friction_work) existed, and before the
+    # series shared their step and time: the restart adds the two series, NaN for the
+    # rows before the checkpoint and from it on the values of the run without a restart,
+    # and continues every other series in its own step and time
     from test_loads import WIDE_PRESS
 
     deck = tmp_path / "press.toml"
@@ -328,11 +329,30 @@ def test_restart_of_a_file_without_a_newer_series_adds_it(tmp_path):
     run(tmp_path / "ref")
     out = tmp_path / "run"
     run(out, "--set", "run.steps=40")
-    with h5py.File(out / "particles.h5", "r+") as f:  # as an older version wrote it
+    with h5py.File(out / "particles.h5", "r+") as f:  # as an older version wrote it:
         del f["observables/tup_contacts"]
         del f["observables/friction_work"]
+        groups = [g for g in f["observables"].values()] + [g for g in f["particles/all"].values()]
+        for g in groups:  # and a step and a time of its own in every series
+            if isinstance(g, h5py.Group) and "step" in g:
+                for k in ("step", "time"):
+                    a, attrs = g[k][()], dict(g[k].attrs)
+                    del g[k]
+                    g.create_dataset(k, data=a, maxshape=(None,), chunks=(256,))
+                    g[k].attrs.update(attrs)
+        assert f["observables/total/step"].id != f["observables/kinetic/step"].id
     run(out, "--restart", str(out / "checkpoint.h5"))
     with h5py.File(out / "particles.h5", "r") as f, h5py.File(tmp_path / "ref/particles.h5") as r:
+        for name in r["observables"]:  # every series continued in its own step and time
+            for k in ("step", "time", "value"):
+                if name not in ("tup_contacts", "friction_work") or k != "value":
+                    a, b = f[f"observables/{name}/{k}"][()], r[f"observables/{name}/{k}"][()]
+                    assert np.array_equal(a, b), (name, k)
+        for name, g in r["particles/all"].items():
+            if isinstance(g, h5py.Group) and "step" in g:
+                for k in ("step", "time"):
+                    a, b = f[f"particles/all/{name}/{k}"][()], r[f"particles/all/{name}/{k}"][()]
+                    assert np.array_equal(a, b), (name, k)
         for name in ("tup_contacts", "friction_work"):
             g, want = f[f"observables/{name}"], r[f"observables/{name}"]
             assert np.array_equal(g["step"][()], want["step"][()]), name

@@ -16,13 +16,16 @@ Layout (H5MD 1.1; documented in docs/output.md)::
     /connectivity/broken_bonds          [M][4+D]: id_i, id_j, step, time, midpoint
     /parameters                         deck text, version, ranks, dt, law constants
 
-Every frame is flushed to disk before the run goes on; thermo rows are kept
-in memory and written in batches, with the broken bonds so far: with every
-frame, checkpoint and at the end, and whenever :data:`OBS_BATCH` rows are
-waiting (one collective resize per series and batch instead of per row). A
-run killed, or stopped by an error, between two writes loses the rows since
-the last one in the file (they are on its standard output) and the breaks
-since then.
+Every frame is flushed to disk before the run goes on, with the broken bonds
+so far; thermo rows are kept in memory and written in batches (with the
+broken bonds): whenever :data:`OBS_BATCH` rows are waiting, with a frame once
+the last batch is :data:`OBS_SECONDS` old, with every checkpoint and at the
+end (each small write costs about 0.15 ms under MPI-IO). A run killed, or
+stopped by an error, between two writes loses the rows since the last one
+in the file (they are on its standard output) and the breaks since then.
+Series written at the same steps share one ``step`` and one ``time`` dataset
+(hard links, as H5MD allows): the thermo series, and the frames' fields with
+the fragment series.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from __future__ import annotations
 import functools
 import os
 import socket
+import time
 from pathlib import Path
 
 import h5py
@@ -62,7 +66,10 @@ def _io(method):
 #: thermo rows kept before they are written (see the module docstring)
 OBS_BATCH = 64
 
-#: fragment statistics, written with every frame (their own step/time)
+#: the kept thermo rows are written with a frame once the last rows written are this old [s]
+OBS_SECONDS = 30.0
+
+#: fragment statistics, written with every frame (the frames' step and time)
 FRAGMENT_SERIES = (
     ("fragments", (), "1"),
     ("largest_fragment_mass", (), "kg"),
@@ -124,6 +131,7 @@ class H5MDWriter:
         self._extra = {name: (tuple(shape), unit) for name, shape, unit in sim.extra_observables}
         self._events: list[np.ndarray] = []
         self._rows: list[dict] = []  # thermo rows not yet written (observe)
+        self._rows_written = time.monotonic()  # when flush_rows last wrote (rank 0's is used)
         #: open dataset handles by path (a lookup by path costs about 0.1 ms; a batch of
         #: thermo rows touches three datasets per series: they were 15 % of a 2D wall's loop)
         self._handles: dict = {}
@@ -145,11 +153,21 @@ class H5MDWriter:
         self._mark_writing()
 
     # ------------------------------------------------------------------
-    def _series(self, parent, name, shape_tail=(), chunk_tail=None, dtype=np.float64):
+    def _series(self, parent, name, shape_tail=(), chunk_tail=None, dtype=np.float64, clock=None):
+        """An H5MD time series ``parent/name/{step,time,value}``.
+
+        With ``clock`` (a series' group) its ``step`` and ``time`` are hard links
+        to that series' (H5MD 1.1 allows it): series written at the same steps
+        share one pair, so a batch resizes and writes two datasets for them
+        instead of two per series (each costs about 0.15 ms under MPI-IO).
+        """
         g = parent.create_group(name)
-        g.create_dataset("step", (0,), maxshape=(None,), dtype=np.int64, chunks=(256,))
-        g.create_dataset("time", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
-        g["time"].attrs["unit"] = "s"
+        if clock is not None:
+            g["step"], g["time"] = clock["step"], clock["time"]
+        else:
+            g.create_dataset("step", (0,), maxshape=(None,), dtype=np.int64, chunks=(256,))
+            g.create_dataset("time", (0,), maxshape=(None,), dtype=np.float64, chunks=(256,))
+            g["time"].attrs["unit"] = "s"
         chunks = (1,) + tuple(chunk_tail) if chunk_tail is not None else (256,) + shape_tail
         # per-particle frames: every row is written right after the resize, so HDF5
         # need not zero-fill new chunks first (which doubles the bytes written;
@@ -185,10 +203,13 @@ class H5MDWriter:
         chunk = max(1, min(n, 65536))
         tails = {"position": (d,), "velocity": (d,), "fracture_density": (), "fragment": ()}
         units = {"position": "m", "velocity": "m s-1", "fracture_density": "1", "fragment": "1"}
+        frames = None  # the frames' step and time, shared by every field (and fragment series)
         for name in self.fields:
             dt = np.int64 if name == "fragment" else np.float64
-            g = self._series(part, name, (n,) + tails[name], (chunk,) + tails[name], dt)
+            g = self._series(part, name, (n,) + tails[name], (chunk,) + tails[name], dt, frames)
             g["value"].attrs["unit"] = units[name]
+            if frames is None:
+                frames = g
         if "fragment" in self.fields:
             part["fragment/value"].attrs["meaning"] = (
                 "label of the particle's fragment (connected over intact bonds): "
@@ -196,7 +217,7 @@ class H5MDWriter:
             )
             obs0 = f.require_group("observables")
             for name, shape, unit in FRAGMENT_SERIES:
-                self._series(obs0, name, shape)["value"].attrs["unit"] = unit
+                self._series(obs0, name, shape, clock=frames)["value"].attrs["unit"] = unit
         for name, dt in (("id", np.int64), ("mass", np.float64), ("species", np.int32)):
             part.create_dataset(name, (n,), dtype=dt)
         part["mass"].attrs["unit"] = "kg"
@@ -204,10 +225,14 @@ class H5MDWriter:
             [m.name for m in sim.deck.materials], dtype=h5py.string_dtype()
         )
         obs = f.require_group("observables")
+        rows = None  # the thermo rows' step and time, shared by every thermo series
         for name in OBSERVABLES:
-            self._series(obs, name)["value"].attrs["unit"] = UNITS[name]
+            g = self._series(obs, name, clock=rows)
+            g["value"].attrs["unit"] = UNITS[name]
+            if rows is None:
+                rows = g
         for name, shape, unit in sim.extra_observables:
-            self._series(obs, name, tuple(shape))["value"].attrs["unit"] = unit
+            self._series(obs, name, tuple(shape), clock=rows)["value"].attrs["unit"] = unit
         con = f.create_group("connectivity")
         bb = con.create_dataset(
             "broken_bonds",
@@ -256,10 +281,12 @@ class H5MDWriter:
         obs = self.f["observables"]
         m = resume["observations"]
         for name in self.series:
+            if name in obs:
+                for k in ("step", "time", "value"):
+                    obs[name][k].resize(m, axis=0)
+        for name in self.series:  # (after the cut: a new series takes the rows' clock)
             if name not in obs:
                 self._add_series_on_resume(name, m)
-            for k in ("step", "time", "value"):
-                obs[name][k].resize(m, axis=0)
         if "fragment" in self.fields:
             for name, _, _ in FRAGMENT_SERIES:
                 for k in ("step", "time", "value"):
@@ -276,14 +303,11 @@ class H5MDWriter:
         """
         obs = self.f["observables"]
         shape, unit = self._extra.get(name, ((), UNITS.get(name, "")))
-        g = self._series(obs, name, shape)
+        ref = obs[OBSERVABLES[0]]  # (cut to m rows by _truncate: the thermo rows' clock)
+        g = self._series(obs, name, shape, clock=ref)
         g["value"].attrs["unit"] = unit
-        ref = obs[OBSERVABLES[0]]
-        for k in ("step", "time", "value"):
-            g[k].resize(m, axis=0)
+        g["value"].resize(m, axis=0)
         if self.comm.Get_rank() == 0 and m:
-            g["step"][:] = ref["step"][:m]
-            g["time"][:] = ref["time"][:m]
             g["value"][:] = np.full((m,) + shape, np.nan)
 
     def _ds(self, path: str):
@@ -296,6 +320,21 @@ class H5MDWriter:
     def _series_ds(self, group: str) -> dict:
         """The ``step``, ``time`` and ``value`` datasets of an H5MD time series."""
         return {k: self._ds(f"{group}/{k}") for k in ("step", "time", "value")}
+
+    def _targets(self, groups: list[str]) -> list:
+        """``(dataset, group, key)`` of the series ``groups``, each dataset once.
+
+        A ``step`` or ``time`` that series share (hard links, :meth:`_series`;
+        a file of an older version has one per series) is listed with the
+        first series that holds it: a batch resizes and writes it once.
+        """
+        out, seen = [], set()
+        for group in groups:
+            for key, ds in self._series_ds(group).items():
+                if ds.id not in seen:
+                    seen.add(ds.id)
+                    out.append((ds, group, key))
+        return out
 
     @property
     def n_frames(self) -> int:
@@ -314,8 +353,15 @@ class H5MDWriter:
     # ------------------------------------------------------------------
     @_io
     def frame(self, sim) -> None:
-        """Append one frame of every field (collective), after the kept thermo rows."""
-        self.flush_rows()
+        """Append one frame of every field and the broken bonds so far (collective).
+
+        The kept thermo rows go with it once the last of them written is
+        :data:`OBS_SECONDS` old (rank 0's clock, so that every rank agrees).
+        """
+        if self._rows and self.comm.bcast(
+            time.monotonic() - self._rows_written >= OBS_SECONDS, root=0
+        ):
+            self.flush_rows(flush=False)
         self.flush_breaks()
         st = sim.store
         k = st.n_owned
@@ -328,24 +374,23 @@ class H5MDWriter:
             "fragment": lambda: labels,
         }
         t = self.n_frames
-        for name in self.fields:
-            g = self._series_ds(f"particles/all/{name}")
-            for key in ("step", "time", "value"):
-                g[key].resize(t + 1, axis=0)
-            write_rows(g["value"], gid, data[name](), frame=t)
-            if self.comm.Get_rank() == 0:
-                g["step"][t] = sim.step_index
-                g["time"][t] = sim.time
+        groups = [f"particles/all/{name}" for name in self.fields]
         if labels is not None:
             stats = fragments.statistics(sim, labels)
-            for name, _, _ in FRAGMENT_SERIES:
-                g = self._series_ds(f"observables/{name}")
-                for key in ("step", "time", "value"):
-                    g[key].resize(t + 1, axis=0)
+            groups += [f"observables/{name}" for name, _, _ in FRAGMENT_SERIES]
+        targets = self._targets(groups)  # (the frames' step and time once: shared)
+        for ds, _, _ in targets:
+            ds.resize(t + 1, axis=0)
+        clock = {"step": sim.step_index, "time": sim.time}
+        for ds, group, key in targets:
+            name = group.rsplit("/", 1)[1]
+            if key != "value":
                 if self.comm.Get_rank() == 0:
-                    g["step"][t] = sim.step_index
-                    g["time"][t] = sim.time
-                    g["value"][t] = stats[name]
+                    ds[t] = clock[key]
+            elif group.startswith("particles/"):
+                write_rows(ds, gid, data[name](), frame=t)
+            elif self.comm.Get_rank() == 0:
+                ds[t] = stats[name]
         self.f.flush()
         self._steps.append(sim.step_index)
         self._times.append(sim.time)
@@ -369,25 +414,30 @@ class H5MDWriter:
             self.flush_rows()
 
     @_io
-    def flush_rows(self) -> None:
-        """Append the kept thermo rows to ``/observables`` (collective resize, rank 0 writes)."""
+    def flush_rows(self, flush: bool = True) -> None:
+        """Append the kept thermo rows to ``/observables`` (collective resize, rank 0 writes).
+
+        ``flush=False``: leave the file's flush to the caller (a frame's).
+        """
         self.flush_breaks()  # (collective: the broken bonds so far, with every batch)
         rows, self._rows = self._rows, []
         if not rows:
             return
         t = self.n_observations
         m = len(rows)
-        steps = np.array([r["step"] for r in rows], dtype=np.int64)
-        times = np.array([r["time"] for r in rows], dtype=np.float64)
-        for name in self.series:
-            g = self._series_ds(f"observables/{name}")
-            for k in ("step", "time", "value"):
-                g[k].resize(t + m, axis=0)
-            if self.comm.Get_rank() == 0:
-                g["step"][t:] = steps
-                g["time"][t:] = times
-                g["value"][t:] = np.array([r[name] for r in rows])
-        self.f.flush()
+        targets = self._targets([f"observables/{name}" for name in self.series])
+        for ds, _, _ in targets:
+            ds.resize(t + m, axis=0)
+        if self.comm.Get_rank() == 0:
+            for ds, group, key in targets:
+                if key == "value":
+                    name = group[len("observables/") :]
+                    ds[t:] = np.array([r[name] for r in rows])
+                else:
+                    ds[t:] = np.array([r[key] for r in rows], dtype=ds.dtype)
+        self._rows_written = time.monotonic()
+        if flush:
+            self.f.flush()
 
     def record_breaks(self, sim, where) -> None:
         """Keep this step's broken bonds (counted at their smaller-id endpoint)."""
