@@ -150,8 +150,8 @@ def test_the_fronts_searched_within_a_limit_are_those_over_every_row(case, monke
         want = np.flatnonzero(on & (c <= front[np.maximum(lines, 0)] + depth))
         np.testing.assert_array_equal(np.sort(blast.rows_now), want)
         if steps % 10 == 0:  # any limit gives the same fronts as a search of every row
-            want = [a.copy() for a in blast._fronts(fast, st.x, st.n_owned)[:2]]
-            want.append(blast._fronts(fast, st.x, st.n_owned)[2])
+            # (copies: the fronts, ids and rows are views of the search's buffers)
+            want = [a.copy() for a in blast._fronts(fast, st.x, st.n_owned)]
             deepest = blast._deepest
             for lim in (-math.inf, deepest - fast.lattice.r0, deepest, deepest + 1e-3, math.inf):
                 blast._limit = lim

@@ -187,6 +187,60 @@ def local_fronts(
 
 
 @njit(cache=True)
+def front_candidates(best, front, gid, cand):
+    """``cand[k]``: this rank's front id of line ``k`` where its front is the reduced one,
+    else ``_BIG`` (for the reduction of the ids: the smallest among equal fronts)."""
+    for k in range(best.shape[0]):
+        cand[k] = gid[k] if best[k] == front[k] else _BIG
+
+
+@njit(cache=True)
+def front_summary(front, fgid, gid, best_row, loaded, rows):
+    """After both reductions: do all loaded lines have a front, the deepest of them, and
+    this rank's front rows.
+
+    Returns ``(whole, deepest, m)``: ``deepest`` the largest finite front of the
+    loaded lines (``-inf`` if none) [m]; ``rows[:m]`` the owned rows that are the
+    front of their line (this rank's front ``gid[k]`` is the reduced
+    ``fgid[k]``), increasing.
+    """
+    whole = True
+    deepest = -np.inf
+    m = 0
+    for k in range(front.shape[0]):
+        if loaded[k]:
+            v = front[k]
+            if np.isfinite(v):
+                if v > deepest:
+                    deepest = v
+            else:
+                whole = False
+        if gid[k] == fgid[k] and fgid[k] != _BIG:
+            rows[m] = best_row[k]
+            m += 1
+    rows[:m].sort()
+    return whole, deepest, m
+
+
+@njit(cache=True)
+def push_fronts(f, v, rows, axis, f_line, f_rows, v_rows):
+    """Add the line force ``f_line`` [N] to ``f[rows, axis]``; ``f_rows[:m] = f_line``
+    and ``v_rows[:m] = v[rows, axis]`` (``m = len(rows)``), for the work."""
+    for q in range(rows.shape[0]):
+        r = rows[q]
+        f[r, axis] += f_line
+        f_rows[q] = f_line
+        v_rows[q] = v[r, axis]
+
+
+@njit(cache=True)
+def gather_axis(v, rows, axis, out):
+    """``out[:m] = v[rows, axis]``."""
+    for q in range(rows.shape[0]):
+        out[q] = v[rows[q], axis]
+
+
+@njit(cache=True)
 def depth_rows(
     x, mat, n, axis, sign, origin, unit, imax, period, front, depth, limit, counts, rows, lines
 ):  # fmt: skip
@@ -238,7 +292,8 @@ class Blast:
         self._buf = {
             "best": np.empty(nl), "front": np.empty(nl), "gid": np.empty(nl, dtype=np.int64),
             "cand": np.empty(nl, dtype=np.int64), "fgid": np.empty(nl, dtype=np.int64),
-            "row": np.empty(nl, dtype=np.int64),
+            "row": np.empty(nl, dtype=np.int64), "rows": np.empty(nl, dtype=np.int64),
+            "f": np.empty(nl), "v": np.empty(nl),
         }  # fmt: skip
         self.loaded = np.ones(nl, dtype=np.bool_)
         #: the fronts are searched among the rows no deeper than this [m] (_fronts)
@@ -277,7 +332,8 @@ class Blast:
         """Front (``sign * x[axis]``), its id and the owned front rows per loaded line (collective).
 
         Returns ``front`` (``inf`` where a line is empty), ``fgid`` (``_BIG``
-        there) and the owned rows that are the front of their line.
+        there) and the owned rows that are the front of their line, increasing:
+        views of buffers that the next search overwrites.
 
         The search looks only at rows no deeper than ``_limit``: the deepest
         front of the step before plus two sites of a line. A front found so is
@@ -287,18 +343,17 @@ class Blast:
         fronts, the same on every rank. The fronts, ids and rows are the same
         as those of a search over every row, bit for bit.
         """
+        b = self._buf
         front = self._search(sim, x, n, self._limit)
-        on = front[self.loaded]
-        whole = bool(np.all(np.isfinite(on)))
+        whole, deepest, m = front_summary(front, b["fgid"], b["gid"], b["row"], self.loaded,
+                                          b["rows"])  # fmt: skip
         if not whole and self._limit != math.inf:
             front = self._search(sim, x, n, math.inf)
-            on = front[self.loaded]
-            whole = bool(np.all(np.isfinite(on)))
-        self._deepest = float(np.max(on, initial=-math.inf, where=np.isfinite(on)))
+            whole, deepest, m = front_summary(front, b["fgid"], b["gid"], b["row"], self.loaded,
+                                              b["rows"])  # fmt: skip
+        self._deepest = deepest
         self._limit = self._deepest + self._margin if whole else math.inf
-        b = self._buf
-        mine = (b["gid"] == b["fgid"]) & (b["fgid"] != _BIG)
-        return front, b["fgid"], np.sort(b["row"][mine])
+        return front, b["fgid"], b["rows"][:m]
 
     #: a list of _rows_for holds the rows within limit + ROWS_SKINS skins
     ROWS_SKINS = 2.0
@@ -337,7 +392,7 @@ class Blast:
                      self._imax, self._period, self.loaded, limit, b["best"], b["gid"],
                      b["row"])  # fmt: skip
         sim.comm.Allreduce(b["best"], b["front"], op=MPI.MIN)
-        np.copyto(b["cand"], np.where(b["best"] == b["front"], b["gid"], _BIG))
+        front_candidates(b["best"], b["front"], b["gid"], b["cand"])
         sim.comm.Allreduce(b["cand"], b["fgid"], op=MPI.MIN)
         return b["front"]
 
@@ -364,8 +419,7 @@ class Blast:
             self._force_now = 0.0
             return
         front, fgid, front_rows = self._fronts(sim, st.x, n)
-        has = fgid != _BIG
-        self.n_front = int(np.count_nonzero(has))
+        self.n_front = int(np.count_nonzero(fgid != _BIG))
         f_line = self.sign * self.p_now * self.area_per_line
         if self.depth > 0.0:
             nmat = len(sim.mass_of_mat)
@@ -381,11 +435,12 @@ class Blast:
                 line_mass += counts[:, k] * sim.mass_of_mat[k]
             self.rows_now = rows[:m]
             self.f_now = f_line * sim.mass_of_mat[st.mat[self.rows_now]] / line_mass[lines[:m]]
-        else:
-            self.rows_now = front_rows
-            self.f_now = np.full(len(self.rows_now), f_line)
-        sim.f[self.rows_now, self.axis] += self.f_now
-        v = st.v[self.rows_now, self.axis]
+            sim.f[self.rows_now, self.axis] += self.f_now
+            v = st.v[self.rows_now, self.axis]
+        else:  # (compiled: the fronts' force, and f_now and v of the rows for the work)
+            m = len(front_rows)
+            self.rows_now, self.f_now, v = front_rows, self._buf["f"][:m], self._buf["v"][:m]
+            push_fronts(sim.f, st.v, front_rows, self.axis, f_line, self.f_now, v)
         self.work_pending = work_half(sim, float(np.sum(self.f_now * v)))
         # the total force, the same on every rank: P A times the lines that have a front
         force = self.p_now * self.area_per_line * self.n_front
@@ -399,7 +454,11 @@ class Blast:
             self.impulse_positive += j
 
     def after_integrate(self, sim) -> None:
-        v = sim.store.v[self.rows_now, self.axis]  # v_{k+1/2}
+        if self.depth > 0.0:  # v_{k+1/2}
+            v = sim.store.v[self.rows_now, self.axis]
+        else:  # (at most a row per line: the buffer holds them)
+            v = self._buf["v"][: len(self.rows_now)]
+            gather_axis(sim.store.v, self.rows_now, self.axis, v)
         self.work_local += self.work_pending + 0.5 * sim.dt * float(np.dot(self.f_now, v))
         self.work_pending = 0.0
         self._add_impulse(0.5 * sim.dt * self._force_now)  # the half after t_k
