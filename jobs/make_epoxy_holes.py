@@ -94,6 +94,13 @@ dt = "auto"
 dt_safety = 0.5
 thermo_every = 200
 
+[decomposition]
+# A speed setting only (the trajectory is bit for bit the same at any skin): the
+# plate has next to no contacts, so a wider skin costs little per step and halves
+# the rebuilds (2 ranks: 191 -> 87 rebuilds, loop 4.8 -> 3.5 s). contact.distance
+# + skin = 1.6 stays below the second neighbours' 1.73 r0.
+skin = 0.6
+
 [output]
 every = 500"""
 
