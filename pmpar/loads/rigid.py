@@ -82,6 +82,43 @@ def rigid_contacts(x, cand, nc, X, R, K, mask, per, f, rows, fv, push):
 
 
 @njit(cache=True)
+def rigid_push(x, v, cand, nc, X, R, K, mask, per, f, rows, fv):
+    """:func:`rigid_contacts` with ``push``, and the power of the forces on ``v``.
+
+    Returns ``(m, contact_power(fv[:m], v, rows[:m]))`` [W]: one call per body and
+    step instead of two.
+    """
+    m = rigid_contacts(x, cand, nc, X, R, K, mask, per, f, rows, fv, True)
+    return m, contact_power(fv[:m], v, rows[:m])
+
+
+@njit(cache=True)
+def moved2(X, X_c, mask):
+    """``|X - X_c|^2`` over the axes of ``mask`` [m^2], in axis order."""
+    s = 0.0
+    for c in range(X.shape[0]):
+        if mask[c]:
+            s += (X[c] - X_c[c]) * (X[c] - X_c[c])
+    return s
+
+
+@njit(cache=True)
+def kick(out, V, c, F):
+    """``out = V + c F`` elementwise (``out`` may be ``V``): the body's leapfrog."""
+    for k in range(V.shape[0]):
+        out[k] = V[k] + c * F[k]
+
+
+@njit(cache=True)
+def most_contacts(recv):
+    """The largest count in the gathered buffers of :func:`pack_contacts`."""
+    most = 0
+    for p in range(recv.shape[0]):
+        most = max(most, int(recv[p, 0]))
+    return most
+
+
+@njit(cache=True)
 def contact_power(fv, v, rows):
     """``sum_k fv[k] . v[rows[k]]`` [W]: the power of the contact forces ``fv`` on the rows."""
     p = 0.0
@@ -229,9 +266,10 @@ class Rigid:
             self._all = np.arange(n, dtype=np.int64)
         if not sim.contact.enabled:
             return self._all, n
-        moved = (self.X - self._cand_X)[self.mask]
         key = (sim.n_rebuilds, sim.n_refreshes, n)
-        if key != self._cand_key or float(moved @ moved) > sim.skin * sim.skin:
+        # (a support never moves: only the key can make its list stale)
+        moved = self.moving and moved2(self.X, self._cand_X, self.mask) > sim.skin * sim.skin
+        if key != self._cand_key or moved:
             reach = self.R + self.REACH_SKINS * sim.skin
             m = rigid_contacts(sim.store.x, self._all, n, self.X, reach, 0.0, self.mask,
                                self._per, sim.f, self._cand_buf, self._f_buf, False)  # fmt: skip
@@ -248,20 +286,20 @@ class Rigid:
             self._cand_buf = np.empty(n, dtype=np.int64)
             self._f_buf = np.empty((n, len(self.X)))
         cand, nc = self._candidates(sim)
-        m = rigid_contacts(st.x, cand, nc, self.X, self.R, self.K, self.mask, self._per, sim.f,
-                           self._rows_buf, self._f_buf, True)  # fmt: skip
+        m, power = rigid_push(st.x, st.v, cand, nc, self.X, self.R, self.K, self.mask,
+                              self._per, sim.f, self._rows_buf, self._f_buf)  # fmt: skip
         # views: nothing writes the buffers before after_integrate and measure have read
         # them (the candidate search has its own)
         self.rows, self.fv = self._rows_buf[:m], self._f_buf[:m]
-        self.work_pending = work_half(sim, contact_power(self.fv, st.v, self.rows)) if m else 0.0
+        self.work_pending = work_half(sim, power) if m else 0.0
         if not self.moving:  # a support's reaction is read by measure() only: summed there
             self._reaction_due = True
             return
         self.F = self._reaction(sim)
         if sim.step_index == 0 or self.n_contacts == 0:  # (no contact: no kick, exactly V)
-            self.Vk = self.V.copy()
+            self.Vk[:] = self.V
         else:
-            self.Vk = self.V + (0.5 * sim.dt_prev / self.M) * self.F
+            kick(self.Vk, self.V, 0.5 * sim.dt_prev / self.M, self.F)
 
     def _reaction(self, sim) -> np.ndarray:
         """The particles' force on the body at this step [N]: the contacts of all ranks
@@ -284,7 +322,7 @@ class Rigid:
                 self._recv = np.empty((sim.comm.Get_size(), w))
             pack_contacts(self._send, sim.store.gid, rows, fv, self._cap)
             sim.comm.Allgather(self._send, self._recv)
-            most = int(self._recv[:, 0].max())
+            most = most_contacts(self._recv)
             if most <= self._cap:
                 break
             self._cap = 1 << most.bit_length()  # the same on every rank
@@ -305,8 +343,8 @@ class Rigid:
         if self.moving:
             # Eq. 16 on the first step; the two half-kicks around t_k (see Simulation.set_dt)
             h = 0.5 * sim.dt if sim.step_index == 0 else 0.5 * (sim.dt_prev + sim.dt)
-            self.V = self.V + (h / self.M) * self.F
-            self.X = self.X + sim.dt * self.V
+            kick(self.V, self.V, h / self.M, self.F)  # (in place: V, X are the body's own)
+            kick(self.X, self.X, sim.dt, self.V)
 
     def measure(self, sim) -> dict:
         if not self.moving:
