@@ -104,7 +104,17 @@ def _touch() -> None:
 
     from . import kernels
     from .deck import loads
-    from .loads.rigid import contact_power, pack_contacts, rigid_contacts, sum_reaction
+    from .loads.blast import gather_axis, push_fronts
+    from .loads.rigid import (
+        contact_power,
+        kick,
+        most_contacts,
+        moved2,
+        pack_contacts,
+        rigid_contacts,
+        rigid_push,
+        sum_reaction,
+    )
     from .sim import Simulation
 
     for kind, size in (("triangular", "[3.0, 3.0]"), ("fcc", "[2.0, 2.0, 2.0]")):
@@ -120,9 +130,18 @@ def _touch() -> None:
                            np.ones(d, dtype=np.bool_), np.zeros(d), np.zeros_like(st.x), rows,
                            fv, True)  # fmt: skip
         contact_power(fv[:m], st.v, rows[:m])
+        mask, zero = np.ones(d, dtype=np.bool_), np.zeros(d)
+        rigid_push(st.x, st.v, every, st.n_owned, zero, 0.5, 1.0, mask, zero,
+                   np.zeros_like(st.x), rows, fv)  # fmt: skip
+        moved2(zero, zero, mask)
+        kick(np.zeros(d), zero, 1.0, zero)
         buf = np.empty((1, 1 + m * (1 + d)))
         pack_contacts(buf[0], st.gid, rows[:m], fv[:m], m)
+        most_contacts(buf)
         sum_reaction(buf, d, np.zeros(d))
+        # the blast's push without depth (the tiny body's has one)
+        push_fronts(np.zeros_like(st.x), st.v, every[:1], 0, 1.0, np.empty(1), np.empty(1))
+        gather_axis(st.v, every[:1], 0, np.empty(1))
         none = np.zeros(0, dtype=np.int64)
         kernels.merge_pairs(st.gid, none, none, none, none)
         # the contact forces, and which of a step's new pairs the bond kernels sum

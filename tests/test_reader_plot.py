@@ -359,7 +359,7 @@ def test_thermo_rows_go_with_a_frame_once_the_last_batch_is_old(tmp_path, monkey
     w.frame = spy
     sim.run(w)
     w.close()
-    if seconds == 0.0:  # the rows up to each frame, the frame's own among them
+    if seconds == 0.0:  # the rows before each frame (its own row is observed after it)
         assert seen == [(0, 0, 1), (10, 10, 2), (20, 20, 3), (30, 30, 4)]
     else:  # none until the end
         assert seen == [(0, 0, 1), (10, 0, 2), (20, 0, 3), (30, 0, 4)]

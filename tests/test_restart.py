@@ -361,3 +361,64 @@ def test_restart_of_a_file_without_a_newer_series_adds_it(tmp_path):
             assert np.all(np.isnan(v[~after])) and np.array_equal(v[after], w[after]), name
         assert g["value"].attrs["unit"] == want["value"].attrs["unit"]
         assert np.min(f["observables/tup_contacts/value"][()][after]) > 64
+
+
+@pytest.mark.parametrize("layout", ["shared", "per_series"])
+def test_restart_cuts_what_the_run_wrote_after_its_checkpoint(tmp_path, layout):
+    # rows a run wrote after its last checkpoint (here: junk appended to every series)
+    # are cut at the restart, also of a field the restarted deck no longer writes (its
+    # values share the frames' step and time), in the shared layout and in the older
+    # one with a step and time per series
+    from test_loads import WIDE_PRESS
+
+    deck = tmp_path / "press.toml"
+    deck.write_text(WIDE_PRESS.replace("steps = 300", "steps = 80"))
+
+    def run(out, *args):
+        sets = ["--quiet", "--set", "output.checkpoint_every=40", "--set", "output.every=20"]
+        r = run_mpi(2, ["-m", "pmpar", "run", str(deck), *sets, "-o", str(out), *args])
+        assert r.returncode == 0, r.stderr[-2000:]
+
+    run(tmp_path / "ref")
+    out = tmp_path / "run"
+    run(out, "--set", "run.steps=40")
+    with h5py.File(out / "particles.h5", "r+") as f:
+        groups = [g for top in ("observables", "particles/all") for g in f[top].values()]
+        groups = [g for g in groups if isinstance(g, h5py.Group) and "step" in g]
+        if layout == "per_series":
+            for g in groups:
+                for k in ("step", "time"):
+                    a = g[k][()]
+                    del g[k]
+                    g.create_dataset(k, data=a, maxshape=(None,), chunks=(256,))
+        seen = set()
+        for g in groups:  # three rows of junk after the checkpoint, every dataset once
+            for k in ("step", "time", "value"):
+                if g[k].id not in seen:
+                    seen.add(g[k].id)
+                    n = g[k].shape[0]
+                    g[k].resize(n + 3, axis=0)
+                    g[k][n:] = 7 if g[k].dtype.kind == "i" else -1.0
+        shared = f["observables/total/step"].id == f["observables/kinetic/step"].id
+        assert shared == (layout == "shared")
+        velocity = f["particles/all/velocity/value"][:3]
+    fields = '["position", "fracture_density", "fragment"]'
+    run(out, "--restart", str(out / "checkpoint.h5"), "--set", f"output.fields={fields}")
+    with h5py.File(out / "particles.h5", "r") as f, h5py.File(tmp_path / "ref/particles.h5") as r:
+        for name in r["observables"]:
+            for k in ("step", "time", "value"):
+                a, b = f[f"observables/{name}/{k}"][()], r[f"observables/{name}/{k}"][()]
+                assert np.array_equal(a, b), (name, k)
+        for name in ("position", "fracture_density", "fragment"):
+            for k in ("step", "time", "value"):
+                a, b = f[f"particles/all/{name}/{k}"][()], r[f"particles/all/{name}/{k}"][()]
+                assert np.array_equal(a, b), (name, k)
+        # no longer written: cut to the frames before the checkpoint (at step 40; the
+        # restart writes the frame of step 40 again), not left with the junk (in either
+        # layout: with a step and time of its own they are cut alike)
+        before = int(np.count_nonzero(r["particles/all/velocity/step"][()] < 40))
+        v = f["particles/all/velocity/value"][()]
+        assert before == 2 and np.array_equal(v, velocity[:before])
+    from pmpar.io.reader import open_run
+
+    assert open_run(out).frames == before  # (the reader keeps the frames every field has)

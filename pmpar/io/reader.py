@@ -206,7 +206,8 @@ class Run:
                 if n not in known and isinstance(part[n], h5py.Group) and "value" in part[n]
             )
         )
-        # a run that stopped mid-frame may have one field a frame ahead: keep complete frames
+        # a run that stopped mid-frame may have fields a frame ahead of the step and time
+        # (or, in files of earlier versions, of each other): keep complete frames
         lens = [
             min(part[n]["step"].shape[0], part[n]["time"].shape[0], part[n]["value"].shape[0])
             for n in self.fields

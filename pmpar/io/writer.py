@@ -272,25 +272,37 @@ class H5MDWriter:
         f.flush()
 
     def _truncate(self, resume: dict) -> None:
+        """Cut every series to the checkpoint (collective): what the run wrote after it goes.
+
+        The fields and series this run writes are set to the checkpoint's counts;
+        any other series of the file (a field or probe the restarted deck leaves
+        out) is cut to them too where it is longer, so that nothing it wrote
+        after the checkpoint is paired with this run's steps (with the shared
+        step and time) or left beyond them (a pair of its own, as in files of
+        earlier versions).
+        """
         part = self.f["particles/all"]
         for name in self.fields:
             if name not in part:
                 raise RunError(f"restart: {self.path} has no field {name!r} to append to")
-            for k in ("step", "time", "value"):
-                part[name][k].resize(resume["frames"], axis=0)
         obs = self.f["observables"]
-        m = resume["observations"]
-        for name in self.series:
-            if name in obs:
+        frames, m = resume["frames"], resume["observations"]
+        framed = {name for name, _, _ in FRAGMENT_SERIES}
+        mine = {f"particles/all/{name}" for name in self.fields}
+        mine |= {f"observables/{name}" for name in self.series}
+        if "fragment" in self.fields:
+            mine |= {f"observables/{name}" for name in framed}
+        for top, g_all in (("particles/all", part), ("observables", obs)):
+            for name, g in g_all.items():
+                if not (isinstance(g, h5py.Group) and "step" in g and "value" in g):
+                    continue
+                n = frames if top == "particles/all" or name in framed else m
                 for k in ("step", "time", "value"):
-                    obs[name][k].resize(m, axis=0)
+                    if f"{top}/{name}" in mine or g[k].shape[0] > n:
+                        g[k].resize(n, axis=0)
         for name in self.series:  # (after the cut: a new series takes the rows' clock)
             if name not in obs:
                 self._add_series_on_resume(name, m)
-        if "fragment" in self.fields:
-            for name, _, _ in FRAGMENT_SERIES:
-                for k in ("step", "time", "value"):
-                    self.f["observables"][name][k].resize(resume["frames"], axis=0)
         self.f["connectivity/broken_bonds"].resize(resume["broken_rows"], axis=0)
         self.f["parameters"].attrs["ranks_restarted"] = np.int32(self.comm.Get_size())
         self.f.flush()
@@ -382,19 +394,23 @@ class H5MDWriter:
         if labels is not None:
             stats = fragments.statistics(sim, labels)
             groups += [f"observables/{name}" for name, _, _ in FRAGMENT_SERIES]
-        targets = self._targets(groups)  # (the frames' step and time once: shared)
-        for ds, _, _ in targets:
-            ds.resize(t + 1, axis=0)
+        # every value first, then the (shared) step and time: a frame cut short by an
+        # error is one the readers do not count (they take the shortest of the three)
+        targets = self._targets(groups)
         clock = {"step": sim.step_index, "time": sim.time}
-        for ds, group, key in targets:
-            name = group.rsplit("/", 1)[1]
-            if key != "value":
-                if self.comm.Get_rank() == 0:
-                    ds[t] = clock[key]
-            elif group.startswith("particles/"):
-                write_rows(ds, gid, data[name](), frame=t)
-            elif self.comm.Get_rank() == 0:
-                ds[t] = stats[name]
+        for values in (True, False):
+            part = [(ds, group, key) for ds, group, key in targets if (key == "value") == values]
+            for ds, _, _ in part:
+                ds.resize(t + 1, axis=0)
+            for ds, group, key in part:
+                name = group.rsplit("/", 1)[1]
+                if not values:
+                    if self.comm.Get_rank() == 0:
+                        ds[t] = clock[key]
+                elif group.startswith("particles/"):
+                    write_rows(ds, gid, data[name](), frame=t)
+                elif self.comm.Get_rank() == 0:
+                    ds[t] = stats[name]
         self.f.flush()
         self._steps.append(sim.step_index)
         self._times.append(sim.time)
@@ -430,15 +446,16 @@ class H5MDWriter:
         t = self.n_observations
         m = len(rows)
         targets = self._targets([f"observables/{name}" for name in self.series])
-        for ds, _, _ in targets:
-            ds.resize(t + m, axis=0)
-        if self.comm.Get_rank() == 0:
-            for ds, group, key in targets:
-                if key == "value":
-                    name = group[len("observables/") :]
-                    ds[t:] = np.array([r[name] for r in rows])
-                else:
-                    ds[t:] = np.array([r[key] for r in rows], dtype=ds.dtype)
+        for values in (True, False):  # the values, then their steps and times (see frame)
+            part = [(ds, group, key) for ds, group, key in targets if (key == "value") == values]
+            for ds, _, _ in part:
+                ds.resize(t + m, axis=0)
+            if self.comm.Get_rank() == 0:
+                for ds, group, key in part:
+                    if values:
+                        ds[t:] = np.array([r[group[len("observables/") :]] for r in rows])
+                    else:
+                        ds[t:] = np.array([r[key] for r in rows], dtype=ds.dtype)
         self._rows_written = time.monotonic()
         if flush:
             self.f.flush()

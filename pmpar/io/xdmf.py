@@ -340,7 +340,8 @@ def _describe(f) -> dict:
                 f"{f.filename}: {name}/value is {value.dtype} {value.shape}, "
                 f"expected {_NUMPY[tuple(dtype)]} [T]{list(tail)}"
             )
-        # a frame is complete once every field has it (the writer grows them in turn)
+        # a frame is complete once every field and the step and time have it (the
+        # writer grows the values first, then the step and time they share)
         stored[name] = value.shape[0]
         n_frames = min(n_frames, value.shape[0], part[name]["time"].shape[0])
     for name, dtype in STATIC.items():
