@@ -98,8 +98,16 @@ steps = 2
 
 
 def _touch() -> None:
-    """Run two steps of a tiny 2D and 3D body on this rank alone: every kernel, with
-    the signatures the step loop really uses, is compiled or loaded from the cache."""
+    """Run two steps of a tiny 2D and 3D body on this rank alone, and call the kernels of
+    rigid bodies, the blast and contact it does not reach: the kernels most steps of a
+    run use are compiled or loaded from the cache, with the signatures the step loop
+    really uses.
+
+    Not all of them: those that only some runs reach (bonds across a period, the
+    refresh of fast rows, the scan of broken bonds, friction, fragments, the body's
+    dt checks) compile or load where a run first needs them, each rank at once.
+    Loading them all here would cost every run's start-up about 10 ms a kernel.
+    """
     from mpi4py import MPI
 
     from . import kernels

@@ -366,17 +366,20 @@ def test_restart_of_a_file_without_a_newer_series_adds_it(tmp_path):
 @pytest.mark.parametrize("layout", ["shared", "per_series"])
 def test_restart_cuts_what_the_run_wrote_after_its_checkpoint(tmp_path, layout):
     # rows a run wrote after its last checkpoint (here: junk appended to every series)
-    # are cut at the restart, also of a field the restarted deck no longer writes (its
-    # values share the frames' step and time), in the shared layout and in the older
-    # one with a step and time per series
+    # are cut at the restart, also of a field and a probe the restarted deck no longer
+    # writes (their values share the frames' or the rows' step and time), in the shared
+    # layout and in the older one with a step and time per series
     from test_loads import WIDE_PRESS
 
     deck = tmp_path / "press.toml"
-    deck.write_text(WIDE_PRESS.replace("steps = 300", "steps = 80"))
+    probe = '[[probe]]\nname = "mid"\npoint = [0.15, 0.004]\n'
+    deck.write_text(WIDE_PRESS.replace("steps = 300", "steps = 80") + probe)
+    dropped = tmp_path / "press_without_probe.toml"  # (the restart's deck)
+    dropped.write_text(WIDE_PRESS.replace("steps = 300", "steps = 80"))
 
-    def run(out, *args):
+    def run(out, *args, path=deck):
         sets = ["--quiet", "--set", "output.checkpoint_every=40", "--set", "output.every=20"]
-        r = run_mpi(2, ["-m", "pmpar", "run", str(deck), *sets, "-o", str(out), *args])
+        r = run_mpi(2, ["-m", "pmpar", "run", str(path), *sets, "-o", str(out), *args])
         assert r.returncode == 0, r.stderr[-2000:]
 
     run(tmp_path / "ref")
@@ -402,10 +405,17 @@ def test_restart_cuts_what_the_run_wrote_after_its_checkpoint(tmp_path, layout):
         shared = f["observables/total/step"].id == f["observables/kinetic/step"].id
         assert shared == (layout == "shared")
         velocity = f["particles/all/velocity/value"][:3]
+        probed = f["observables/mid/value"][:3]
     fields = '["position", "fracture_density", "fragment"]'
-    run(out, "--restart", str(out / "checkpoint.h5"), "--set", f"output.fields={fields}")
+    restart = ("--restart", str(out / "checkpoint.h5"), "--set", f"output.fields={fields}")
+    run(out, *restart, path=dropped)  # (without the probe, and without velocity frames)
     with h5py.File(out / "particles.h5", "r") as f, h5py.File(tmp_path / "ref/particles.h5") as r:
+        rows = int(np.count_nonzero(r["observables/total/step"][()] < 40))
         for name in r["observables"]:
+            if name == "mid":  # the probe's series: the rows before the checkpoint
+                a, b = f[f"observables/{name}/value"][()], r[f"observables/{name}/value"][:rows]
+                assert rows == 2 and np.array_equal(a, b), name
+                continue
             for k in ("step", "time", "value"):
                 a, b = f[f"observables/{name}/{k}"][()], r[f"observables/{name}/{k}"][()]
                 assert np.array_equal(a, b), (name, k)
@@ -419,6 +429,7 @@ def test_restart_cuts_what_the_run_wrote_after_its_checkpoint(tmp_path, layout):
         before = int(np.count_nonzero(r["particles/all/velocity/step"][()] < 40))
         v = f["particles/all/velocity/value"][()]
         assert before == 2 and np.array_equal(v, velocity[:before])
+        assert np.array_equal(f["observables/mid/value"][()], probed[:rows])
     from pmpar.io.reader import open_run
 
     assert open_run(out).frames == before  # (the reader keeps the frames every field has)

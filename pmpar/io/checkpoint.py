@@ -41,7 +41,8 @@ FORMAT_VERSION = 5
 #: formats read besides FORMAT_VERSION: 4 lacks only ``friction_work``, which a run
 #: written by a pmpar without friction has not got (0)
 READS = (4, 5)
-#: deck sections that must be the same to continue a run (run and output may change)
+#: deck sections that must be the same to continue a run (run, output and the
+#: measurements, probe and monitor, may change)
 PHYSICS = (
     "lattice", "material", "region", "boundary", "initial", "decomposition", "load", "contact",
 )  # fmt: skip
@@ -201,7 +202,7 @@ def _check(sim, path: Path) -> str | None:
             if a.get(f"deck_{k}") != mine[k]:
                 return (
                     f"restart: the deck's [{k}] differs from the one that wrote {path}; "
-                    f"only [run] and [output] may change on restart"
+                    f"only [run], [output], [[probe]] and [[monitor]] may change on restart"
                 )
         if int(a["n_particles"]) != sim.n_total:
             return (
