@@ -43,6 +43,7 @@ from .. import __version__
 from ..comm import fragments
 from ..deck import LAWS
 from ..errors import OutputError, RunError
+from ..kernels import break_events
 from .parallel import append_table, write_rows
 from .reader import WRITING
 from .series import OBSERVABLES, UNITS
@@ -464,18 +465,10 @@ class H5MDWriter:
         """Keep this step's broken bonds (counted at their smaller-id endpoint)."""
         rows, slots = where
         st = sim.store
-        j = st.nbr[rows, slots]
-        lower = st.gid[rows] < st.gid[j]
-        rows, j = rows[lower], j[lower]
-        if not len(rows):
-            return
         ev = np.empty((len(rows), 4 + self.dim))
-        ev[:, 0] = st.gid[rows]
-        ev[:, 1] = st.gid[j]
-        ev[:, 2] = sim.step_index
-        ev[:, 3] = sim.time
-        ev[:, 4:] = 0.5 * (st.x[rows] + st.x[j])
-        self._events.append(ev)
+        m = break_events(st.gid, st.x, st.nbr, rows, slots, float(sim.step_index), sim.time, ev)
+        if m:
+            self._events.append(ev[:m])
 
     @_io
     def flush_breaks(self) -> None:

@@ -10,7 +10,8 @@ module                              what it holds
 ==================================  ====================================================
 :mod:`~pmpar.kernels.state`         bond slot states (``NO_BOND``, ``INTACT``,
                                     ``BROKEN``, ``BROKEN_NOW``, ``WRAP``), ``_bonded``,
-                                    :func:`take_broken_now` (the break log)
+                                    :func:`take_broken_now` and :func:`break_events`
+                                    (the break log)
 :mod:`~pmpar.kernels.laws`          the law table's columns and one bond's force,
                                     potential and breaking energy (Eqs. 1, 15, the
                                     softening law): ``_ipow``, ``_pow_neg``,
@@ -135,7 +136,7 @@ from .plan import (
 from .rng import uniform
 from .runs import _SCRATCH, _TERMS, RUN_MAX, RUN_MIN_2D, RUN_MIN_3D, bond_runs, refresh_spans
 from .separation import _half, _sep, _sep_into, _wrap
-from .state import BROKEN, BROKEN_NOW, INTACT, NO_BOND, WRAP, take_broken_now
+from .state import BROKEN, BROKEN_NOW, INTACT, NO_BOND, WRAP, break_events, take_broken_now
 
 __all__ = [
     # bond states (state)
@@ -145,6 +146,7 @@ __all__ = [
     "BROKEN_NOW",
     "WRAP",
     "take_broken_now",
+    "break_events",
     # bond forces (bonds, runs, plan)
     "bond_forces_pull",
     "bond_forces_push",

@@ -84,3 +84,29 @@ def take_broken_now(state):
 def _broken(st):
     """Is a slot in state ``st`` a broken bond (BROKEN, or BROKEN_NOW in this step)?"""
     return st == BROKEN or st == BROKEN_NOW
+
+
+@njit(cache=True)
+def break_events(gid, x, nbr, rows, slots, step, time, out):
+    """The break log's rows of this step's broken bonds, each at its smaller-id end.
+
+    For each ``(rows[k], slots[k])`` whose row has the smaller global id of the
+    bond's two, in the order given, a row of ``out`` (at least ``len(rows)``
+    rows, ``4 + d`` columns): ``id_i, id_j, step, time [s]`` and the bond's
+    midpoint ``0.5 (x_i + x_j)`` [m]. Returns how many rows were written.
+    """
+    d = x.shape[1]
+    m = 0
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        j = nbr[i, slots[k]]
+        if not gid[i] < gid[j]:
+            continue
+        out[m, 0] = gid[i]
+        out[m, 1] = gid[j]
+        out[m, 2] = step
+        out[m, 3] = time
+        for c in range(d):
+            out[m, 4 + c] = 0.5 * (x[i, c] + x[j, c])
+        m += 1
+    return m
