@@ -334,23 +334,31 @@ class H5MDWriter:
         """The ``step``, ``time`` and ``value`` datasets of an H5MD time series."""
         return {k: self._ds(f"{group}/{k}") for k in ("step", "time", "value")}
 
-    def _targets(self, groups: list[str]) -> list:
-        """``(dataset, group, key)`` of the series ``groups``, each dataset once.
+    def _targets(self, groups: list[str]) -> tuple[list, list]:
+        """The datasets of the series ``groups``, each once: ``(values, clocks)``.
 
-        A ``step`` or ``time`` that series share (hard links, :meth:`_series`;
-        a file of an older version has one per series) is listed with the
-        first series that holds it: a batch resizes and writes it once.
+        Lists of ``(dataset, column)``: a series' ``value`` with the series' name,
+        then the ``step`` and ``time`` with ``"step"`` and ``"time"`` (the keys
+        of a thermo row alike). A ``step`` or ``time`` that series share (hard
+        links, :meth:`_series`; a file of an older version has one per series)
+        is listed once: a batch resizes and writes it once. Callers write the
+        values first, then the clocks, so a frame or batch cut short by an
+        error is one the readers do not count (they take the shortest of the
+        three).
         """
         out = self._handles.get(tuple(groups))  # (kept with the handles: listing a 2D
         if out is not None:  # wall's 26 series took 0.6 ms, at every frame)
             return out
-        out, seen = [], set()
-        self._handles[tuple(groups)] = out
+        values, clocks, seen = [], [], set()
         for group in groups:
             for key, ds in self._series_ds(group).items():
                 if ds.id not in seen:
                     seen.add(ds.id)
-                    out.append((ds, group, key))
+                    if key == "value":
+                        values.append((ds, group.rsplit("/", 1)[1]))
+                    else:
+                        clocks.append((ds, key))
+        out = self._handles[tuple(groups)] = (values, clocks)
         return out
 
     @property
@@ -395,23 +403,15 @@ class H5MDWriter:
         if labels is not None:
             stats = fragments.statistics(sim, labels)
             groups += [f"observables/{name}" for name, _, _ in FRAGMENT_SERIES]
-        # every value first, then the (shared) step and time: a frame cut short by an
-        # error is one the readers do not count (they take the shortest of the three)
-        targets = self._targets(groups)
         clock = {"step": sim.step_index, "time": sim.time}
-        for values in (True, False):
-            part = [(ds, group, key) for ds, group, key in targets if (key == "value") == values]
-            for ds, _, _ in part:
+        for part in self._targets(groups):  # every value, then the (shared) step and time
+            for ds, _ in part:
                 ds.resize(t + 1, axis=0)
-            for ds, group, key in part:
-                name = group.rsplit("/", 1)[1]
-                if not values:
-                    if self.comm.Get_rank() == 0:
-                        ds[t] = clock[key]
-                elif group.startswith("particles/"):
-                    write_rows(ds, gid, data[name](), frame=t)
+            for ds, col in part:
+                if col in data:  # a field (collective)
+                    write_rows(ds, gid, data[col](), frame=t)
                 elif self.comm.Get_rank() == 0:
-                    ds[t] = stats[name]
+                    ds[t] = clock[col] if col in clock else stats[col]
         self.f.flush()
         self._steps.append(sim.step_index)
         self._times.append(sim.time)
@@ -446,17 +446,12 @@ class H5MDWriter:
             return
         t = self.n_observations
         m = len(rows)
-        targets = self._targets([f"observables/{name}" for name in self.series])
-        for values in (True, False):  # the values, then their steps and times (see frame)
-            part = [(ds, group, key) for ds, group, key in targets if (key == "value") == values]
-            for ds, _, _ in part:
+        for part in self._targets([f"observables/{name}" for name in self.series]):
+            for ds, _ in part:  # the values, then their step and time (_targets)
                 ds.resize(t + m, axis=0)
             if self.comm.Get_rank() == 0:
-                for ds, group, key in part:
-                    if values:
-                        ds[t:] = np.array([r[group[len("observables/") :]] for r in rows])
-                    else:
-                        ds[t:] = np.array([r[key] for r in rows], dtype=ds.dtype)
+                for ds, col in part:
+                    ds[t:] = np.array([r[col] for r in rows], dtype=ds.dtype)
         self._rows_written = time.monotonic()
         if flush:
             self.f.flush()

@@ -223,21 +223,20 @@ def front_summary(front, fgid, gid, best_row, loaded, rows):
 
 
 @njit(cache=True)
-def push_fronts(f, v, rows, axis, f_line, f_rows, v_rows):
-    """Add the line force ``f_line`` [N] to ``f[rows, axis]``; ``f_rows[:m] = f_line``
-    and ``v_rows[:m] = v[rows, axis]`` (``m = len(rows)``), for the work."""
-    for q in range(rows.shape[0]):
-        r = rows[q]
-        f[r, axis] += f_line
-        f_rows[q] = f_line
-        v_rows[q] = v[r, axis]
-
-
-@njit(cache=True)
 def gather_axis(v, rows, axis, out):
     """``out[:m] = v[rows, axis]``."""
     for q in range(rows.shape[0]):
         out[q] = v[rows[q], axis]
+
+
+@njit(cache=True)
+def push_fronts(f, v, rows, axis, f_line, f_rows, v_rows):
+    """Add the line force ``f_line`` [N] to ``f[rows, axis]``; ``f_rows[:m] = f_line``
+    and ``v_rows[:m] = v[rows, axis]`` (``m = len(rows)``), for the work."""
+    for q in range(rows.shape[0]):
+        f[rows[q], axis] += f_line
+        f_rows[q] = f_line
+    gather_axis(v, rows, axis, v_rows)
 
 
 @njit(cache=True)
