@@ -73,14 +73,15 @@ def _sim(kind, law, extra=""):
     return make_sim(DECK.format(kind=kind, law=law, lo0=[0.0] * len(c["size"]), **c))
 
 
-def _forces(sim, x, split, f_ext=None, want_energy=True, n_own=None):
+def _forces(sim, x, split, f_ext=None, want_energy=True, n_own=None, scalar=False):
     """Forces, states and counts with rows split as pull [0, lo), push [lo, hi), pull [hi, n).
 
     The kernels add the bond forces to ``f_ext`` (external forces; zero if None),
     and the contact of the broken bonds' pairs (the deck's contact distance and
     stiffness, as a Simulation passes them).
     With ``n_own`` the runs vectorise rows bonded to the pull rows ``hi..n_own-1``
-    (as a Simulation's do).
+    (as a Simulation's do); with ``scalar`` the push takes every run by its
+    scalar rows (the same runs, none vectorised).
     """
     st = sim.store
     n = st.n_owned
@@ -95,9 +96,11 @@ def _forces(sim, x, split, f_ext=None, want_energy=True, n_own=None):
     lo, hi = split
     rows = kernels.rows_pulling_below(st.nbr, state, lo, hi, sim.backward)
     runs = None
-    if n_own is not None:
+    if n_own is not None or scalar:
         runs = kernels.bond_runs(st.nbr, state, sim.forward_slots, lo, hi, st.mat,
                                  sim.pair_law, sim.law_table, n_own=n_own)  # fmt: skip
+    if scalar:
+        runs = runs[:3] + (np.zeros_like(runs[3]),) + runs[4:]
     tot = np.array(
         kernels.bond_forces_push(
             x,
@@ -128,8 +131,9 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
     branches), no energies: regular runs of rows go through the vectorised loops.
 
     Same forces, states and counts as pulling every bond row by row, for any
-    split of the rows, with bonds breaking in some runs (those fall back to
-    the scalar rows) and external forces already in f.
+    split of the rows, with bonds breaking in some runs (those runs stay
+    vectorised: the breaks are taken in the run) and external forces already in
+    f; and the failure energy summed bitwise as the push's scalar rows sum it.
     """
     sim = _sim(kind, law)
     sim.rebuild()
@@ -152,8 +156,8 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
         assert np.all(run_law[vec] == 0)  # one material, its law vectorised
         assert np.array_equal(np.diff(starts) > 0, np.ones(len(vec), bool))  # no empty runs
         assert starts[0] == split[0] and starts[-1] == split[1]
-        # most rows are in vectorised runs; some of those runs break a bond (and
-        # fall back to the scalar rows), others do not
+        # most rows are in vectorised runs; some of those runs break a bond, others
+        # do not
         assert np.diff(starts)[vec].sum() > 0.6 * (split[1] - split[0]), split
         assert np.all(span[vec, :, 0] >= 0), split  # lattice lines: the intact rows are one range
         broke = np.add.reduceat(breaks[split[0] : split[1]], starts[:-1] - split[0]) > 0
@@ -170,6 +174,12 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
             assert np.array_equal(s2, ref[1]), (split, own)
             assert (c[1], c[3]) == (ref[2][1], ref[2][3]), (split, own)
             assert c[2] == pytest.approx(ref[2][2], rel=1e-12), (split, own)
+            # (pull sums the failure energies in another order; the push's scalar rows
+            # in the vectorised runs' order)
+            f_s, s_s, c_s = _forces(sim, x, split, f_ext, want_energy=False, n_own=own,
+                                    scalar=True)  # fmt: skip
+            assert np.array_equal(f_s.view(np.int64), f.view(np.int64)), (split, own)
+            assert np.array_equal(s_s, s2) and c_s[1:4] == c[1:4], (split, own)
 
 
 def test_short_2d_runs_of_a_thin_beam_are_vectorised_bitwise():
@@ -203,7 +213,7 @@ def test_short_2d_runs_of_a_thin_beam_are_vectorised_bitwise():
 @pytest.mark.parametrize("want_energy", [False, True])
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])
 def test_run_flags_follow_breaking_bonds(kind, want_energy):
-    """Runs are built once per rebuild; a bond that breaks voids its run's intact-row spans.
+    """Runs are built once per rebuild; a bond that breaks voids its slot's intact-row span.
 
     The push kernel is called twice with the same runs, as between two
     rebuilds: the first call breaks bonds inside vectorised runs whose slots
@@ -229,13 +239,17 @@ def test_run_flags_follow_breaking_bonds(kind, want_energy):
     x1 = st.x + rng.normal(scale=0.005 * r0, size=st.x.shape)
     f1 = np.zeros_like(x1)
     kernels.bond_forces_push(x1, st.mat, 0, n, *args, f1, want_energy, *tail, runs=runs)
-    broke_rows = np.any(state[:, sim.forward_slots] == kernels.BROKEN_NOW, axis=1)
+    broke_slots = state[:, sim.forward_slots] == kernels.BROKEN_NOW  # (row, t)
     state[state == kernels.BROKEN_NOW] = kernels.BROKEN  # as the simulation logs them
-    broke = np.add.reduceat(broke_rows, starts[:-1]) > 0
+    broke_t = np.add.reduceat(broke_slots, starts[:-1], axis=0) > 0  # (run, t)
+    broke = broke_t.any(axis=1)
     hit = broke & vec
     assert np.all(span0[vec, :, 0] >= 0)  # a pristine block: every span known
     assert hit.sum() > 2 and (vec & ~broke).sum() > 2
-    assert np.all(span[hit, :, 0] == -1) and np.array_equal(span[~broke], span0[~broke])
+    # a slot in which a bond broke lost its span; the run's other slots kept theirs
+    assert (broke_t[hit] & ~broke_t[hit].all(axis=1)[:, None]).any()  # some slots kept
+    assert np.all(span[:, :, 0][broke_t] == -1)
+    assert np.array_equal(span[~broke_t], span0[~broke_t])
     # second call: gentle positions, no new break
     x2 = st.x + rng.normal(scale=1e-4 * r0, size=st.x.shape)
     ref = np.zeros_like(x2)
@@ -405,7 +419,8 @@ def test_fused_step_is_bitwise_the_plain_step(kind, law):
     """A fused step (most rows advanced inside the push kernel) equals force + leapfrog.
 
     With ``law="one"`` (one linear law) the regular runs are advanced by the
-    vectorised loops.
+    vectorised loops. The break log sees both ends of every bond that breaks at
+    ``x_k`` in either (the fused push holds them: the same midpoints).
     """
     runs = []
     for fuse in (False, True):
@@ -413,6 +428,16 @@ def test_fused_step_is_bitwise_the_plain_step(kind, law):
         rng = np.random.default_rng(2)
         sim.rebuild()
         st = sim.store
+        events = []
+
+        def log(sim, where, events=events):
+            rows, slots = where
+            ev = np.empty((len(rows), 4 + sim.store.x.shape[1]))
+            st = sim.store
+            m = kernels.break_events(st.gid, st.x, st.nbr, rows, slots, 0.0, 0.0, ev)
+            events.append(ev[:m].copy())
+
+        sim.on_break = log
         st.v[:] = rng.normal(scale=30.0, size=st.v.shape)  # fast enough to break bonds
         for _ in range(60):
             if fuse:
@@ -423,11 +448,13 @@ def test_fused_step_is_bitwise_the_plain_step(kind, law):
         assert sim.n_rebuilds + sim.n_refreshes > 2  # list updates on the way
         assert contact_pairs(sim) > 0  # and contacts
         assert law != "one" or sim.runs[3].any()  # vectorised runs
-        runs.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), sim.broken_local))
-    (x0, v0, s0, b0), (x1, v1, s1, b1) = runs
+        runs.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), sim.broken_local,
+                     np.concatenate(events)))  # fmt: skip
+    (x0, v0, s0, b0, e0), (x1, v1, s1, b1, e1) = runs
     assert b0 > 0  # bonds broke, contact pairs were added on the way
     assert np.array_equal(x0, x1) and np.array_equal(v0, v1) and np.array_equal(s0, s1)
-    assert b0 == b1
+    assert b0 == b1 and len(e0) == b0
+    assert np.array_equal(e0.view(np.int64), e1.view(np.int64))  # the same midpoints
 
 
 @pytest.mark.parametrize("kind", ["triangular", "fcc"])

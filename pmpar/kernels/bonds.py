@@ -32,6 +32,8 @@ from .runs import (
     RUN_MAX,
     _advance_rows2,
     _advance_rows3,
+    _run_breaks2,
+    _run_breaks3,
     _run_sum2,
     _run_sum3,
     _run_terms2,
@@ -252,110 +254,121 @@ def _make_bond_kernels(D):
                 kb = cfac * S0b  # its contact over broken bonds, as the scalar rows
                 # (D and the kind compile-time constants: numba prunes the other loops)
                 if D == 3 and ljb:
-                    whole = _run_terms3_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                           rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
+                    brk = _run_terms3_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
+                                         rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 elif D == 3 and softb:
-                    whole = _run_terms3_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                             rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
-                elif D == 3:
-                    whole = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
-                                        Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
-                elif ljb:
-                    whole = _run_terms2_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
+                    brk = _run_terms3_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
                                            rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
+                elif D == 3:
+                    brk = _run_terms3(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
+                                      Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
+                elif ljb:
+                    brk = _run_terms2_lj(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
+                                         rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 elif softb:
-                    whole = _run_terms2_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
-                                             rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
+                    brk = _run_terms2_soft(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb,
+                                           rcb, Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
                 else:
-                    whole = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
-                                        Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
-                if whole:
+                    brk = _run_terms2(xf, sf, a, m, fwd, offs, span, b, S0b, r0b, rtb, rcb,
+                                      Gb, Hb, ipb, iqb, rpb, dc, kb, T)  # fmt: skip
+                if brk:
+                    # bonds of the run break now: broken, counted and their terms made contact
+                    # terms as the scalar rows do (the rest of the run stays vectorised)
                     if D == 3:
-                        _run_sum3(ff, a, m, offs, order, b, T)
+                        n_broken, n_slots, e_broken = _run_breaks3(
+                            x, state, a, m, fwd, offs, span, b, brk, T, rtb, rcb, dc, kb, lw, laws,
+                            opposite, hi, hold, fuse, n_broken, n_slots, e_broken,
+                        )  # fmt: skip
                     else:
-                        _run_sum2(ff, a, m, offs, order, b, T)
-                    if fuse:
-                        # fused leapfrog (Eqs. 17-18) of the run, bitwise leapfrog(): written
-                        # out here, since an inlined call increfs and decrefs every array it
-                        # is passed, atomically, once per run
-                        odd = 0  # rows held, with a boundary velocity or another material
-                        m0 = mat[a]
-                        for i in range(a, e):
-                            odd += (hold[i] != 0) | (bc[i] >= 0) | (mat[i] != m0)
-                        if odd and D == 3:  # (D a constant: numba prunes the other branch)
-                            max_disp2, w_ext = _advance_rows3(
-                                x, v, f, a, e, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
-                                hold, state, everyone, max_disp2, w_ext, exact,
-                            )  # fmt: skip
-                        elif odd:
-                            max_disp2, w_ext = _advance_rows2(
-                                x, v, f, a, e, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
-                                hold, state, everyone, max_disp2, w_ext, exact,
-                            )  # fmt: skip
-                        else:
-                            # flat loops over the row-interleaved components (vectorised);
-                            # X_ORG is x_org tiled RUN_MAX times, D2 scratch (one spare slot)
-                            mass = mass_of_mat[m0]
-                            base = d * a
-                            if exact:
-                                for q in range(d * m):
-                                    g = np.uint64(base + q)
-                                    # all loads before the stores: x, v and f lie at the same
-                                    # offsets modulo 4 kB, and a load after a store there waits
-                                    fq = ff[g]
-                                    vq = vf[g]
-                                    xq = xf[g]
-                                    rq = rf[g]
-                                    acc = fq / mass
-                                    vn = vq + dt * acc
-                                    xn = xq + dt * vn
-                                    dd = (xn - X_ORG[q]) - rq
-                                    ff[g] = 0.0  # used up: the next step accumulates into it
-                                    vf[g] = vn
-                                    xf[g] = xn
-                                    D2[q] = dd * dd
-                            else:  # the same update; no x_ref read, velocities kept instead
-                                for q in range(d * m):
-                                    g = np.uint64(base + q)
-                                    fq = ff[g]
-                                    vq = vf[g]
-                                    xq = xf[g]
-                                    acc = fq / mass
-                                    vn = vq + dt * acc
-                                    xn = xq + dt * vn
-                                    ff[g] = 0.0
-                                    vf[g] = vn
-                                    xf[g] = xn
-                                    D2[q] = vn * vn
-                            # in bound mode first a vectorised look at the bit patterns
-                            # (non-negative doubles order like int64): no entry above
-                            # the running max and none negative as int64 (so no NaN,
-                            # no -0.0), then no row can raise it, and the row-by-row
-                            # pass below is skipped
-                            look = not exact
-                            if look:
-                                D2[d * m] = max_disp2
-                                top = D2i[d * m]
-                                hi_b = np.int64(0)
-                                lo_b = np.int64(0)
-                                for q in range(d * m):
-                                    hi_b = max(hi_b, D2i[q])
-                                    lo_b = min(lo_b, D2i[q])
-                                look = lo_b >= 0 and hi_b <= top
-                            for k in range(0 if look else m):
-                                q = d * k
-                                if exact:  # = 0 + dd0^2 + dd1^2 (+ dd2^2), as row by row
-                                    disp2 = D2[q] + D2[q + 1]
-                                    if d == 3:
-                                        disp2 += D2[q + 2]
-                                else:
-                                    disp2 = max(max(0.0, D2[q]), D2[q + 1])  # as row by row
-                                    if d == 3:
-                                        disp2 = max(disp2, D2[q + 2])
-                                if disp2 > max_disp2 and _watched(state, a + k, everyone, Z):
-                                    max_disp2 = disp2
-                    continue
-                # a bond of the run breaks now: the scalar rows below take the run
+                        n_broken, n_slots, e_broken = _run_breaks2(
+                            x, state, a, m, fwd, offs, span, b, brk, T, rtb, rcb, dc, kb, lw, laws,
+                            opposite, hi, hold, fuse, n_broken, n_slots, e_broken,
+                        )  # fmt: skip
+                if D == 3:
+                    _run_sum3(ff, a, m, offs, order, b, T)
+                else:
+                    _run_sum2(ff, a, m, offs, order, b, T)
+                if fuse:
+                    # fused leapfrog (Eqs. 17-18) of the run, bitwise leapfrog(): written
+                    # out here, since an inlined call increfs and decrefs every array it
+                    # is passed, atomically, once per run
+                    odd = 0  # rows held, with a boundary velocity or another material
+                    m0 = mat[a]
+                    for i in range(a, e):
+                        odd += (hold[i] != 0) | (bc[i] >= 0) | (mat[i] != m0)
+                    if odd and D == 3:  # (D a constant: numba prunes the other branch)
+                        max_disp2, w_ext = _advance_rows3(
+                            x, v, f, a, e, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
+                            hold, state, everyone, max_disp2, w_ext, exact,
+                        )  # fmt: skip
+                    elif odd:
+                        max_disp2, w_ext = _advance_rows2(
+                            x, v, f, a, e, mat, mass_of_mat, dt, bc, bc_vel, x_ref, x_org,
+                            hold, state, everyone, max_disp2, w_ext, exact,
+                        )  # fmt: skip
+                    else:
+                        # flat loops over the row-interleaved components (vectorised);
+                        # X_ORG is x_org tiled RUN_MAX times, D2 scratch (one spare slot)
+                        mass = mass_of_mat[m0]
+                        base = d * a
+                        if exact:
+                            for q in range(d * m):
+                                g = np.uint64(base + q)
+                                # all loads before the stores: x, v and f lie at the same
+                                # offsets modulo 4 kB, and a load after a store there waits
+                                fq = ff[g]
+                                vq = vf[g]
+                                xq = xf[g]
+                                rq = rf[g]
+                                acc = fq / mass
+                                vn = vq + dt * acc
+                                xn = xq + dt * vn
+                                dd = (xn - X_ORG[q]) - rq
+                                ff[g] = 0.0  # used up: the next step accumulates into it
+                                vf[g] = vn
+                                xf[g] = xn
+                                D2[q] = dd * dd
+                        else:  # the same update; no x_ref read, velocities kept instead
+                            for q in range(d * m):
+                                g = np.uint64(base + q)
+                                fq = ff[g]
+                                vq = vf[g]
+                                xq = xf[g]
+                                acc = fq / mass
+                                vn = vq + dt * acc
+                                xn = xq + dt * vn
+                                ff[g] = 0.0
+                                vf[g] = vn
+                                xf[g] = xn
+                                D2[q] = vn * vn
+                        # in bound mode first a vectorised look at the bit patterns
+                        # (non-negative doubles order like int64): no entry above
+                        # the running max and none negative as int64 (so no NaN,
+                        # no -0.0), then no row can raise it, and the row-by-row
+                        # pass below is skipped
+                        look = not exact
+                        if look:
+                            D2[d * m] = max_disp2
+                            top = D2i[d * m]
+                            hi_b = np.int64(0)
+                            lo_b = np.int64(0)
+                            for q in range(d * m):
+                                hi_b = max(hi_b, D2i[q])
+                                lo_b = min(lo_b, D2i[q])
+                            look = lo_b >= 0 and hi_b <= top
+                        for k in range(0 if look else m):
+                            q = d * k
+                            if exact:  # = 0 + dd0^2 + dd1^2 (+ dd2^2), as row by row
+                                disp2 = D2[q] + D2[q + 1]
+                                if d == 3:
+                                    disp2 += D2[q + 2]
+                            else:
+                                disp2 = max(max(0.0, D2[q]), D2[q + 1])  # as row by row
+                                if d == 3:
+                                    disp2 = max(disp2, D2[q + 2])
+                            if disp2 > max_disp2 and _watched(state, a + k, everyone, Z):
+                                max_disp2 = disp2
+                continue
             for i in range(a, e):
                 fi0 = f[i, 0]
                 fi1 = f[i, 1]
@@ -395,6 +408,10 @@ def _make_bond_kernels(D):
                         n_broken += 1
                         e_broken += _fail_energy(law, r, laws)
                         broke = True
+                        if span[b, t, 0] >= 0:
+                            # the slot's intact rows are no longer a known range (a slot
+                            # of broken rows only, <= -2, had no bond to break)
+                            span[b, t, 0] = -1
                         if j < hi:
                             state[j, opposite[s]] = BROKEN_NOW
                             n_slots += 1
@@ -429,12 +446,6 @@ def _make_bond_kernels(D):
                 f[i, 1] = fi1
                 if d == 3:
                     f[i, 2] = fi2
-                if broke:
-                    # the intact rows of the run's slots are no longer a known range (a
-                    # slot of broken rows only, <= -2, had no bond to break)
-                    for t in range(ZH):
-                        if span[b, t, 0] >= 0:
-                            span[b, t, 0] = -1
                 if fuse and hold[i] == 0 and broke:
                     hold[i] = 2  # a bond broke: the log wants x_k; leapfrog() advances it
                 elif fuse and hold[i] == 0:

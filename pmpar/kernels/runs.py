@@ -6,9 +6,11 @@ of consecutive rows of one material in which the partner in each forward
 slot is a fixed number of rows further on (a line of the lattice). The push
 kernel (:mod:`pmpar.kernels.bonds`) computes such a run with the loops of
 :func:`_make_run_kernels`: the terms of the forward bonds (Eq. 15, Eq. 1 with
-integer exponents, or the softening law; Eq. 5 for the direction), their sum
-into the forces in the scalar push's order, and a fused leapfrog
-(Eqs. 17-18) of the run; bitwise what the scalar rows give. The buffers the
+integer exponents, or the softening law; Eq. 5 for the direction), the
+bonds that break in the step (:func:`run_breaks`, which turns their terms
+into their pairs' contact terms: the run stays vectorised), their sum into
+the forces in the scalar push's order, and a fused leapfrog (Eqs. 17-18) of
+the run; bitwise what the scalar rows give. The buffers the
 loops use (:data:`_TERMS`, :data:`_SCRATCH`) live here too.
 """
 
@@ -19,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .laws import _KIND, _P, _Q, IPOW_MAX, _ipow
+from .laws import _KIND, _P, _Q, IPOW_MAX, _fail_energy, _ipow
 from .leapfrog import _advance, _watched
 from .state import BROKEN, BROKEN_NOW, INTACT, NO_BOND, WRAP, _broken
 
@@ -93,11 +95,14 @@ def _make_run_kernels(D, KIND=0):
         per row. Nor are they where the slot has no intact row and is broken
         exactly in rows ``-2 - span[b, t, 0]..span[b, t, 1]-1`` (rubble): the
         loop computes the contact terms alone, without the law's or the
-        masks. Returns False if a bond of the run breaks now (``T`` is then
-        incomplete; nothing else is written).
+        masks. Returns the slots in which a bond of the run breaks now, as
+        bits (bit ``t`` for slot ``fwd[t]``; 0: none): their terms in ``T``
+        are then the law's, and :func:`run_breaks` breaks those bonds and
+        writes the terms the scalar rows would give. Nothing else is written.
         """
         d = D
         n_break = 0
+        brk = np.int64(0)  # bit t: a bond in slot fwd[t] breaks now
         dc2 = dc * dc
         # xf, sf: x and state flat, indexed with compile-time strides (with x[i, c]
         # the row stride is the runtime x.shape[1], LLVM versions the loop on
@@ -140,6 +145,9 @@ def _make_run_kernels(D, KIND=0):
                         T[t, kk + np.uint64(2)] = c * d2
                 for q in range(d * k1, d * m):
                     T[t, q] = 0.0
+                if n_break:
+                    brk |= np.int64(1) << np.int64(t)
+                    n_break = 0
                 continue
             if k0 <= -2:  # rubble: no intact row, the broken ones known: contact terms only
                 k0 = -2 - k0
@@ -206,7 +214,10 @@ def _make_run_kernels(D, KIND=0):
                 T[t, kk + 1] = c * d1 if intact else (cc * d1 if touch else 0.0)
                 if d == 3:
                     T[t, kk + 2] = c * d2 if intact else (cc * d2 if touch else 0.0)
-        return n_break == 0
+            if n_break:
+                brk |= np.int64(1) << np.int64(t)
+                n_break = 0
+        return brk
 
     @njit(cache=True, error_model="numpy", inline="always")
     def run_sum(ff, a, m, offs, order, b, T):
@@ -233,6 +244,71 @@ def _make_run_kernels(D, KIND=0):
             for t in range(ZH):
                 fq += T[t, np.uint64(q)]
             ff[np.uint64(base + q)] = fq
+
+    @njit(cache=True, error_model="numpy")
+    def run_breaks(x, state, a, m, fwd, offs, span, b, brk, T, rt, rc, dc, kb, law, laws,
+                   opposite, hi, hold, fuse, n_broken, n_slots, e_broken):  # fmt: skip
+        """Break the bonds of run ``b`` that :func:`run_terms` found failing, as the scalar rows do.
+
+        For the slots in ``brk`` (bit ``t``: slot ``fwd[t]``), row by row in
+        slot order (the scalar push's order, so ``e_broken`` sums bitwise as
+        there): a bond whose length ``r`` (computed as :func:`run_terms` does)
+        is beyond ``r_t`` or below ``r_c`` is marked ``BROKEN_NOW`` at both
+        ends (the partner's end if it is a row ``< hi``; a pull row finds the
+        break itself), counted with its failure energy (:func:`_fail_energy`),
+        and its term in ``T`` becomes its pair's contact term
+        ``kb (d_c - r) / r`` within ``d_c`` (zero beyond): contact takes the
+        pair over in the step it breaks in. With ``fuse`` the rows at both ends
+        are held (``hold = 2``) so that the break log sees them at ``x_k``. The
+        slot's intact rows are no longer one known range (``span = -1``).
+
+        Returns the updated ``n_broken``, ``n_slots`` and ``e_broken``.
+        """
+        d = D
+        dc2 = dc * dc
+        for k in range(m):
+            i = a + k
+            broke = False
+            for t in range(ZH):
+                if not (brk >> t) & 1:
+                    continue
+                s = fwd[t]
+                if state[i, s] != INTACT:
+                    continue
+                j = i + offs[b, t]
+                d0 = x[i, 0] - x[j, 0]
+                d1 = x[i, 1] - x[j, 1]
+                r2 = d0 * d0 + d1 * d1
+                d2 = 0.0
+                if d == 3:
+                    d2 = x[i, 2] - x[j, 2]
+                    r2 += d2 * d2
+                r = math.sqrt(r2)
+                if not (r > rt or r < rc):
+                    continue
+                state[i, s] = BROKEN_NOW
+                n_slots += 1
+                n_broken += 1
+                e_broken += _fail_energy(law, r, laws)
+                broke = True
+                if j < hi:
+                    state[j, opposite[s]] = BROKEN_NOW
+                    n_slots += 1
+                    if fuse and hold[j] == 0:
+                        hold[j] = 2  # keep x_k until the break is logged
+                touch = r2 < dc2 and r2 > 0.0
+                cc = kb * (dc - r) / r
+                kk = d * k
+                T[t, kk] = cc * d0 if touch else 0.0
+                T[t, kk + 1] = cc * d1 if touch else 0.0
+                if d == 3:
+                    T[t, kk + 2] = cc * d2 if touch else 0.0
+            if broke and fuse and hold[i] == 0:
+                hold[i] = 2
+        for t in range(ZH):
+            if (brk >> t) & 1 and span[b, t, 0] >= 0:
+                span[b, t, 0] = -1
+        return n_broken, n_slots, e_broken
 
     @njit(cache=True, error_model="numpy")
     def advance_rows(
@@ -270,12 +346,13 @@ def _make_run_kernels(D, KIND=0):
                 max_disp2 = disp2
         return max_disp2, w_ext
 
-    return run_terms, run_sum, advance_rows
+    return run_terms, run_sum, advance_rows, run_breaks
 
 
-_run_terms2, _run_sum2, _advance_rows2 = _make_run_kernels(2)
-_run_terms3, _run_sum3, _advance_rows3 = _make_run_kernels(3)
-#: run_terms for Eq. 1 and the softening law (run_sum and advance_rows do not depend on it)
+_run_terms2, _run_sum2, _advance_rows2, _run_breaks2 = _make_run_kernels(2)
+_run_terms3, _run_sum3, _advance_rows3, _run_breaks3 = _make_run_kernels(3)
+#: run_terms for Eq. 1 and the softening law (run_sum, advance_rows and run_breaks do not
+#: depend on it)
 _run_terms2_lj, _run_terms2_soft = _make_run_kernels(2, 1)[0], _make_run_kernels(2, 2)[0]
 _run_terms3_lj, _run_terms3_soft = _make_run_kernels(3, 1)[0], _make_run_kernels(3, 2)[0]
 
