@@ -136,9 +136,13 @@ def leapfrog(
     while i + 1 < n_owned:
         i += 1
         if lo <= i < hi and hold[i] == 0:
-            # advanced by the fused push: skip 64 rows at a time while none is held
+            # advanced by the fused push: skip 64 rows at a time while none is held,
+            # then row by row to the next held one (not a 64-row look from every row:
+            # in rubble, where every tenth row is held, that was 130 ns per held row)
             while i + 65 <= hi and _none_held(hold, i + 1, i + 65):
                 i += 64
+            while i + 1 < hi and hold[i + 1] == 0:
+                i += 1
             continue
         if not first and bc[i] < 0:
             e = i + 1  # the block: rows not advanced already, free, of row i's material
