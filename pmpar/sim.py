@@ -778,7 +778,7 @@ class Simulation:
         if nslots:
             self.broken_local += nb
             self.e_broken_local += eb
-            rows, slots = kernels.take_broken_now(st.state)
+            rows, slots = kernels.take_broken_now(st.state, nslots)  # (nslots marks)
             if self.on_break is not None:
                 self.on_break(self, (rows, slots))
             if self.contact.enabled:  # in this very step: the bond hands over to contact

@@ -588,12 +588,13 @@ def test_map_partners_finds_every_site(kind):
 
 
 def test_take_broken_now_finds_every_mark_in_row_and_slot_order():
-    # against numpy, on sizes that are not whole words, marks in the tail
-    # bytes, in every byte of a word, next to other states, and none
+    # against numpy, on sizes that are not whole words (nor whole blocks of four),
+    # marks in the tail bytes, in every byte of a word, next to other states, and none
     from pmpar.kernels import BROKEN, BROKEN_NOW, take_broken_now
 
     rng = np.random.default_rng(7)
-    for rows, z, k in ((1, 6, 6), (7, 6, 5), (333, 12, 40), (1001, 12, 2000), (50, 12, 0)):
+    cases = ((1, 6, 6), (7, 6, 5), (333, 12, 40), (1001, 12, 2000), (50, 12, 0), (45, 6, 3))
+    for rows, z, k in cases:
         st = rng.choice(np.array([0, 1, 2, 4], dtype=np.uint8), size=(rows, z))
         flat = st.reshape(-1)
         flat[rng.choice(flat.size, size=min(k, flat.size), replace=False)] = BROKEN_NOW
@@ -601,9 +602,14 @@ def test_take_broken_now_finds_every_mark_in_row_and_slot_order():
             flat[-1] = BROKEN_NOW  # the last byte, past the whole words
         want_rows, want_slots = np.nonzero(st == BROKEN_NOW)
         after = np.where(st == BROKEN_NOW, BROKEN, st)
-        got_rows, got_slots = take_broken_now(st)
-        assert np.array_equal(got_rows, want_rows) and np.array_equal(got_slots, want_slots)
-        assert np.array_equal(st, after)
+        for m in (-1, len(want_rows)):  # counted, or the count given (the kernels')
+            s2 = st.copy()
+            got_rows, got_slots = take_broken_now(s2, m)
+            assert np.array_equal(got_rows, want_rows) and np.array_equal(got_slots, want_slots)
+            assert np.array_equal(s2, after)
+        if k:  # a count below the marks is an error, not a write past the arrays
+            with pytest.raises(ValueError, match="more BROKEN_NOW marks"):
+                take_broken_now(st.copy(), len(want_rows) - 1)
 
 
 def _leapfrog_rows(x, v, f, mat, mass_of_mat, n, dt, bc, bc_vel, x_ref, x_org, lo, hi, hold, exact,

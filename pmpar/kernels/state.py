@@ -45,39 +45,48 @@ _HIGH = np.uint64(0x8080808080808080)
 
 
 @njit(cache=True)
-def take_broken_now(state):
+def take_broken_now(state, m=-1):
     """Rows and slots of the bonds marked BROKEN_NOW, which become BROKEN (in place).
 
-    In row order, and slot order within a row. Few bonds break in a step, so
-    the scan counts the marks of the flat state (a loop the compiler
-    vectorises), then reads it eight bytes at a time and looks into a word
-    only if one of its bytes is a mark (``haszero(w ^ marks)``, exact).
+    In row order, and slot order within a row. ``m``: how many marks there
+    are (the bond kernels' ``n_slots`` summed: each marks a slot once), or -1
+    to count them first (a pass over the flat state, 40 % of the scan on the
+    cracked 3D wall's 3 MB); more marks than ``m`` raise. Few bonds break in
+    a step, so the scan reads the state 32 bytes at a time and looks into the
+    bytes only where a word holds a mark (``haszero(w ^ marks)``, exact for
+    "any byte").
     """
     z = state.shape[1]
     sf = state.reshape(-1)
     n = sf.shape[0]
-    m = 0
-    for k in range(n):
-        m += sf[k] == BROKEN_NOW
+    if m < 0:
+        m = 0
+        for k in range(n):
+            m += sf[k] == BROKEN_NOW
     rows = np.empty(m, dtype=np.int64)
     slots = np.empty(m, dtype=np.int64)
     if m == 0:
         return rows, slots
     n8 = n // 8
     words = sf[: 8 * n8].view(np.uint64)
-    m = 0
-    for q in range(n8 + 1):
-        if q < n8:
-            v = words[q] ^ _MARKS
-            if ((v - _LOW) & ~v & _HIGH) == 0:  # no byte of the word is a mark
+    found = 0
+    for q in range(0, n8 + 1, 4):  # four words at a time; the bytes past them last
+        if q + 4 <= n8:
+            hit = np.uint64(0)
+            for u in range(4):
+                v = words[q + u] ^ _MARKS
+                hit |= (v - _LOW) & ~v & _HIGH
+            if hit == 0:  # no byte of the four words is a mark
                 continue
-        for k in range(8 * q, min(8 * q + 8, n)):
+        for k in range(8 * q, min(8 * q + 32, n)):
             if sf[k] == BROKEN_NOW:
+                if found == m:
+                    raise ValueError("take_broken_now: more BROKEN_NOW marks than m")
                 sf[k] = BROKEN
-                rows[m] = k // z
-                slots[m] = k % z
-                m += 1
-    return rows, slots
+                rows[found] = k // z
+                slots[found] = k % z
+                found += 1
+    return rows[:found], slots[:found]
 
 
 @njit(cache=True, inline="always")
