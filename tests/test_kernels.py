@@ -180,6 +180,22 @@ def test_vectorised_push_is_bitwise_the_scalar_rows(kind, law):
                                     scalar=True)  # fmt: skip
             assert np.array_equal(f_s.view(np.int64), f.view(np.int64)), (split, own)
             assert np.array_equal(s_s, s2) and c_s[1:4] == c[1:4], (split, own)
+    # bonds breaking stretched and crushed in one call (two failure energies, so that the
+    # order of their sum shows): a band of the body pressed by 3 % along x besides
+    c0 = x[:, 0].min() + 0.3 * np.ptp(x[:, 0])
+    x2 = x.copy()
+    band = x2[:, 0] < c0
+    x2[band, 0] = c0 + 0.97 * (x2[band, 0] - c0)
+    s_ref = _forces(sim, x2, None, f_ext, want_energy=False)[1]
+    rows, slots = np.nonzero(s_ref[:n] == kernels.BROKEN_NOW)
+    r_brk = np.linalg.norm(x2[rows] - x2[st.nbr[rows, slots]], axis=1) / sim.lattice.r0
+    assert np.count_nonzero(r_brk > 1.02) > 5 and np.count_nonzero(r_brk < 0.97) > 5
+    for own in (None, n):
+        f, s2, c = _forces(sim, x2, (0, n), f_ext, want_energy=False, n_own=own)
+        f_s, s_s, c_s = _forces(sim, x2, (0, n), f_ext, want_energy=False, n_own=own,
+                                scalar=True)  # fmt: skip
+        assert np.array_equal(f_s.view(np.int64), f.view(np.int64)), own
+        assert np.array_equal(s_s, s2) and c_s[1:4] == c[1:4], own
 
 
 def test_short_2d_runs_of_a_thin_beam_are_vectorised_bitwise():
@@ -542,10 +558,13 @@ def test_vectorised_runs_follow_a_breaking_body_bitwise(kind, law, monkeypatch):
             vec, span = sim.runs[3], sim.runs[4]
             voided += np.any(span[vec, :, 0] < 0)
         out.append((st.x[: st.n_owned].copy(), st.v.copy(), st.state.copy(), sim.broken_local,
-                    voided, sim.runs[3].any()))  # fmt: skip
-    (x0, v0, s0, b0, vd0, any0), (x1, v1, s1, b1, _, any1) = out
+                    voided, sim.runs[3].any(), sim.e_broken_local))  # fmt: skip
+    (x0, v0, s0, b0, vd0, any0, e0), (x1, v1, s1, b1, _, any1, e1) = out
     assert any0 and not any1 and vd0 > 10  # vectorised runs lost bonds and went on
     assert b0 > 0 and b0 == b1
+    # the failure energies summed in the same order (breaks inside the runs, also
+    # in slots whose states the runs read)
+    assert e0 > 0.0 and np.float64(e0).view(np.int64) == np.float64(e1).view(np.int64)
     assert np.array_equal(x0.view(np.int64), x1.view(np.int64))
     assert np.array_equal(v0.view(np.int64), v1.view(np.int64))
     assert np.array_equal(s0, s1)

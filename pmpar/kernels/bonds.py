@@ -229,9 +229,9 @@ def _make_bond_kernels(D):
             f[i, 1] = fi1
             if d == 3:
                 f[i, 2] = fi2
-        # the vector path: runs of one linear law (one material, partners included:
-        # run_law, found at the rebuild), no energies (the scalar rows sum pe in row
-        # order)
+        # the vector path: runs of one law the loops take (one material, partners
+        # included: run_law, found at the rebuild), no energies (the scalar rows sum
+        # pe in row order)
         vector = not want_energy
         # flat views for it, made once (a reshape per run costs a C call)
         D2i = D2.view(np.int64)

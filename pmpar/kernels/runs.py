@@ -65,7 +65,8 @@ def _make_run_kernels(D, KIND=0):
     The two run loops are inlined into the push kernel (numba IR): called per
     run, each call paid an atomic NRT incref and decref for every array
     passed, 8 % of a step. ``advance_rows`` (the row-by-row fused leapfrog of
-    a run with held, boundary or mixed-material rows) is an ordinary call.
+    a run with held, boundary or mixed-material rows) and ``run_breaks`` (only
+    for a run in which a bond breaks now) are ordinary calls.
     """
     Z = 6 if D == 2 else 12
     ZH = Z // 2
@@ -605,14 +606,17 @@ def bond_runs(nbr, state, fwd, lo, hi, mat, pair_law, laws, n_own=None, contact=
         ``contact``): the slot has no intact row and is broken exactly in rows
         ``-2 - span[b, t, 0]..span[b, t, 1]-1`` (rubble: bonds never heal, so
         that stays true); -1: neither, the kernel reads the states. The push
-        kernel changes it in place: it sets ``span[b, t, 0] = -1`` for the
-        slots with ``span[b, t, 0] >= 0`` when a bond of run ``b`` breaks;
-        :func:`refresh_spans` finds them again. Anything else that changes
-        bond states must build the runs anew.
+        kernel changes it in place: it sets ``span[b, t, 0] = -1`` where
+        ``span[b, t, 0] >= 0`` when a bond in slot ``t`` of run ``b`` breaks
+        (the run's other slots keep theirs); :func:`refresh_spans` finds them
+        again. Anything else that changes bond states must build the runs
+        anew.
     law : (n_runs,) int32
         For a vectorised run (one material, no intact bond to another): its
-        material's law if linear (Eq. 15; the vectorised loops take its
-        constants); -1 otherwise (the scalar rows, which take every law).
+        material's law if the vectorised loops take it (Eq. 15, the
+        softening law, Eq. 1 with integer exponents up to ``IPOW_MAX``:
+        :func:`_run_laws`; they read its constants); -1 otherwise (the scalar
+        rows, which take every law).
     """
     n_own = hi if n_own is None else n_own
     e = np.zeros(0, np.int64)
